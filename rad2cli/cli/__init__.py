@@ -1,0 +1,1 @@
+"""The ``rad2`` command line: thin modules over plain functions."""

@@ -1,0 +1,46 @@
+"""Shared CLI plumbing: the console, error handling and the group class."""
+
+from __future__ import annotations
+
+import signal
+import sys
+
+import typer
+from typer.core import TyperGroup
+
+
+def console(stderr: bool = False):
+    from rich.console import Console
+
+    return Console(stderr=stderr, highlight=False)
+
+
+def _sigterm(signum, frame):
+    raise KeyboardInterrupt
+
+
+class Rad2Group(TyperGroup):
+    """Top-level group: bad input -> one line on stderr, exit 2; Ctrl-C -> exit 130."""
+
+    def invoke(self, ctx):
+        from rad2cli.errors import Rad2InputError
+
+        try:
+            prev = signal.signal(signal.SIGTERM, _sigterm)
+        except ValueError:  # not the main thread (e.g. some test runners)
+            prev = None
+        try:
+            return super().invoke(ctx)
+        except Rad2InputError as e:
+            typer.echo(f"error: {e}", err=True)
+            ctx.exit(2)
+        except KeyboardInterrupt:
+            typer.echo("interrupted", err=True)
+            ctx.exit(130)
+        finally:
+            if prev is not None:
+                signal.signal(signal.SIGTERM, prev)
+
+
+def echo_err(msg: str) -> None:
+    print(msg, file=sys.stderr)

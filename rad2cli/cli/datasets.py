@@ -1,0 +1,58 @@
+"""``rad2 datasets ls | show``."""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(help="List and inspect clip datasets.", no_args_is_help=True)
+
+
+@app.command("ls")
+def ls():
+    """All dataset versions, oldest first."""
+    from rich.table import Table
+
+    from rad2cli.cli.common import console
+    from rad2cli.data.store import list_datasets
+
+    t = Table("name", "version", "clips", "source", "created", "run")
+    for ds in list_datasets():
+        m = ds.manifest
+        t.add_row(m["name"], m["version"], str(m["row_counts"]["clips"]), m["source"]["name"], m["created"], str(m.get("run_id")))
+    console().print(t)
+
+
+@app.command("show")
+def show(
+    ref: str = typer.Argument(..., help="NAME or NAME@VERSION."),
+    clips: bool = typer.Option(False, "--clips", help="Also print one row per clip."),
+):
+    """Counts, scenario mix, durations and lineage of a dataset version."""
+    from rich.table import Table
+
+    from rad2cli.cli.common import console
+    from rad2cli.data.store import open_dataset
+    from rad2cli.data.summary import clip_summaries
+
+    ds = open_dataset(ref)
+    m = ds.manifest
+    con = console()
+    con.print(f"[bold]{ds.ref}[/]  {ds.path}")
+    con.print(f"source: {m['source']['name']} {m['source'].get('params', {})}")
+    con.print(f"created {m['created']} by run {m.get('run_id')}; parents {m.get('parents') or '-'}")
+    rc = m["row_counts"]
+    con.print(f"rows: {rc['clips']} clips, {rc['tracks']} track-steps, {rc['map']} map elements")
+    df = ds.clips_table
+    dur = (df["num_steps"] - 1) * df["dt"]
+    con.print(f"duration: min {dur.min():.1f} s, mean {dur.mean():.1f} s, max {dur.max():.1f} s, total {dur.sum() / 3600:.2f} h")
+    mix = Table("scenario", "clips", "share")
+    counts = df["scenario"].value_counts()
+    for sc, n in counts.items():
+        mix.add_row(str(sc), str(n), f"{n / len(df):.1%}")
+    con.print(mix)
+    if clips:
+        t = Table("clip_id", "scenario", "duration s", "tracks", "map elements", "ego distance m", "ego max speed m/s")
+        for s in clip_summaries(ds):
+            t.add_row(s["clip_id"], s["scenario"], f"{s['duration_s']:.1f}", str(s["tracks"]), str(s["map_elements"]),
+                      f"{s['ego_distance_m']:.1f}", f"{s['ego_max_speed_mps']:.1f}")
+        con.print(t)

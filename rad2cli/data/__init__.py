@@ -1,0 +1,1 @@
+"""Clip datasets: schema, in-memory clips, the versioned Parquet store and log sources."""

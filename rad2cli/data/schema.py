@@ -1,0 +1,188 @@
+"""The Parquet schema of clip datasets, conversion between tables and :class:`Clip`, and
+validation of units and ranges.
+
+Tables (one row per):
+- ``clips``: clip — clip_id, source, scenario, dt (s), num_steps, ego_track_id
+- ``tracks``: track × step — clip_id, track_id, step, x, y (m), yaw (rad), vx, vy (m/s),
+  length, width (m), kind, valid. Rows are stored for each track from its first to its
+  last valid step (gaps inside kept with valid = false); steps outside are invalid.
+- ``map``: map element — clip_id, element_id, kind, xs, ys (lists of m)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+from rad2cli.data.clip import MAP_KINDS, TRACK_KINDS, Clip, MapElement
+from rad2cli.errors import Rad2InputError
+
+SCHEMA_VERSION = 1
+MIN_DURATION_S = 5.0
+MAX_ABS_COORD_M = 1.0e7
+MAX_SPEED_MPS = 100.0
+
+CLIPS_SCHEMA = pa.schema([
+    ("clip_id", pa.string()), ("source", pa.string()), ("scenario", pa.string()),
+    ("dt", pa.float64()), ("num_steps", pa.int32()), ("ego_track_id", pa.string()),
+])
+TRACKS_SCHEMA = pa.schema([
+    ("clip_id", pa.string()), ("track_id", pa.string()), ("step", pa.int32()),
+    ("x", pa.float64()), ("y", pa.float64()), ("yaw", pa.float32()),
+    ("vx", pa.float32()), ("vy", pa.float32()), ("length", pa.float32()), ("width", pa.float32()),
+    ("kind", pa.string()), ("valid", pa.bool_()),
+])
+MAP_SCHEMA = pa.schema([
+    ("clip_id", pa.string()), ("element_id", pa.string()), ("kind", pa.string()),
+    ("xs", pa.list_(pa.float64())), ("ys", pa.list_(pa.float64())),
+])
+SCHEMAS = {"clips": CLIPS_SCHEMA, "tracks": TRACKS_SCHEMA, "map": MAP_SCHEMA}
+
+
+def validate_clip(clip: Clip, file: object = None) -> None:
+    """Check units, ranges and structure; raise :class:`Rad2InputError` naming the field."""
+    cid = clip.clip_id
+
+    def bad(msg, field):
+        raise Rad2InputError(msg, file=file, clip=cid, field=field)
+
+    if not cid:
+        bad("empty clip id", "clip_id")
+    if not (np.isfinite(clip.dt) and 0.0 < clip.dt <= 1.0):
+        bad(f"dt {clip.dt} s out of range (0, 1]", "dt")
+    N, T = clip.x.shape if clip.x.ndim == 2 else (0, 0)
+    if clip.x.ndim != 2 or T < 2:
+        bad("tracks must be a (tracks, steps) array with at least 2 steps", "x")
+    for name in ("y", "yaw", "vx", "vy", "length", "width", "valid"):
+        if getattr(clip, name).shape != (N, T):
+            bad(f"shape {getattr(clip, name).shape} != {(N, T)}", name)
+    if clip.duration_s + 1e-9 < MIN_DURATION_S:
+        bad(f"clip is {clip.duration_s:.1f} s long, shorter than {MIN_DURATION_S:.0f} s", "num_steps")
+    ids = np.asarray(clip.track_ids)
+    if len(set(ids.tolist())) != len(ids):
+        bad("duplicate track ids", "track_id")
+    if (ids == clip.ego_track_id).sum() != 1:
+        bad(f"no ego track {clip.ego_track_id!r}", "ego_track_id")
+    if not clip.valid[clip.ego_index].any():
+        bad("ego track has no valid step", "valid")
+    bad_kinds = set(np.asarray(clip.kinds).tolist()) - set(TRACK_KINDS)
+    if bad_kinds:
+        bad(f"unknown track kind(s) {sorted(bad_kinds)}; expected one of {TRACK_KINDS}", "kind")
+    v = clip.valid
+    for name in ("x", "y", "yaw", "vx", "vy", "length", "width"):
+        a = getattr(clip, name)[v]
+        if not np.all(np.isfinite(a)):
+            bad("NaN or infinite values on valid steps", name)
+    for name in ("x", "y"):
+        if np.any(np.abs(getattr(clip, name)[v]) > MAX_ABS_COORD_M):
+            bad(f"coordinates beyond {MAX_ABS_COORD_M:g} m", name)
+    speed = np.hypot(clip.vx[v], clip.vy[v])
+    if np.any(speed > MAX_SPEED_MPS):
+        bad(f"speed above {MAX_SPEED_MPS:g} m/s", "vx")
+    if np.any(clip.length[v] <= 0) or np.any(clip.width[v] <= 0):
+        bad("box sizes must be positive", "length")
+    for m in clip.map:
+        if m.kind not in MAP_KINDS:
+            bad(f"unknown map kind {m.kind!r} (element {m.element_id})", "kind")
+        if len(m.xs) != len(m.ys) or len(m.xs) < 1:
+            bad(f"element {m.element_id}: xs and ys must be non-empty and of equal length", "xs")
+        if not (np.all(np.isfinite(m.xs)) and np.all(np.isfinite(m.ys))):
+            bad(f"element {m.element_id}: NaN or infinite coordinates", "xs")
+
+
+def clips_to_tables(clips: list[Clip]) -> dict[str, pa.Table]:
+    """Dense in-memory clips -> the three tables (rows of each clip contiguous)."""
+    crow = {k: [] for k in CLIPS_SCHEMA.names}
+    tparts, mrow = [], {k: [] for k in MAP_SCHEMA.names}
+    for c in clips:
+        for k, val in (("clip_id", c.clip_id), ("source", c.source), ("scenario", c.scenario),
+                       ("dt", float(c.dt)), ("num_steps", c.num_steps), ("ego_track_id", c.ego_track_id)):
+            crow[k].append(val)
+        N, T = c.x.shape
+        v = c.valid
+        any_v = v.any(1)
+        first = np.where(any_v, v.argmax(1), 0)
+        last = np.where(any_v, T - 1 - v[:, ::-1].argmax(1), -1)
+        steps = np.arange(T)
+        keep = (steps[None] >= first[:, None]) & (steps[None] <= last[:, None])
+        ti, si = np.nonzero(keep)
+        tparts.append({
+            "clip_id": np.full(len(ti), c.clip_id, dtype=object),
+            "track_id": np.asarray(c.track_ids, dtype=object)[ti],
+            "step": si.astype(np.int32),
+            "x": c.x[ti, si], "y": c.y[ti, si], "yaw": c.yaw[ti, si].astype(np.float32),
+            "vx": c.vx[ti, si].astype(np.float32), "vy": c.vy[ti, si].astype(np.float32),
+            "length": c.length[ti, si].astype(np.float32), "width": c.width[ti, si].astype(np.float32),
+            "kind": np.asarray(c.kinds, dtype=object)[ti], "valid": v[ti, si],
+        })
+        for m in c.map:
+            mrow["clip_id"].append(c.clip_id)
+            mrow["element_id"].append(m.element_id)
+            mrow["kind"].append(m.kind)
+            mrow["xs"].append(np.asarray(m.xs, dtype=np.float64))
+            mrow["ys"].append(np.asarray(m.ys, dtype=np.float64))
+    tracks = {k: np.concatenate([p[k] for p in tparts]) if tparts else [] for k in TRACKS_SCHEMA.names}
+    return {
+        "clips": pa.table(crow, schema=CLIPS_SCHEMA),
+        "tracks": pa.table({k: pa.array(tracks[k], type=TRACKS_SCHEMA.field(k).type) for k in TRACKS_SCHEMA.names},
+                           schema=TRACKS_SCHEMA),
+        "map": pa.table(mrow, schema=MAP_SCHEMA),
+    }
+
+
+def check_table_schema(table: pa.Table, name: str, file: object) -> None:
+    """Every column of the schema present with a compatible type."""
+    want = SCHEMAS[name]
+    for f in want:
+        if f.name not in table.column_names:
+            raise Rad2InputError(f"missing column {f.name!r} in the {name} table", file=file, field=f.name)
+        got = table.schema.field(f.name).type
+        if got != f.type and not (pa.types.is_integer(got) and pa.types.is_integer(f.type)) \
+                and not (pa.types.is_floating(got) and pa.types.is_floating(f.type)) \
+                and not (pa.types.is_dictionary(got) and got.value_type == f.type):
+            raise Rad2InputError(f"column {f.name!r} has type {got}, expected {f.type}", file=file, field=f.name)
+
+
+def tables_to_clips(clips_df: pd.DataFrame, tracks: pa.Table, map_tbl: pa.Table, file: object = None) -> list[Clip]:
+    """Rebuild dense clips from table rows (any subset of clips; rows need not be sorted)."""
+    tdf = tracks.to_pandas()
+    mdf = map_tbl.to_pandas()
+    t_groups = dict(tuple(tdf.groupby("clip_id", sort=False))) if len(tdf) else {}
+    m_groups = dict(tuple(mdf.groupby("clip_id", sort=False))) if len(mdf) else {}
+    out = []
+    for row in clips_df.itertuples(index=False):
+        cid = row.clip_id
+        T = int(row.num_steps)
+        g = t_groups.get(cid)
+        if g is None or not len(g):
+            raise Rad2InputError("clip has no track rows", file=file, clip=cid, field="tracks")
+        tid_codes, tids = pd.factorize(g["track_id"], sort=False)
+        steps = g["step"].to_numpy()
+        if steps.min() < 0 or steps.max() >= T:
+            raise Rad2InputError(f"step outside 0..{T - 1}", file=file, clip=cid, field="step")
+        N = len(tids)
+        arrs = {}
+        for k in ("x", "y", "yaw", "vx", "vy", "length", "width"):
+            a = np.zeros((N, T), dtype=np.float64)
+            a[tid_codes, steps] = g[k].to_numpy(dtype=np.float64)
+            arrs[k] = a
+        valid = np.zeros((N, T), dtype=bool)
+        valid[tid_codes, steps] = g["valid"].to_numpy(dtype=bool)
+        kinds = np.empty(N, dtype=object)
+        kinds[tid_codes] = g["kind"].to_numpy(dtype=object)
+        mg = m_groups.get(cid)
+        elems = ()
+        if mg is not None:
+            elems = tuple(
+                MapElement(str(e), str(k), np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64))
+                for e, k, xs, ys in zip(mg["element_id"], mg["kind"], mg["xs"], mg["ys"])
+            )
+        clip = Clip(
+            clip_id=str(cid), source=str(row.source), scenario=str(row.scenario), dt=float(row.dt),
+            ego_track_id=str(row.ego_track_id), track_ids=np.asarray(tids, dtype=object), kinds=kinds,
+            valid=valid, map=elems, **arrs,
+        )
+        validate_clip(clip, file=file)
+        out.append(clip)
+    return out

@@ -1,0 +1,118 @@
+"""SE(2) poses, oriented boxes and polylines (numpy, batched over leading dims).
+
+A pose is ``(..., 3)``: x (m), y (m), yaw (rad). Points are ``(..., 2)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def se2_matrix(pose: np.ndarray) -> np.ndarray:
+    """(..., 3) pose -> (..., 3, 3) homogeneous matrix mapping local to world."""
+    pose = np.asarray(pose, dtype=np.float64)
+    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    m = np.zeros(pose.shape[:-1] + (3, 3))
+    m[..., 0, 0], m[..., 0, 1], m[..., 0, 2] = c, -s, pose[..., 0]
+    m[..., 1, 0], m[..., 1, 1], m[..., 1, 2] = s, c, pose[..., 1]
+    m[..., 2, 2] = 1.0
+    return m
+
+
+def relative_pose(frame: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Pose ``pose`` expressed in the frame of ``frame`` (both (..., 3) world): frame⁻¹ · pose."""
+    frame = np.asarray(frame, dtype=np.float64)
+    pose = np.asarray(pose, dtype=np.float64)
+    c, s = np.cos(frame[..., 2]), np.sin(frame[..., 2])
+    dx, dy = pose[..., 0] - frame[..., 0], pose[..., 1] - frame[..., 1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, wrap_angle(pose[..., 2] - frame[..., 2])], -1)
+
+
+def compose(frame: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """World pose of ``local`` given in ``frame``: frame · local."""
+    frame = np.asarray(frame, dtype=np.float64)
+    local = np.asarray(local, dtype=np.float64)
+    c, s = np.cos(frame[..., 2]), np.sin(frame[..., 2])
+    x = frame[..., 0] + c * local[..., 0] - s * local[..., 1]
+    y = frame[..., 1] + s * local[..., 0] + c * local[..., 1]
+    return np.stack([x, y, wrap_angle(frame[..., 2] + local[..., 2])], -1)
+
+
+def to_local(points: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """World points (..., P, 2) -> coordinates in ``frame`` (..., 3), broadcast over P."""
+    frame = np.asarray(frame, dtype=np.float64)[..., None, :]
+    c, s = np.cos(frame[..., 2]), np.sin(frame[..., 2])
+    dx, dy = points[..., 0] - frame[..., 0], points[..., 1] - frame[..., 1]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy], -1)
+
+
+def to_world(points: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """Points (..., P, 2) in ``frame`` (..., 3) -> world coordinates."""
+    frame = np.asarray(frame, dtype=np.float64)[..., None, :]
+    c, s = np.cos(frame[..., 2]), np.sin(frame[..., 2])
+    x, y = points[..., 0], points[..., 1]
+    return np.stack([frame[..., 0] + c * x - s * y, frame[..., 1] + s * x + c * y], -1)
+
+
+def box_corners(x, y, yaw, length, width) -> np.ndarray:
+    """Oriented box corners, counter-clockwise from front-left: (...) -> (..., 4, 2)."""
+    x, y, yaw, length, width = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in (x, y, yaw, length, width)))
+    c, s = np.cos(yaw), np.sin(yaw)
+    hl, hw = 0.5 * length, 0.5 * width
+    lx = np.stack([hl, -hl, -hl, hl], -1)
+    ly = np.stack([hw, hw, -hw, -hw], -1)
+    cx = x[..., None] + c[..., None] * lx - s[..., None] * ly
+    cy = y[..., None] + s[..., None] * lx + c[..., None] * ly
+    return np.stack([cx, cy], -1)
+
+
+def polyline_arclength(pts: np.ndarray) -> np.ndarray:
+    """(P, 2) polyline -> (P,) cumulative arc length from the first point (m)."""
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=-1)
+    return np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def resample_polyline(pts: np.ndarray, num: int | None = None, spacing: float | None = None) -> np.ndarray:
+    """Resample a (P, 2) polyline evenly by arc length to ``num`` points or at ``spacing`` metres."""
+    pts = np.asarray(pts, dtype=np.float64)
+    if len(pts) < 2:
+        return np.repeat(pts[:1], num or 1, axis=0)
+    s = polyline_arclength(pts)
+    keep = np.concatenate([[True], np.diff(s) > 1e-9])
+    pts, s = pts[keep], s[keep]
+    if len(pts) < 2:
+        return np.repeat(pts[:1], num or 1, axis=0)
+    if num is None:
+        num = max(int(np.floor(s[-1] / spacing)) + 1, 2)
+    q = np.linspace(0.0, s[-1], num)
+    return np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], -1)
+
+
+def project_to_polyline(points: np.ndarray, pts: np.ndarray, s: np.ndarray | None = None):
+    """Project points (Q, 2) onto a polyline (P, 2).
+
+    Returns (arc length along the polyline (Q,) m, signed lateral offset (Q,) m, left
+    positive). Exact nearest point over all segments; vectorised over Q × segments.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if s is None:
+        s = polyline_arclength(pts)
+    a, b = pts[:-1], pts[1:]
+    ab = b - a
+    L2 = np.maximum((ab**2).sum(-1), 1e-12)
+    ap = points[:, None, :] - a[None]
+    t = np.clip((ap * ab[None]).sum(-1) / L2[None], 0.0, 1.0)
+    proj = a[None] + t[..., None] * ab[None]
+    d2 = ((points[:, None, :] - proj) ** 2).sum(-1)
+    j = np.argmin(d2, axis=1)
+    q = np.arange(len(points))
+    seg_len = np.sqrt(L2[j])
+    arc = s[j] + t[q, j] * seg_len
+    cross = ab[j, 0] * ap[q, j, 1] - ab[j, 1] * ap[q, j, 0]
+    lat = np.sign(cross) * np.sqrt(d2[q, j])
+    return arc, lat

@@ -1,0 +1,68 @@
+"""Ingest logs into a versioned dataset, as a run. Python entry point of ``rad2 ingest``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Iterator
+
+from rad2cli.data.clip import Clip
+from rad2cli.data.store import Dataset, write_dataset
+from rad2cli.errors import Rad2InputError
+from rad2cli.tracking.runs import start_run
+
+REAL_SOURCES = ("av2", "womd", "scenarionet")
+
+
+def _reader(source: str) -> Callable[[Path], Iterator[Clip]]:
+    if source == "av2":
+        from rad2cli.data.sources.av2 import read
+    elif source == "womd":
+        from rad2cli.data.sources.womd import read
+    elif source == "scenarionet":
+        from rad2cli.data.sources.scenarionet import read
+    else:
+        raise Rad2InputError(f"unknown source {source!r}; expected synthetic or one of {REAL_SOURCES}", field="source")
+    return read
+
+
+def ingest_synthetic(name: str, num_clips: int, seed: int, *, root_runs=None, root_datasets=None,
+                     on_clip=None, workers: int = 1) -> tuple[Dataset, str]:
+    """Generate ``num_clips`` synthetic clips and write them as dataset ``name``."""
+    from rad2cli.data.sources import synthetic
+
+    if num_clips < 1:
+        raise Rad2InputError("--clips must be at least 1", field="clips")
+    params = {"clips": num_clips, "seed": seed}
+    with start_run("ingest synthetic", config=params, seed=seed, root=root_runs) as run:
+        clips = _generate_parallel(num_clips, seed, workers) if workers > 1 else synthetic.generate(num_clips, seed)
+        ds = write_dataset(name, clips, source="synthetic", params=params, run_id=run.id,
+                           root=root_datasets, on_clip=on_clip)
+        run.update(outputs={"datasets": [ds.ref]})
+        run.log_metrics(0, {"clips": len(ds)})
+        return ds, run.id
+
+
+def _generate_parallel(num_clips: int, seed: int, workers: int) -> Iterator[Clip]:
+    """Clips in index order from a process pool (clip i depends only on (seed, i))."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from rad2cli.data.sources.synthetic import generate_clip
+
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        yield from pool.map(generate_clip, range(num_clips), [seed] * num_clips, chunksize=16)
+
+
+def ingest_path(source: str, path: Path, name: str, *, root_runs=None, root_datasets=None,
+                on_clip=None) -> tuple[Dataset, str]:
+    """Read real logs from a file or folder and write them as dataset ``name``."""
+    read = _reader(source)
+    path = Path(path)
+    if not path.exists():
+        raise Rad2InputError("no such file or folder", file=path)
+    params = {"path": str(path.resolve())}
+    with start_run(f"ingest {source}", config=params, root=root_runs) as run:
+        ds = write_dataset(name, read(path), source=source, params=params, run_id=run.id,
+                           root=root_datasets, on_clip=on_clip)
+        run.update(outputs={"datasets": [ds.ref]})
+        run.log_metrics(0, {"clips": len(ds)})
+        return ds, run.id

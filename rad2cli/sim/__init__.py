@@ -1,0 +1,1 @@
+"""BEV-Warp: the batched closed-loop simulator, its observations, metrics and rewards."""

@@ -1,0 +1,225 @@
+"""Clips packed into dense, padded arrays that the batched simulator indexes.
+
+S clips, N agent tracks (ego excluded, padded), T steps (padded to the longest clip),
+E static map elements cut into pieces of at most ``piece_length_m`` and resampled to P
+points, R route points at ``route_spacing_m``. World frame, float64.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from rad2cli.data.clip import Clip
+from rad2cli.geometry import polyline_arclength, resample_polyline
+from rad2cli.sim.types import AGENT_KINDS, MAP_TOKEN_KINDS
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """How clips are packed."""
+
+    map_points: int = 10
+    """Points per packed map piece."""
+    piece_length_m: float = 20.0
+    """Long map polylines are cut into pieces of at most this length (m)."""
+    route_spacing_m: float = 0.5
+    """Arc-length spacing of the packed route (m)."""
+    drivable_resolution_m: float = 0.25
+    """World-frame drivable-area raster resolution (m/px) for the off-road check."""
+    lane_half_width_m: float = 1.9
+    """Half width used to buffer lane centres where a clip has no drivable polygons (m)."""
+    drivable_margin_m: float = 60.0
+    """Raster margin around the map's extent (m)."""
+
+
+@dataclass
+class SceneBatch:
+    """S clips packed for the simulator (see module docstring for S, N, T, E, P, R)."""
+
+    clips: tuple[Clip, ...]
+    dt: float
+    num_steps: np.ndarray  # (S,) int
+    ego_log: np.ndarray  # (S, T, 3) logged ego pose x, y, yaw
+    ego_speed_log: np.ndarray  # (S, T) logged ego speed (m/s)
+    ego_valid: np.ndarray  # (S, T) bool
+    ego_size: np.ndarray  # (S, 2) length, width (m)
+    agent_pose: np.ndarray  # (S, N, T, 3)
+    agent_vel: np.ndarray  # (S, N, T, 2) world-frame vx, vy
+    agent_size: np.ndarray  # (S, N, 2) length, width
+    agent_valid: np.ndarray  # (S, N, T) bool (False for padding)
+    agent_kind: np.ndarray  # (S, N) int64 into AGENT_KINDS
+    map_pts: np.ndarray  # (S, E, P, 2)
+    map_kind: np.ndarray  # (S, E) int64 into MAP_TOKEN_KINDS
+    map_mask: np.ndarray  # (S, E) bool
+    route: np.ndarray  # (S, R, 2), padded by repeating the last point
+    route_s: np.ndarray  # (S, R) arc length (m)
+    route_len: np.ndarray  # (S,) number of real route points
+    drivable: tuple[np.ndarray, ...]  # per clip (Hd, Wd) uint8 world raster, row = y, col = x
+    drivable_origin: np.ndarray  # (S, 2) world x, y of pixel (0, 0)
+    drivable_resolution_m: float
+
+    @property
+    def num_clips(self) -> int:
+        return len(self.clips)
+
+    @property
+    def clip_ids(self) -> tuple[str, ...]:
+        return tuple(c.clip_id for c in self.clips)
+
+    def on_drivable(self, scene_idx: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """Whether world points xy (B, 2) of scenes scene_idx (B,) lie on the drivable area."""
+        out = np.zeros(len(scene_idx), dtype=bool)
+        px = np.floor((xy - self.drivable_origin[scene_idx]) / self.drivable_resolution_m).astype(np.int64)
+        for s in np.unique(scene_idx):
+            sel = np.flatnonzero(scene_idx == s)
+            grid = self.drivable[s]
+            c, r = px[sel, 0], px[sel, 1]
+            inside = (r >= 0) & (r < grid.shape[0]) & (c >= 0) & (c < grid.shape[1])
+            out[sel[inside]] = grid[r[inside], c[inside]] > 0
+        return out
+
+
+def _pieces(xs: np.ndarray, ys: np.ndarray, piece_m: float, points: int) -> list[np.ndarray]:
+    pts = np.stack([xs, ys], -1).astype(np.float64)
+    if len(pts) < 2:
+        return [np.repeat(pts[:1], points, 0)] if len(pts) else []
+    s = polyline_arclength(pts)
+    n = max(int(np.ceil(s[-1] / piece_m)), 1)
+    edges = np.linspace(0.0, s[-1], n + 1)
+    out = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        q = np.linspace(a, b, points)
+        out.append(np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], -1))
+    return out
+
+
+def drivable_raster(clip: Clip, cfg: SceneConfig) -> tuple[np.ndarray, np.ndarray]:
+    """World-frame drivable mask of a clip: (Hd, Wd) uint8 and the world (x, y) of pixel (0, 0).
+
+    Uses the clip's ``drivable_area`` polygons; without any, lane centres buffered by
+    ``lane_half_width_m``. The ego's own logged path is always drivable, so a log replay
+    is never off-road because of a map gap.
+    """
+    ego = clip.ego_index
+    v = clip.valid[ego]
+    xs = [clip.x[ego][v]]
+    ys = [clip.y[ego][v]]
+    for m in clip.map:
+        xs.append(m.xs)
+        ys.append(m.ys)
+    allx, ally = np.concatenate(xs), np.concatenate(ys)
+    res = cfg.drivable_resolution_m
+    origin = np.array([allx.min() - cfg.drivable_margin_m, ally.min() - cfg.drivable_margin_m])
+    w = int(np.ceil((allx.max() + cfg.drivable_margin_m - origin[0]) / res)) + 1
+    h = int(np.ceil((ally.max() + cfg.drivable_margin_m - origin[1]) / res)) + 1
+    grid = np.zeros((h, w), dtype=np.uint8)
+
+    def px(xs_, ys_):
+        return np.round(np.stack([(xs_ - origin[0]) / res, (ys_ - origin[1]) / res], -1) * 4).astype(np.int32)
+
+    polys = clip.map_of_kind("drivable_area")
+    if polys:
+        cv2.fillPoly(grid, [px(p.xs, p.ys) for p in polys if len(p.xs) >= 3], 1, lineType=cv2.LINE_8, shift=2)
+    else:
+        thick = max(int(round(2 * cfg.lane_half_width_m / res)), 1)
+        lanes = [px(p.xs, p.ys) for p in clip.map_of_kind("lane_center") if len(p.xs) >= 2]
+        if lanes:
+            cv2.polylines(grid, lanes, False, 1, thickness=thick, lineType=cv2.LINE_8, shift=2)
+    ego_path = px(clip.x[ego][v], clip.y[ego][v])
+    if len(ego_path) >= 2:
+        cv2.polylines(grid, [ego_path], False, 1, thickness=max(int(round(2.0 / res)), 1), shift=2)
+    return grid, origin
+
+
+def pack_scenes(clips: list[Clip] | tuple[Clip, ...], cfg: SceneConfig = SceneConfig()) -> SceneBatch:
+    """Pack clips (all at the same dt) into a :class:`SceneBatch`."""
+    clips = tuple(clips)
+    if not clips:
+        raise ValueError("no clips to pack")
+    dts = {round(c.dt, 6) for c in clips}
+    if len(dts) != 1:
+        raise ValueError(f"clips have different dt: {sorted(dts)}")
+    S = len(clips)
+    T = max(c.num_steps for c in clips)
+    N = max(max(c.num_tracks - 1, 1) for c in clips)
+    kind_idx = {k: i for i, k in enumerate(AGENT_KINDS)}
+    map_idx = {k: i for i, k in enumerate(MAP_TOKEN_KINDS)}
+
+    ego_log = np.zeros((S, T, 3))
+    ego_speed = np.zeros((S, T))
+    ego_valid = np.zeros((S, T), bool)
+    ego_size = np.zeros((S, 2))
+    agent_pose = np.zeros((S, N, T, 3))
+    agent_vel = np.zeros((S, N, T, 2))
+    agent_size = np.ones((S, N, 2))
+    agent_valid = np.zeros((S, N, T), bool)
+    agent_kind = np.zeros((S, N), np.int64)
+    pieces_all, routes, drivables, origins = [], [], [], []
+    for s, c in enumerate(clips):
+        e = c.ego_index
+        n = c.num_steps
+        ego_log[s, :n] = np.stack([c.x[e], c.y[e], c.yaw[e]], -1)
+        ego_log[s, n:] = ego_log[s, n - 1]
+        ego_speed[s, :n] = np.hypot(c.vx[e], c.vy[e])
+        ego_valid[s, :n] = c.valid[e]
+        ev = c.valid[e]
+        ego_size[s] = [np.median(c.length[e][ev]), np.median(c.width[e][ev])] if ev.any() else [4.5, 2.0]
+        others = np.array([i for i in range(c.num_tracks) if i != e], dtype=np.int64)
+        k = len(others)
+        if k:
+            agent_pose[s, :k, :n] = np.stack([c.x[others], c.y[others], c.yaw[others]], -1)
+            agent_vel[s, :k, :n] = np.stack([c.vx[others], c.vy[others]], -1)
+            agent_valid[s, :k, :n] = c.valid[others]
+            for j, i in enumerate(others):
+                vi = c.valid[i]
+                if vi.any():
+                    agent_size[s, j] = [np.median(c.length[i][vi]), np.median(c.width[i][vi])]
+                agent_kind[s, j] = kind_idx.get(str(c.kinds[i]), kind_idx["static"])
+        pcs = []
+        for m in c.map:
+            if m.kind in map_idx:
+                for p in _pieces(m.xs, m.ys, cfg.piece_length_m, cfg.map_points):
+                    pcs.append((p, map_idx[m.kind]))
+        pieces_all.append(pcs)
+        r = c.route
+        if r is None or len(r.xs) < 2:
+            v = c.valid[e]
+            rpts = np.stack([c.x[e][v], c.y[e][v]], -1)
+        else:
+            rpts = np.stack([r.xs, r.ys], -1)
+        routes.append(resample_polyline(rpts, spacing=cfg.route_spacing_m))
+        g, o = drivable_raster(c, cfg)
+        drivables.append(g)
+        origins.append(o)
+
+    E = max(max(len(p) for p in pieces_all), 1)
+    map_pts = np.zeros((S, E, cfg.map_points, 2))
+    map_kind = np.zeros((S, E), np.int64)
+    map_mask = np.zeros((S, E), bool)
+    for s, pcs in enumerate(pieces_all):
+        if pcs:
+            map_pts[s, : len(pcs)] = np.stack([p for p, _ in pcs])
+            map_kind[s, : len(pcs)] = [k for _, k in pcs]
+            map_mask[s, : len(pcs)] = True
+    R = max(len(r) for r in routes)
+    route = np.zeros((S, R, 2))
+    route_s = np.zeros((S, R))
+    route_len = np.zeros(S, np.int64)
+    for s, r in enumerate(routes):
+        route[s, : len(r)] = r
+        route[s, len(r):] = r[-1]
+        rs = polyline_arclength(r)
+        route_s[s, : len(r)] = rs
+        route_s[s, len(r):] = rs[-1]
+        route_len[s] = len(r)
+    return SceneBatch(
+        clips=clips, dt=float(clips[0].dt), num_steps=np.array([c.num_steps for c in clips]),
+        ego_log=ego_log, ego_speed_log=ego_speed, ego_valid=ego_valid, ego_size=ego_size,
+        agent_pose=agent_pose, agent_vel=agent_vel, agent_size=agent_size, agent_valid=agent_valid,
+        agent_kind=agent_kind, map_pts=map_pts, map_kind=map_kind, map_mask=map_mask,
+        route=route, route_s=route_s, route_len=route_len, drivable=tuple(drivables),
+        drivable_origin=np.stack(origins), drivable_resolution_m=cfg.drivable_resolution_m,
+    )

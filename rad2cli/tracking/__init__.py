@@ -1,0 +1,1 @@
+"""Run registry: every command that computes something is a run under ``runs/``."""

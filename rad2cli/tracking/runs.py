@@ -1,0 +1,245 @@
+"""Runs on disk: ``runs/<run-id>/`` with run.json, metrics.parquet, checkpoints/, artifacts.
+
+A run is staged in ``runs/.staging/<id>/`` while it works and moved into place when it
+ends, whatever the ending: finished, failed (an exception) or interrupted (Ctrl-C,
+SIGTERM). Bad user input (:class:`Rad2InputError`) leaves no run behind. A process
+killed outright leaves its staging folder with status ``running`` and a dead pid; the
+registry reports it as ``killed``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import secrets
+import shutil
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Iterator
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from rad2cli import __version__
+from rad2cli.errors import Rad2InputError
+from rad2cli.paths import check_name, runs_dir
+
+STATUSES = ("running", "finished", "failed", "interrupted", "killed")
+_PACKAGES = ("numpy", "pyarrow", "pandas", "torch", "opencv-python-headless", "rerun-sdk", "typer", "rich", "safetensors")
+METRICS_SCHEMA = pa.schema([("step", pa.int64()), ("name", pa.string()), ("value", pa.float64())])
+
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def git_state() -> dict:
+    """Commit and dirty flag of the rad2 source checkout, or nulls outside git."""
+    src = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        if commit.returncode != 0:
+            return {"commit": None, "dirty": None}
+        dirty = subprocess.run(["git", "-C", str(src), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10)
+        return {"commit": commit.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+
+
+def package_versions() -> dict:
+    out = {"python": platform.python_version(), "rad2cli": __version__}
+    for p in _PACKAGES:
+        try:
+            out[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            out[p] = None
+    return out
+
+
+def _pid_alive(pid: int | None) -> bool:
+    if not pid:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _write_json_atomic(path: Path, obj: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=str))
+    os.replace(tmp, path)
+
+
+class Run:
+    """A run being recorded. Use :func:`start_run`; log metrics, write artifacts under ``path``."""
+
+    def __init__(self, root: Path, run_id: str, info: dict):
+        self.root = root
+        self.id = run_id
+        self.info = info
+        self.path = root / ".staging" / run_id
+        self._metrics: list[tuple[int, str, float]] = []
+        self._metric_tables: list[pa.Table] = []
+        self._last_flush = time.monotonic()
+
+    @property
+    def checkpoints_dir(self) -> Path:
+        d = self.path / "checkpoints"
+        d.mkdir(exist_ok=True)
+        return d
+
+    @property
+    def final_path(self) -> Path:
+        return self.root / self.id
+
+    def log_metrics(self, step: int, values: dict[str, float]) -> None:
+        for k, v in values.items():
+            self._metrics.append((int(step), str(k), float(v)))
+        if time.monotonic() - self._last_flush > 30.0:
+            self.flush_metrics()
+
+    def flush_metrics(self) -> None:
+        if self._metrics:
+            s, n, v = zip(*self._metrics)
+            self._metric_tables.append(pa.table({"step": list(s), "name": list(n), "value": list(v)}, schema=METRICS_SCHEMA))
+            self._metrics.clear()
+        table = pa.concat_tables(self._metric_tables) if self._metric_tables else METRICS_SCHEMA.empty_table()
+        tmp = self.path / "metrics.parquet.tmp"
+        pq.write_table(table, tmp)
+        os.replace(tmp, self.path / "metrics.parquet")
+        self._last_flush = time.monotonic()
+
+    def update(self, **fields) -> None:
+        """Merge fields into run.json (e.g. results, dataset outputs)."""
+        self.info.update(fields)
+        _write_json_atomic(self.path / "run.json", self.info)
+
+    def add_parent(self, kind: str, ref: str) -> None:
+        parents = self.info.setdefault("parents", {"datasets": [], "runs": []})
+        if ref not in parents.setdefault(kind, []):
+            parents[kind].append(ref)
+        _write_json_atomic(self.path / "run.json", self.info)
+
+    def _end(self, status: str, error: str | None = None) -> None:
+        self.flush_metrics()
+        self.info.update(status=status, end=_now(), error=error)
+        _write_json_atomic(self.path / "run.json", self.info)
+        os.rename(self.path, self.final_path)
+        self.path = self.final_path
+
+
+def new_run_id(command: str) -> str:
+    slug = "".join(ch if ch.isalnum() else "-" for ch in command).strip("-") or "run"
+    return f"{time.strftime('%Y%m%d-%H%M%S')}-{slug}-{secrets.token_hex(2)}"
+
+
+@contextmanager
+def start_run(
+    command: str,
+    *,
+    config: dict | None = None,
+    seed: int | None = None,
+    parents: dict | None = None,
+    argv: list[str] | None = None,
+    root: Path | None = None,
+) -> Iterator[Run]:
+    """Create a staged run; on exit mark it finished / failed / interrupted and move it into place."""
+    root = Path(root) if root is not None else runs_dir()
+    (root / ".staging").mkdir(parents=True, exist_ok=True)
+    run_id = new_run_id(command)
+    info = {
+        "id": run_id,
+        "command": command,
+        "argv": list(argv if argv is not None else sys.argv),
+        "status": "running",
+        "start": _now(),
+        "end": None,
+        "config": config or {},
+        "seed": seed,
+        "git": git_state(),
+        "packages": package_versions(),
+        "parents": {"datasets": [], "runs": [], **(parents or {})},
+        "pid": os.getpid(),
+        "host": platform.node(),
+        "error": None,
+    }
+    run = Run(root, run_id, info)
+    run.path.mkdir(parents=True)
+    _write_json_atomic(run.path / "run.json", info)
+    try:
+        yield run
+    except Rad2InputError:
+        shutil.rmtree(run.path, ignore_errors=True)
+        raise
+    except KeyboardInterrupt:
+        run._end("interrupted", "interrupted by the user")
+        raise
+    except BaseException as e:
+        run._end("failed", f"{type(e).__name__}: {e}".splitlines()[0][:500])
+        raise
+    else:
+        run._end("finished")
+
+
+def _load_info(d: Path) -> dict | None:
+    try:
+        info = json.loads((d / "run.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if info.get("status") == "running" and not _pid_alive(info.get("pid")):
+        info["status"] = "killed"
+    info["path"] = str(d)
+    return info
+
+
+def list_runs(root: Path | None = None, command: str | None = None, status: str | None = None) -> list[dict]:
+    """Run infos (newest last), finished ones and those still staged."""
+    root = Path(root) if root is not None else runs_dir()
+    dirs = []
+    if root.is_dir():
+        dirs += [d for d in root.iterdir() if d.is_dir() and not d.name.startswith(".")]
+        st = root / ".staging"
+        if st.is_dir():
+            dirs += [d for d in st.iterdir() if d.is_dir()]
+    infos = [i for i in (_load_info(d) for d in dirs) if i is not None]
+    if command:
+        infos = [i for i in infos if i.get("command") == command or str(i.get("command", "")).startswith(command + " ")]
+    if status:
+        infos = [i for i in infos if i.get("status") == status]
+    return sorted(infos, key=lambda i: (i.get("start") or "", i["id"]))
+
+
+def find_run(run_id: str, root: Path | None = None) -> dict:
+    """A run's info by id or unique id prefix; ``path`` says where it is."""
+    check_name(run_id, "run")
+    root = Path(root) if root is not None else runs_dir()
+    for d in (root / run_id, root / ".staging" / run_id):
+        if (d / "run.json").is_file():
+            info = _load_info(d)
+            if info is None:
+                raise Rad2InputError("corrupt run.json", file=d / "run.json")
+            return info
+    hits = [i for i in list_runs(root) if i["id"].startswith(run_id)]
+    if len(hits) == 1:
+        return hits[0]
+    if not hits:
+        raise Rad2InputError(f"unknown run {run_id!r}", field="run")
+    raise Rad2InputError(f"run id prefix {run_id!r} matches {len(hits)} runs", field="run")
+
+
+def read_metrics(run_path: Path):
+    """metrics.parquet of a run as pandas (step, name, value)."""
+    p = Path(run_path) / "metrics.parquet"
+    if not p.exists():
+        return METRICS_SCHEMA.empty_table().to_pandas()
+    return pq.read_table(p).to_pandas()

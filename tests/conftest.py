@@ -1,0 +1,71 @@
+"""Shared fixtures: tiny hand-built clips, isolated RAD2_HOME, the shared real-data folder."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("RERUN_STRICT", "1")
+
+from rad2cli.data.clip import Clip, MapElement  # noqa: E402
+
+
+def straight_clip(clip_id: str = "c0", steps: int = 81, speed: float = 10.0, lead_gap: float = 30.0,
+                  lead_speed: float = 10.0, scenario: str = "unknown") -> Clip:
+    """A straight 2-lane road along +x; the ego at `speed` from x=0, a lead `lead_gap` ahead."""
+    t = np.arange(steps) * 0.1
+    ego_x = speed * t
+    lead_x = lead_gap + lead_speed * t
+    ped_y = np.full(steps, 8.0)
+    x = np.stack([ego_x, lead_x, np.full(steps, 40.0)])
+    y = np.stack([np.zeros(steps), np.zeros(steps), ped_y])
+    zeros = np.zeros_like(x)
+    vx = np.stack([np.full(steps, speed), np.full(steps, lead_speed), np.zeros(steps)])
+    length = np.stack([np.full(steps, 4.5), np.full(steps, 4.5), np.full(steps, 0.6)])
+    width = np.stack([np.full(steps, 2.0), np.full(steps, 2.0), np.full(steps, 0.6)])
+    valid = np.ones_like(x, dtype=bool)
+    valid[2, :5] = False
+    xs = np.linspace(-50, 250, 151)
+    elems = (
+        MapElement("lane0", "lane_center", xs, np.zeros_like(xs)),
+        MapElement("lane1", "lane_center", xs, np.full_like(xs, 3.5)),
+        MapElement("b0", "lane_boundary", xs, np.full_like(xs, -1.75)),
+        MapElement("b1", "lane_boundary", xs, np.full_like(xs, 1.75)),
+        MapElement("b2", "lane_boundary", xs, np.full_like(xs, 5.25)),
+        MapElement("route", "route", xs[25:], np.zeros_like(xs[25:])),
+        MapElement("road", "drivable_area", np.array([-50, 250, 250, -50.0]), np.array([-1.75, -1.75, 5.25, 5.25])),
+    )
+    return Clip(
+        clip_id=clip_id, source="test", scenario=scenario, dt=0.1, ego_track_id="ego",
+        track_ids=np.array(["ego", "lead", "ped"], dtype=object),
+        kinds=np.array(["vehicle", "vehicle", "pedestrian"], dtype=object),
+        x=x, y=y, yaw=zeros.copy(), vx=vx, vy=zeros.copy(), length=length, width=width, valid=valid, map=elems,
+    )
+
+
+@pytest.fixture
+def clip_factory():
+    return straight_clip
+
+
+@pytest.fixture
+def rad2_home(tmp_path, monkeypatch):
+    monkeypatch.setenv("RAD2_HOME", str(tmp_path))
+    return tmp_path
+
+
+def shared_data_dir() -> Path | None:
+    env = os.environ.get("RAD2_SHARED_DATA")
+    p = Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"
+    return p if p.is_dir() else None
+
+
+@pytest.fixture
+def shared_data():
+    p = shared_data_dir()
+    if p is None:
+        pytest.skip("real driving-log samples (../shared/data) are not present on this machine")
+    return p
