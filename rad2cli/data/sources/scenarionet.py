@@ -1,0 +1,173 @@
+"""ScenarioNet scenario pickles (nuScenes, Waymo, nuPlan, ... converted) → Clips.
+
+Each ``*.pkl`` is one scenario dict: ``id``, ``length``, ``metadata`` (``sdc_id`` = ego
+track key, ``sample_rate`` = s per step, optional ``ts``), ``tracks[id]`` (``type``,
+``state`` with position (T, 3), heading (T,), velocity (T, 2), length/width (T,) or
+(T, 1), valid (T,)) and ``map_features[id]`` (``type``, ``polyline`` and/or
+``polygon``). Pickles are loaded only through :mod:`rad2cli.safe_pickle`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+
+import numpy as np
+
+from rad2cli.data.clip import Clip, MapElement
+from rad2cli.data.sources import common
+from rad2cli.errors import Rad2InputError
+from rad2cli.safe_pickle import safe_load
+
+SOURCE = "scenarionet"
+INDEX_FILES = ("dataset_summary.pkl", "dataset_mapping.pkl")  # ScenarioNet dataset indices
+
+
+def read(path: Path) -> Iterator[Clip]:
+    """Clips of every ScenarioNet scenario pickle at ``path`` (file or folder, recursive),
+    skipping the dataset_summary / dataset_mapping index files."""
+    for file in common.find_files(Path(path), ["*.pkl"], SOURCE, exclude=INDEX_FILES):
+        yield read_scenario(file)
+
+
+def read_scenario(file: Path) -> Clip:
+    """One Clip from a ScenarioNet scenario pickle."""
+    sc = safe_load(file)
+    if not isinstance(sc, Mapping):
+        raise Rad2InputError("scenarionet: pickle does not hold a scenario dict", file=file)
+    clip_id = str(sc.get("id", Path(file).stem))
+    meta = _get(sc, "metadata", Mapping, file, clip_id)
+    tracks = _get(sc, "tracks", Mapping, file, clip_id)
+    features = sc.get("map_features", {}) or {}
+    if "sdc_id" not in meta:
+        raise Rad2InputError("scenarionet: no ego (metadata.sdc_id)", file=file, clip=clip_id, field="metadata.sdc_id")
+    ego = str(meta["sdc_id"])
+    if ego not in {str(k) for k in tracks}:
+        raise Rad2InputError(f"scenarionet: ego track {ego!r} not in tracks", file=file, clip=clip_id,
+                             field="metadata.sdc_id")
+
+    ids, kinds, rows = [], [], []
+    num_steps = None
+    for tid, track in tracks.items():
+        where = f"tracks.{tid}"
+        if not isinstance(track, Mapping) or not isinstance(track.get("state"), Mapping):
+            raise Rad2InputError("scenarionet: track without a state dict", file=file, clip=clip_id, field=where)
+        st = track["state"]
+        pos = _array(st, "position", file, clip_id, where)
+        if pos.ndim != 2 or pos.shape[1] < 2:
+            raise Rad2InputError("scenarionet: position must be (T, 2 or 3)", file=file, clip=clip_id,
+                                 field=where + ".state.position")
+        t = pos.shape[0]
+        num_steps = t if num_steps is None else num_steps
+        if t != num_steps:
+            raise Rad2InputError(f"scenarionet: track has {t} steps, others {num_steps}", file=file, clip=clip_id,
+                                 field=where + ".state.position")
+        kind, (dl, dw) = common.kind_and_size(common.SCENARIONET_TYPES, str(track.get("type", "UNSET")))
+        vel = _array(st, "velocity", file, clip_id, where, default=np.zeros((t, 2)))
+        row = {
+            "x": pos[:, 0], "y": pos[:, 1],
+            "yaw": _array(st, "heading", file, clip_id, where, default=np.zeros(t)).reshape(-1),
+            "vx": vel.reshape(t, -1)[:, 0], "vy": vel.reshape(t, -1)[:, 1],
+            "length": _array(st, "length", file, clip_id, where, default=np.full(t, dl)).reshape(-1),
+            "width": _array(st, "width", file, clip_id, where, default=np.full(t, dw)).reshape(-1),
+            "valid": _array(st, "valid", file, clip_id, where).reshape(-1) > 0.5,
+        }
+        for name, arr in row.items():
+            if arr.shape != (t,):
+                raise Rad2InputError(f"scenarionet: {name} has shape {arr.shape}, expected ({t},)", file=file,
+                                     clip=clip_id, field=f"{where}.state.{name}")
+        ids.append(str(tid))
+        kinds.append(kind)
+        rows.append(row)
+    if not rows:
+        raise Rad2InputError("scenarionet: scenario has no tracks", file=file, clip=clip_id, field="tracks")
+
+    dt = float(meta.get("sample_rate", common.DT) or common.DT)
+    ts = meta.get("ts")
+    times = np.asarray(ts, float).reshape(-1) if ts is not None else np.arange(num_steps) * dt
+    if times.size != num_steps:
+        times = np.arange(num_steps) * dt
+    stack = {k: np.stack([r[k] for r in rows]) for k in rows[0]}
+    valid = stack.pop("valid")
+    # Sizes can be NaN on steps the converter left unobserved; fall back to kind defaults.
+    for name, col in (("length", 0), ("width", 1)):
+        defaults = np.asarray([common.kind_and_size(common.SCENARIONET_TYPES, str(tracks[k].get("type")))[1][col]
+                               for k in tracks])[:, None]
+        bad = ~np.isfinite(stack[name]) | (stack[name] <= 0)
+        stack[name] = np.where(bad, defaults, stack[name])
+    return common.build_clip(
+        file=file, clip_id=clip_id, source=SOURCE, ego_track_id=ego, track_ids=ids, kinds=kinds, times=times,
+        fields=stack, valid=valid, map_elements=read_map(features, file, clip_id),
+        field_names={"x": "state.position", "y": "state.position", "yaw": "state.heading",
+                     "vx": "state.velocity", "vy": "state.velocity", "length": "state.length",
+                     "width": "state.width", "time": "metadata.ts", "valid": "state.valid"},
+    )
+
+
+def read_map(features: Mapping, file: Path, clip_id: str) -> list[MapElement]:
+    """Map elements: LANE_* → lane_center (polyline) + drivable_area (polygon, if any);
+    ROAD_LINE_* → lane_boundary, except the nuScenes converter's ``boundary_*`` road
+    outlines and ROAD_EDGE_* → road_edge; CROSSWALK → crosswalk (closed outline)."""
+    if not isinstance(features, Mapping):
+        raise Rad2InputError("scenarionet: map_features is not a dict", file=file, clip=clip_id, field="map_features")
+    out: list[MapElement] = []
+    for fid, feat in features.items():
+        if not isinstance(feat, Mapping):
+            continue
+        ftype = str(feat.get("type", ""))
+        where = f"map_features.{fid}"
+        line = _points(feat.get("polyline"), file, clip_id, where + ".polyline")
+        poly = _points(feat.get("polygon"), file, clip_id, where + ".polygon")
+        if ftype.startswith("LANE"):
+            if line is not None:
+                out.append(MapElement(f"lane_{fid}", "lane_center", *line))
+            if poly is not None and poly[0].size >= 3:
+                ring = common.close_ring(*poly, repeat_first=False)
+                out.append(MapElement(f"drivable_{fid}", "drivable_area", *ring))
+        elif ftype.startswith("ROAD_EDGE") or (ftype.startswith("ROAD_LINE") and str(fid).startswith("boundary_")):
+            if line is not None:
+                out.append(MapElement(f"edge_{fid}", "road_edge", *line))
+        elif ftype.startswith("ROAD_LINE"):
+            if line is not None:
+                out.append(MapElement(f"line_{fid}", "lane_boundary", *line))
+        elif ftype == "CROSSWALK":
+            ring = poly if poly is not None else line
+            if ring is not None:
+                out.append(MapElement(f"crosswalk_{fid}", "crosswalk", *common.close_ring(*ring, repeat_first=True)))
+    return out
+
+
+def _points(obj: object, file: Path, clip_id: str, where: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(xs, ys) of an (P, 2|3) point list/array, None when absent or empty."""
+    if obj is None:
+        return None
+    try:
+        arr = np.asarray(obj, dtype=float)
+    except (TypeError, ValueError):
+        raise Rad2InputError("scenarionet: bad point list", file=file, clip=clip_id, field=where) from None
+    if arr.size == 0:
+        return None
+    if arr.ndim != 2 or arr.shape[1] < 2:
+        raise Rad2InputError(f"scenarionet: points have shape {arr.shape}", file=file, clip=clip_id, field=where)
+    if not np.all(np.isfinite(arr[:, :2])):
+        raise Rad2InputError("scenarionet: non-finite map coordinates", file=file, clip=clip_id, field=where)
+    return arr[:, 0].copy(), arr[:, 1].copy()
+
+
+def _get(d: Mapping, key: str, typ: type, file: Path, clip_id: str):
+    if not isinstance(d.get(key), typ):
+        raise Rad2InputError(f"scenarionet: missing or malformed {key}", file=file, clip=clip_id, field=key)
+    return d[key]
+
+
+def _array(st: Mapping, key: str, file: Path, clip_id: str, where: str, default: np.ndarray | None = None):
+    if key not in st or st[key] is None:
+        if default is None:
+            raise Rad2InputError(f"scenarionet: missing state.{key}", file=file, clip=clip_id,
+                                 field=f"{where}.state.{key}")
+        return default
+    try:
+        return np.asarray(st[key], dtype=float)
+    except (TypeError, ValueError):
+        raise Rad2InputError(f"scenarionet: state.{key} is not numeric", file=file, clip=clip_id,
+                             field=f"{where}.state.{key}") from None
