@@ -12,7 +12,10 @@ from typer.core import TyperGroup
 def console(stderr: bool = False):
     from rich.console import Console
 
-    return Console(stderr=stderr, highlight=False)
+    stream = sys.stderr if stderr else sys.stdout
+    # Not a terminal (pipes, CI, tests): wide enough that tables are not cut.
+    width = None if stream.isatty() else 160
+    return Console(stderr=stderr, highlight=False, width=width)
 
 
 def _sigterm(signum, frame):

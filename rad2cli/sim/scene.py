@@ -69,6 +69,57 @@ class SceneBatch:
     def clip_ids(self) -> tuple[str, ...]:
         return tuple(c.clip_id for c in self.clips)
 
+    def route_projection(self, scene_idx: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Project world points xy (B, 2) onto the routes of scenes scene_idx (B,).
+
+        Returns arc length along the route (B,) m and signed lateral offset (B,) m (left
+        positive). Nearest route point, refined on its following segment.
+        """
+        scene_idx = np.asarray(scene_idx, np.int64)
+        route = self.route[scene_idx]  # (B, R, 2)
+        n = self.route_len[scene_idx]
+        R = route.shape[1]
+        d2 = ((route - xy[:, None]) ** 2).sum(-1)
+        d2 = np.where(np.arange(R)[None] < n[:, None], d2, np.inf)
+        j = np.minimum(np.argmin(d2, 1), np.maximum(n - 2, 0))
+        b = np.arange(len(scene_idx))
+        a, c = route[b, j], route[b, np.minimum(j + 1, R - 1)]
+        ab = c - a
+        L = np.sqrt(np.maximum((ab**2).sum(-1), 1e-12))
+        ap = xy - a
+        t = np.clip((ap * ab).sum(-1) / L, -L, None)  # metres along the segment; allow before the start
+        lat = (ab[:, 0] * ap[:, 1] - ab[:, 1] * ap[:, 0]) / L
+        return self.route_s[scene_idx, j] + t, lat
+
+    def route_points(self, scene_idx: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Route positions (B, Q, 2) and headings (B, Q) at arc lengths arc (B, Q) (clamped)."""
+        scene_idx = np.asarray(scene_idx, np.int64)
+        B, Q = arc.shape
+        rs = self.route_s[scene_idx]  # (B, R)
+        route = self.route[scene_idx]
+        R = rs.shape[1]
+        big = (rs[:, -1].max() + arc.max() + 10.0) if R else 1.0
+        off = np.arange(B)[:, None] * (2 * big + 10.0)
+        flat = (rs + off).ravel()
+        q = np.clip(arc, 0.0, rs[:, -1:]) + off
+        j = np.clip(np.searchsorted(flat, q.ravel(), side="right").reshape(B, Q) - 1 - np.arange(B)[:, None] * R, 0, R - 2)
+        b = np.arange(B)[:, None]
+        s_a, s_b = rs[b, j], rs[b, j + 1]
+        w = np.where(s_b - s_a > 1e-9, (np.clip(arc, 0.0, rs[:, -1:]) - s_a) / np.maximum(s_b - s_a, 1e-9), 0.0)
+        pa, pb = route[b, j], route[b, j + 1]
+        pts = pa + w[..., None] * (pb - pa)
+        d = pb - pa
+        # a padded (repeated) tail has zero-length segments: fall back on the last real one
+        last = np.maximum(self.route_len[scene_idx] - 2, 0)
+        dl = route[np.arange(B), last + 1] - route[np.arange(B), last]
+        zero = (np.abs(d).sum(-1) < 1e-12)
+        d = np.where(zero[..., None], dl[:, None, :], d)
+        # extrapolate straight beyond the route's end
+        beyond = np.maximum(arc - rs[:, -1:], 0.0)
+        u = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+        pts = pts + beyond[..., None] * u
+        return pts, np.arctan2(d[..., 1], d[..., 0])
+
     def on_drivable(self, scene_idx: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """Whether world points xy (B, 2) of scenes scene_idx (B,) lie on the drivable area."""
         out = np.zeros(len(scene_idx), dtype=bool)

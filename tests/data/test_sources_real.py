@@ -430,3 +430,18 @@ def test_scenarionet_nan_short_and_no_ego(sn_scene):
     scene["metadata"].pop("ts", None)
     path.write_bytes(pickle.dumps(scene, protocol=4))
     _raises(scenarionet.read, path, path, "shorter than 5 s")
+
+
+def test_vehicles_are_longer_than_wide_on_real_data(shared_data):
+    """ScenarioNet's nuScenes converter swaps the ego's length and width; the adapter undoes it."""
+    from rad2cli.data.sources import av2, scenarionet, womd
+
+    for mod, sub in ((av2, "av2"), (womd, "womd"), (scenarionet, "scenarionet")):
+        for c in mod.read(shared_data / sub):
+            e = c.ego_index
+            assert 3.5 < np.median(c.length[e][c.valid[e]]) < 6.0, c.clip_id
+            assert 1.5 < np.median(c.width[e][c.valid[e]]) < 2.5, c.clip_id
+            veh = np.flatnonzero(np.asarray(c.kinds) == "vehicle")
+            longer = [np.median(c.length[i][c.valid[i]]) >= np.median(c.width[i][c.valid[i]]) for i in veh
+                      if c.valid[i].any()]
+            assert np.mean(longer) > 0.95, c.clip_id

@@ -95,6 +95,12 @@ def read_scenario(file: Path) -> Clip:
                                for k in tracks])[:, None]
         bad = ~np.isfinite(stack[name]) | (stack[name] <= 0)
         stack[name] = np.where(bad, defaults, stack[name])
+    # ScenarioNet's nuScenes converter stores the ego's length and width swapped
+    # (1.73 m long, 4.08 m wide); a vehicle is never wider than long, so swap such tracks.
+    is_vehicle = np.asarray([k == "vehicle" for k in kinds])
+    swapped = is_vehicle & (np.nanmedian(stack["length"], 1) < np.nanmedian(stack["width"], 1))
+    if swapped.any():
+        stack["length"][swapped], stack["width"][swapped] = stack["width"][swapped], stack["length"][swapped].copy()
     return common.build_clip(
         file=file, clip_id=clip_id, source=SOURCE, ego_track_id=ego, track_ids=ids, kinds=kinds, times=times,
         fields=stack, valid=valid, map_elements=read_map(features, file, clip_id),

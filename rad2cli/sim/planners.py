@@ -1,0 +1,236 @@
+"""Baseline planners behind one interface: observation batch in, M candidates and scores out.
+
+A planner's ``plan(obs, env, idx)`` returns candidates ``(K, M, Tp, 2)`` in each ego's
+frame and scores ``(K, M)`` (higher is better) for environments ``idx`` of ``env``.
+``obs`` may be None for planners with ``needs_observation = False`` (they read the
+simulator's state directly), which spares the warp.
+
+- ``log_replay``: the logged future of the ego, re-expressed in the simulated frame.
+- ``constant_velocity``: straight ahead at the current speed.
+- ``pdm``: PDM-Closed-style rule planner: IDM speed fractions × lateral offsets on the
+  route centreline; each proposal is simulated against constant-velocity forecasts of
+  the agents and scored on collision, drivable area, time-to-collision, progress and
+  comfort; the best-scored proposal is chosen.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from rad2cli.errors import Rad2InputError
+from rad2cli.geometry import to_local
+from rad2cli.sim.collision import boxes_overlap
+
+
+class Planner(Protocol):
+    name: str
+    needs_observation: bool
+
+    def plan(self, obs, env, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Candidates (K, M, Tp, 2) ego frame and scores (K, M) for env indices idx (K,)."""
+        ...
+
+
+def _times(env) -> np.ndarray:
+    p = env.cfg.plan
+    return p.waypoint_dt_s * np.arange(1, p.num_waypoints + 1)
+
+
+def extrapolate_invalid(traj: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Fill waypoints past the last valid one (K, Tp, 2) by continuing its last step."""
+    traj = traj.copy()
+    K, Tp, _ = traj.shape
+    nvalid = mask.sum(1)
+    for n in np.unique(nvalid):  # at most Tp + 1 groups
+        if n >= Tp:
+            continue
+        rows = np.flatnonzero(nvalid == n)
+        last = traj[rows, n - 1] if n >= 1 else np.zeros((len(rows), 2))
+        prev = traj[rows, n - 2] if n >= 2 else np.zeros((len(rows), 2))
+        step = last - prev
+        for j in range(n, Tp):
+            traj[rows, j] = last + step * (j - n + 1)
+    return traj
+
+
+class LogReplayPlanner:
+    """The logged future (what the expert did next), one candidate."""
+
+    name = "log_replay"
+    needs_observation = False
+
+    def plan(self, obs, env, idx):
+        traj, mask = env.logged_future(idx)
+        traj = extrapolate_invalid(traj, mask)
+        return traj[:, None], np.ones((len(idx), 1))
+
+
+class ConstantVelocityPlanner:
+    """Straight ahead at the current speed, one candidate."""
+
+    name = "constant_velocity"
+    needs_observation = False
+
+    def plan(self, obs, env, idx):
+        v = env.state[idx, 3]
+        t = _times(env)
+        traj = np.zeros((len(idx), len(t), 2))
+        traj[..., 0] = v[:, None] * t[None]
+        return traj[:, None], np.ones((len(idx), 1))
+
+
+@dataclass(frozen=True)
+class PDMConfig:
+    """PDM-Closed proposal grid, IDM and scoring constants."""
+
+    speed_fractions: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0)
+    """Target speeds as fractions of the speed limit."""
+    lateral_offsets_m: tuple[float, ...] = (-1.0, 0.0, 1.0)
+    """Lateral offsets from the route centreline (m, left positive)."""
+    min_speed_limit_mps: float = 5.0
+    """Floor of the speed limit (clips carry no limits: the logged ego's top speed is used)."""
+    idm_accel_mps2: float = 1.5
+    idm_decel_mps2: float = 3.0
+    idm_headway_s: float = 1.5
+    idm_min_gap_m: float = 2.0
+    max_brake_mps2: float = 8.0
+    blend_m: float = 15.0
+    """Distance over which a proposal moves from the current lateral offset to its own (m)."""
+    lane_margin_m: float = 0.3
+    """Extra lateral clearance when deciding an agent is in a proposal's lane (m)."""
+    ttc_horizon_s: float = 1.0
+    """A proposal fails the TTC check when its box, stretched this far ahead at its speed, hits a forecast agent."""
+    comfort_accel_mps2: float = 4.0
+    w_progress: float = 5.0
+    w_ttc: float = 5.0
+    w_comfort: float = 2.0
+
+
+class PDMClosedPlanner:
+    """PDM-Closed-style rule planner (vectorised over K environments × P proposals)."""
+
+    name = "pdm"
+    needs_observation = False
+
+    def __init__(self, cfg: PDMConfig = PDMConfig()):
+        self.cfg = cfg
+
+    def plan(self, obs, env, idx):
+        c = self.cfg
+        sc = env.scene
+        idx = np.asarray(idx, np.int64)
+        K = len(idx)
+        s_idx = sc_idx = env.idx[idx]  # noqa: F841
+        t_now = env.t[idx]
+        ego = env.state[idx]
+        ego_l, ego_w = sc.ego_size[sc_idx, 0], sc.ego_size[sc_idx, 1]
+        dt = env.cfg.vehicle.dt_s
+        H = env.cfg.tracker.horizon_steps
+        fr = np.asarray(c.speed_fractions)
+        off = np.asarray(c.lateral_offsets_m)
+        F, O = len(fr), len(off)
+        P = F * O
+        pf = np.repeat(fr, O)  # (P,) proposal speed fraction
+        po = np.tile(off, F)  # (P,) proposal offset
+
+        s0, lat0 = sc.route_projection(s_idx, ego[:, :2])
+        v_limit = np.maximum(sc.ego_speed_log[sc_idx].max(1), c.min_speed_limit_mps)
+
+        # agents now, in route coordinates
+        N = sc.agent_pose.shape[1]
+        ap = sc.agent_pose[sc_idx, :, t_now]  # (K, N, 3)
+        av = sc.agent_vel[sc_idx, :, t_now]  # (K, N, 2)
+        avalid = sc.agent_valid[sc_idx, :, t_now]
+        asize = sc.agent_size[sc_idx]  # (K, N, 2)
+        a_s, a_lat = sc.route_projection(np.repeat(s_idx, N), ap.reshape(-1, 3)[:, :2])
+        a_s, a_lat = a_s.reshape(K, N), a_lat.reshape(K, N)
+        _, a_head = sc.route_points(s_idx, a_s)
+        a_vlong = av[..., 0] * np.cos(a_head) + av[..., 1] * np.sin(a_head)
+        half = 0.5 * (asize[..., 1] + ego_w[:, None]) + c.lane_margin_m  # (K, N)
+        in_lane = (np.abs(a_lat[:, :, None] - po[None, None, :]) < half[..., None]) & avalid[..., None]
+        gap = a_s - s0[:, None] - 0.5 * (asize[..., 0] + ego_l[:, None])  # (K, N)
+        ahead = in_lane & (gap[..., None] > -0.5 * ego_l[:, None, None])
+        gaps = np.where(ahead, gap[..., None], np.inf)  # (K, N, P)
+        lead = np.argmin(gaps, 1)  # (K, P)
+        lead_gap = np.take_along_axis(gaps, lead[:, None], 1)[:, 0]
+        lead_v = np.take_along_axis(np.broadcast_to(a_vlong[..., None], gaps.shape), lead[:, None], 1)[:, 0]
+        lead_v = np.where(np.isfinite(lead_gap), np.maximum(lead_v, 0.0), 0.0)
+
+        # IDM along each proposal's path
+        v = np.repeat(ego[:, 3:4], P, 1)  # (K, P)
+        v0 = np.maximum(pf[None] * v_limit[:, None], 0.1)
+        d = np.zeros((K, P))
+        dist = np.zeros((K, P, H))
+        speed = np.zeros((K, P, H))
+        acc = np.zeros((K, P, H))
+        sqrt_ab = np.sqrt(c.idm_accel_mps2 * c.idm_decel_mps2)
+        for k in range(H):  # sequential in time, vectorised over K × P
+            g = lead_gap + lead_v * (k * dt) - d
+            s_star = c.idm_min_gap_m + v * c.idm_headway_s + v * (v - lead_v) / (2 * sqrt_ab)
+            inter = np.where(np.isfinite(g), (np.maximum(s_star, 0.0) / np.maximum(g, 0.1)) ** 2, 0.0)
+            a = c.idm_accel_mps2 * (1 - (v / v0) ** 4 - inter)
+            a = np.clip(a, -c.max_brake_mps2, c.idm_accel_mps2)
+            v_new = np.maximum(v + a * dt, 0.0)
+            d = d + 0.5 * (v + v_new) * dt
+            v = v_new
+            dist[..., k], speed[..., k], acc[..., k] = d, v, a
+
+        # proposal paths in the world
+        arc = s0[:, None, None] + dist  # (K, P, H)
+        w = np.clip(dist / c.blend_m, 0.0, 1.0)
+        lat = lat0[:, None, None] + (po[None, :, None] - lat0[:, None, None]) * w
+        pts, head = sc.route_points(s_idx, arc.reshape(K, -1))
+        pts, head = pts.reshape(K, P, H, 2), head.reshape(K, P, H)
+        nrm = np.stack([-np.sin(head), np.cos(head)], -1)
+        xy = pts + lat[..., None] * nrm
+        prev = np.concatenate([np.broadcast_to(ego[:, None, None, :2], (K, P, 1, 2)), xy[:, :, :-1]], 2)
+        step = xy - prev
+        moving = np.linalg.norm(step, axis=-1) > 1e-3
+        yaw = np.where(moving, np.arctan2(step[..., 1], step[..., 0]), head)
+
+        # constant-velocity forecasts of the agents at the dense times
+        tt = dt * np.arange(1, H + 1)
+        fx = ap[..., 0:1] + av[..., 0:1] * tt  # (K, N, H)
+        fy = ap[..., 1:2] + av[..., 1:2] * tt
+        fyaw = np.broadcast_to(ap[..., 2:3], fx.shape)
+        fbox = np.stack([fx, fy, fyaw, np.broadcast_to(asize[..., 0:1], fx.shape),
+                         np.broadcast_to(asize[..., 1:2], fx.shape)], -1)  # (K, N, H, 5)
+        # agents behind the ego now would only hit it from behind: not the planner's fault
+        rel = to_local(ap[..., :2], ego[:, :3])  # (K, N, 2)
+        relevant = avalid & (rel[..., 0] > -0.5 * ego_l[:, None])
+        ebox = np.stack([xy[..., 0], xy[..., 1], yaw, np.broadcast_to(ego_l[:, None, None], yaw.shape),
+                         np.broadcast_to(ego_w[:, None, None], yaw.shape)], -1)  # (K, P, H, 5)
+        hit = boxes_overlap(ebox[:, :, None], fbox[:, None]) & relevant[:, None, :, None]  # (K, P, N, H)
+        no_coll = ~hit.any((2, 3))
+        # TTC proxy: the box stretched forward by the distance covered in ttc_horizon_s
+        ext = speed * c.ttc_horizon_s
+        sbox = ebox.copy()
+        sbox[..., 0] += 0.5 * ext * np.cos(yaw)
+        sbox[..., 1] += 0.5 * ext * np.sin(yaw)
+        sbox[..., 3] += ext
+        ttc_ok = ~(boxes_overlap(sbox[:, :, None], fbox[:, None]) & relevant[:, None, :, None]).any((2, 3))
+        on = sc.on_drivable(np.repeat(s_idx, P * H), xy.reshape(-1, 2)).reshape(K, P, H)
+        drivable = on.all(2) | ~sc.on_drivable(s_idx, ego[:, :2])[:, None]  # already off-road: don't veto all
+        progress = dist[..., -1]
+        best = progress.max(1, keepdims=True)
+        prog = np.where(best > 0.5, progress / np.maximum(best, 1e-6), 1.0)
+        comfort = (np.abs(acc) <= c.comfort_accel_mps2).all(2)
+        wsum = c.w_progress + c.w_ttc + c.w_comfort
+        score = no_coll * drivable * (c.w_progress * prog + c.w_ttc * ttc_ok + c.w_comfort * comfort) / wsum
+        # waypoints at the plan's times, in the current ego frame
+        wi = np.round(_times(env) / dt).astype(int) - 1
+        cand = to_local(xy[:, :, wi].reshape(K, -1, 2), ego[:, :3]).reshape(K, P, len(wi), 2)
+        return cand, score
+
+
+PLANNERS = {"log_replay": LogReplayPlanner, "constant_velocity": ConstantVelocityPlanner, "pdm": PDMClosedPlanner}
+
+
+def make_planner(name: str) -> Planner:
+    try:
+        return PLANNERS[name]()
+    except KeyError:
+        raise Rad2InputError(f"unknown planner {name!r}; expected one of {sorted(PLANNERS)}", field="planner") from None

@@ -1,0 +1,118 @@
+"""Closed-loop results: per-rollout table, metrics table by scenario group, and their files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rad2cli.sim.env import RolloutResult
+from rad2cli.sim.metrics import CLOSED_LOOP_METRICS, closed_loop_metrics, progress_ratio
+from rad2cli.sim.rewards import RewardConfig, rollout_rewards
+from rad2cli.sim.scene import SceneBatch
+
+SAFETY_SCENARIOS = ("lead_brake", "cut_in", "ped_crossing", "merge")
+EFFICIENCY_SCENARIOS = ("slow_lead", "stop_and_go", "start_from_stop", "curve")
+
+
+def scenario_group(scenario: str) -> str:
+    if scenario in SAFETY_SCENARIOS:
+        return "safety"
+    if scenario in EFFICIENCY_SCENARIOS:
+        return "efficiency"
+    return "other"
+
+
+def rollout_table(scene: SceneBatch, res: RolloutResult, rewards: RewardConfig = RewardConfig(),
+                  planner: str | None = None) -> pd.DataFrame:
+    """One row per rollout: clip, outcome, progress ratio and the paper's rewards."""
+    rho = progress_ratio(res.progress, res.expert_progress)
+    mask = ~np.isnan(res.ttc)
+    rw = rollout_rewards(np.nan_to_num(res.ttc, nan=rewards.t_max_s), rho, rewards, mask=mask)
+    clips = [scene.clips[i] for i in res.scene_idx]
+    df = pd.DataFrame({
+        "clip_id": [c.clip_id for c in clips],
+        "scenario": [c.scenario for c in clips],
+        "group": [scenario_group(c.scenario) for c in clips],
+        "env": np.arange(len(res.scene_idx)),
+        "steps": res.steps,
+        "decisions": res.decisions,
+        "collided": res.collided,
+        "at_fault": res.at_fault,
+        "collision_step": res.collision_step,
+        "off_road": res.off_road,
+        "min_ttc": res.min_ttc,
+        "progress_m": res.progress,
+        "expert_progress_m": res.expert_progress,
+        "rho": rho,
+        "r_coll": rw["r_coll"],
+        "r_eff": rw["r_eff"],
+        "reward": rw["total"],
+    })
+    if planner is not None:
+        df.insert(0, "planner", planner)
+    return df
+
+
+def metrics_table(rollouts: pd.DataFrame, by: tuple[str, ...] = ("planner",)) -> pd.DataFrame:
+    """Closed-loop metrics per planner (or other keys) over all clips and per scenario group."""
+    rows = []
+    keys = [k for k in by if k in rollouts.columns]
+    groups = rollouts.groupby(keys, sort=False) if keys else [((), rollouts)]
+    for key, df in groups:
+        key = key if isinstance(key, tuple) else (key,)
+        for part, sub in [("all", df)] + [(g, df[df.group == g]) for g in ("safety", "efficiency", "other")]:
+            if len(sub) == 0 or (part != "all" and len(sub) == len(df)):
+                continue
+            out = {
+                "min_ttc": sub.min_ttc.to_numpy(), "collided": sub.collided.to_numpy(),
+                "at_fault": sub.at_fault.to_numpy(), "off_road": sub.off_road.to_numpy(), "rho": sub.rho.to_numpy(),
+            }
+            m = closed_loop_metrics(out)
+            rows.append({**dict(zip(keys, key)), "clips": part, "n": len(sub), **m,
+                         "reward": float(sub.reward.mean())})
+    return pd.DataFrame(rows)
+
+
+def write_tables(folder: Path, tables: dict[str, pd.DataFrame]) -> None:
+    """Each table as Parquet and Markdown under ``folder``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, df in tables.items():
+        df.to_parquet(folder / f"{name}.parquet", index=False)
+        (folder / f"{name}.md").write_text(to_markdown(df) + "\n")
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (float, np.floating)):
+        return f"{v:.3f}"
+    return str(v)
+
+
+def to_markdown(df: pd.DataFrame) -> str:
+    head = "| " + " | ".join(df.columns) + " |"
+    sep = "|" + "|".join("---" for _ in df.columns) + "|"
+    body = ["| " + " | ".join(_fmt(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join([head, sep] + body)
+
+
+def print_table(df: pd.DataFrame, title: str | None = None, console=None) -> None:
+    """A metrics table on screen (Rich), arrows marking the better direction."""
+    from rich.table import Table
+
+    from rad2cli.sim.metrics import METRICS
+
+    if console is None:
+        from rad2cli.cli.common import console as _c
+
+        console = _c()
+    t = Table(title=title)
+    for c in df.columns:
+        info = METRICS.get(c)
+        t.add_column(c + ("" if info is None else (" ↑" if info.higher_is_better else " ↓")), justify="right")
+    for row in df.itertuples(index=False):
+        t.add_row(*[_fmt(v) for v in row])
+    console.print(t)
+
+
+CLOSED_LOOP_NAMES = tuple(m.name for m in CLOSED_LOOP_METRICS)

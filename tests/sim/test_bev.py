@@ -1,0 +1,156 @@
+"""Raster content, encoding, the reference cache and the precomputed-feature provider."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rad2cli.errors import Rad2InputError
+from rad2cli.sim.bev import (
+    BEVProvider, PrecomputedProvider, RasterProvider, ReferenceBEV, clip_file, decode, encode,
+    rasterize, save_precomputed, storage_zero,
+)
+from rad2cli.sim.types import BEV_CHANNELS, BEVConfig
+
+CFG = BEVConfig()
+CH = {c: i for i, c in enumerate(BEV_CHANNELS)}
+
+
+def pixel(x: float, y: float, cfg: BEVConfig = CFG) -> tuple[int, int]:
+    """(row, col) of ego-frame (x, y)."""
+    return int(round(cfg.ego_row_px - x / cfg.resolution_m)), int(round(cfg.ego_col_px - y / cfg.resolution_m))
+
+
+def test_encode_decode_roundtrip():
+    rng = np.random.default_rng(0)
+    f = np.zeros((8, 4, 4), np.float32)
+    f[:6] = rng.random((6, 4, 4))
+    f[6:] = rng.uniform(-20, 20, (2, 4, 4))
+    back = decode(encode(f))
+    assert back.dtype == np.float32 and back.shape == f.shape
+    assert np.abs(back[:6] - f[:6]).max() <= 0.5 / 255 + 1e-6
+    assert np.abs(back[6:] - f[6:]).max() <= 0.125 + 1e-6
+    assert np.all(decode(np.full((8, 1, 1), 128, np.uint8))[6:] == 0)  # velocity background
+    assert list(storage_zero(BEV_CHANNELS)) == [0] * 6 + [128, 128]
+    assert decode(encode(np.full((8, 1, 1), 100.0, np.float32)))[6, 0, 0] == pytest.approx(31.75)  # clipped
+
+
+def test_raster_content(road_scene):
+    step = 20
+    pose = road_scene.ego_log[0, step]  # x = 20 m, y = 0, yaw 0
+    bev = decode(rasterize(road_scene, 0, step, pose, CFG))
+    assert bev.shape == (8, 128, 128) and bev.dtype == np.float32
+    # Road spans y in [-5.25, 5.25]: drivable at the ego, not at y = 10 m.
+    assert bev[CH["drivable"]][pixel(5, 0)] == 1.0 and bev[CH["drivable"]][pixel(5, 10)] == 0.0
+    # Lane centre at y = 3.5, boundary at y = 1.75, edge at y = -5.25; route along y = 0.
+    assert bev[CH["lane_center"]][pixel(10, 3.5)] > 0.9 and bev[CH["lane_center"]][pixel(10, 1.75)] == 0
+    assert bev[CH["lane_boundary"]][pixel(10, 1.75)] > 0.9 and bev[CH["lane_boundary"]][pixel(10, -5.25)] > 0.9
+    assert bev[CH["route"]][pixel(10, 0)] > 0.9 and bev[CH["route"]][pixel(10, 3.5)] == 0
+    # Lead: 25 + 8·2 = 41 m → 21 m ahead at 8 m/s; ego-relative velocity is absolute velocity in the ego frame.
+    r, c = pixel(21, 0)
+    assert bev[CH["vehicle"], r, c] == 1.0 and bev[CH["pedestrian_cyclist"], r, c] == 0
+    assert bev[CH["agent_vx"], r, c] == 8.0 and bev[CH["agent_vy"], r, c] == 0.0
+    # Pedestrian at (32, 7 - 2.4) → (12, 4.6), walking -y at 1.2 m/s (quantised to 0.25).
+    r, c = pixel(12, 4.6)
+    assert bev[CH["pedestrian_cyclist"], r, c] == 1.0 and bev[CH["vehicle"], r, c] == 0
+    assert bev[CH["agent_vy"], r, c] == pytest.approx(-1.25)
+    # Parked (static) car is a vehicle; no agent at 30 m left.
+    assert bev[CH["vehicle"]][pixel(25, -6.8)] == 1.0
+    assert bev[CH["vehicle"]][pixel(0, 30)] == 0 and bev[CH["agent_vx"]][pixel(0, 30)] == 0
+    # Nothing drawn behind the view's bottom edge wraps around.
+    assert bev[CH["vehicle"]].sum() > 0
+
+
+def test_raster_rotated_pose_rotates_velocity(road_scene):
+    step = 20
+    pose = road_scene.ego_log[0, step].copy()
+    pose[2] = np.pi / 2  # ego facing +y: the lead (world +x at 8 m/s) is to the right, moving -y in ego frame
+    bev = decode(rasterize(road_scene, 0, step, pose, CFG))
+    r, c = pixel(0, -21)
+    assert bev[CH["vehicle"], r, c] == 1.0
+    assert bev[CH["agent_vx"], r, c] == 0.0 and bev[CH["agent_vy"], r, c] == -8.0
+
+
+def test_drivable_without_polygons_buffers_lanes(road_scene):
+    pose = road_scene.ego_log[1, 10]
+    bev = decode(rasterize(road_scene, 1, 10, pose, CFG))
+    d = bev[CH["drivable"]]
+    assert d[pixel(5, 0)] == 1.0 and d[pixel(5, 5.0)] > 0.5  # outer lane centre 3.5 + 1.5
+    assert d[pixel(5, 7.5)] == 0.0
+
+
+def test_reference_cache_lru(road_scene):
+    ref = ReferenceBEV(CFG, max_bytes=int(1.5 * 60 * 8 * 128 * 128))  # room for one 60-step clip
+    a = ref.clip(road_scene, 0)
+    assert a.shape == (60, 8, 128, 128) and a.dtype == np.uint8
+    np.testing.assert_array_equal(a[7], rasterize(road_scene, 0, 7, road_scene.ego_log[0, 7], CFG))
+    assert ref.clip(road_scene, 0) is a and ref.hits == 1 and ref.misses == 1
+    got = ref.get(road_scene, np.array([0, 1, 0]), np.array([3, 5, 100]))  # 100 clamps to the last step
+    assert got.shape == (3, 8, 128, 128)
+    np.testing.assert_array_equal(got[2], a[59])
+    assert ref.nbytes <= 1.5 * 60 * 8 * 128 * 128  # clip 0 was evicted for clip 1
+    ref.clip(road_scene, 0)
+    assert ref.misses == 3
+
+
+def test_raster_provider_protocol(road_scene):
+    p = RasterProvider(CFG)
+    assert isinstance(p, BEVProvider)
+    out = p.reference(road_scene, 0, np.array([0, 1]))
+    assert out.shape == (2, 8, 128, 128) and out.dtype == np.uint8
+    assert p.decode(out).dtype == np.float32 and list(p.border_for(np.uint8))[-1] == 128
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float16", "uint8"])
+def test_precomputed_roundtrip(tmp_path, road_scene, dtype):
+    cfg = BEVConfig(channels=("f0", "f1", "f2"), height_px=32, width_px=32, ego_row_px=24.0, ego_col_px=16.0)
+    feats = {}
+    for s, cid in enumerate(road_scene.clip_ids):
+        T = int(road_scene.num_steps[s])
+        feats[cid] = (np.arange(T * 3 * 32 * 32).reshape(T, 3, 32, 32) % 251).astype(dtype)
+        save_precomputed(tmp_path, cid, feats[cid], cfg, scale=0.5 if dtype == "uint8" else 1.0)
+    meta = json.loads((tmp_path / "bev.json").read_text())
+    assert meta["channels"] == ["f0", "f1", "f2"] and meta["height_px"] == 32
+    p = PrecomputedProvider(tmp_path)
+    assert isinstance(p, BEVProvider) and p.config == cfg and p.channels == cfg.channels
+    out = p.reference(road_scene, np.array([1, 0]), np.array([4, 9]))
+    assert out.dtype == np.dtype(dtype) and out.shape == (2, 3, 32, 32)
+    np.testing.assert_array_equal(out[0], feats["road_nopoly"][4])
+    np.testing.assert_array_equal(out[1], feats["road"][9])
+    dec = p.decode(out)
+    assert dec.dtype == np.float32
+    if dtype == "uint8":
+        np.testing.assert_allclose(dec, out.astype(np.float32) * 0.5)
+
+
+def test_precomputed_errors(tmp_path, road_scene):
+    with pytest.raises(Rad2InputError, match="bev.json"):
+        PrecomputedProvider(tmp_path)
+    cfg = BEVConfig(channels=("a", "b"), height_px=16, width_px=16, ego_row_px=8, ego_col_px=8)
+    save_precomputed(tmp_path, "road", np.zeros((60, 2, 16, 16), np.float32), cfg)
+    p = PrecomputedProvider(tmp_path)
+    with pytest.raises(Rad2InputError) as e:  # no file for the second clip
+        p.reference(road_scene, 1, np.array([0]))
+    assert "road_nopoly.safetensors" in str(e.value) and "field bev" in str(e.value)
+    # Wrong shape on disk (written behind the writer's back).
+    from safetensors.numpy import save_file
+
+    save_file({"bev": np.zeros((40, 3, 16, 16), np.float32)}, str(clip_file(tmp_path, "road_nopoly")))
+    with pytest.raises(Rad2InputError, match=r"shape \(40, 3, 16, 16\).*field bev"):
+        p.reference(road_scene, 1, np.array([0]))
+    save_file({"x": np.zeros((40, 2, 16, 16), np.float32)}, str(clip_file(tmp_path, "road_nopoly")))
+    with pytest.raises(Rad2InputError, match="no tensor 'bev'"):
+        p.reference(road_scene, 1, np.array([0]))
+    save_file({"bev": np.zeros((10, 2, 16, 16), np.float32)}, str(clip_file(tmp_path, "road_nopoly")))
+    with pytest.raises(Rad2InputError, match="10 steps but the clip has 40"):
+        p.reference(road_scene, 1, np.array([0]))
+    with pytest.raises(Rad2InputError, match="shape"):
+        save_precomputed(tmp_path, "x", np.zeros((5, 3, 16, 16), np.float32), cfg)
+    with pytest.raises(Rad2InputError, match="height_px"):
+        save_precomputed(tmp_path, "x", np.zeros((5, 2, 8, 16), np.float32),
+                         BEVConfig(channels=("a", "b"), height_px=8, width_px=16, ego_row_px=8, ego_col_px=8))
+    (tmp_path / "bev.json").write_text(json.dumps({"resolution_m": 0.5}))
+    with pytest.raises(Rad2InputError, match="field height_px"):
+        PrecomputedProvider(tmp_path)
