@@ -1,0 +1,165 @@
+"""One Rerun recording per run: ``runs/<run-id>/recording.rrd`` and its default layout.
+
+Each :class:`Recorder` owns a dedicated ``rr.RecordingStream`` (never the global one), so
+several recordings can be written from one process without mixing. The file sink writes
+an RRD footer (chunk manifest) on :meth:`Recorder.close`; a recording without it was cut
+short (see :func:`rad2cli.viz.inspect.is_truncated`).
+
+Blueprint: a generic layout is stored when the file is opened (so even a killed run opens
+sensibly); on close it is replaced by one tab per logged scene (world view | the two BEV
+images | TTC/progress plot + event log) plus a training tab when ``train/*`` was logged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+Kind = Literal["dataset", "sim", "train"]
+KINDS = ("dataset", "sim", "train")
+APPLICATION_ID = "rad2"
+RECORDING_FILE = "recording.rrd"
+MAX_TABS = 12
+"""Scenes beyond this share one "all scenes" tab (a blueprint with hundreds of tabs is unusable)."""
+
+
+def rerun_version() -> str:
+    """The rerun-sdk version that writes the recordings (for run.json)."""
+    import rerun as rr
+
+    return str(rr.__version__)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Entity roots of one logged clip or rollout, for the blueprint."""
+
+    title: str
+    world: str
+    bev: str | None = None
+    metrics: str | None = None
+    events: str | None = None
+    bounds: tuple[float, float, float, float] | None = None
+    """World (x0, x1, y0, y1) to frame in the world view (the ego's path plus a margin)."""
+    bev_size: tuple[int, int] | None = None
+    """BEV (height, width) in pixels, to frame the BEV views on the image."""
+
+
+class Recorder:
+    """Writes one ``.rrd`` file. Use as a context manager or call :meth:`close`.
+
+    ``path`` is either the ``.rrd`` file or a run folder (then ``<path>/recording.rrd``).
+    ``kind`` says what the run is about and only orders the blueprint's tabs.
+    """
+
+    def __init__(self, path: Path | str, recording_id: str, kind: Kind = "sim", *, application_id: str = APPLICATION_ID):
+        import rerun as rr
+        import rerun.blueprint as rrb
+
+        if kind not in KINDS:
+            raise ValueError(f"recording kind must be one of {KINDS}, got {kind!r}")
+        path = Path(path)
+        self.path = path if path.suffix == ".rrd" else path / RECORDING_FILE
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.recording_id = str(recording_id)
+        self.kind: Kind = kind
+        self.scenes: list[Scene] = []
+        self.has_training = False
+        self._closed = False
+        self.stream = rr.RecordingStream(application_id=application_id, recording_id=self.recording_id)
+        # log_time / log_tick would add two timelines and a column to every row for nothing:
+        # every row here is placed on sim_time or train_step explicitly.
+        self.stream.set_log_tick_enabled(False)
+        self.stream.set_log_time_enabled(False)
+        self.stream.save(self.path, default_blueprint=_generic_blueprint(rrb, kind))
+        self.stream.send_recording_name(f"{kind}:{self.recording_id}")
+        self.stream.send_property("rad2", rr.AnyValues(kind=kind, rerun_version=rerun_version()))
+
+    # -- bookkeeping used by scene.py / training.py -------------------------------------
+    def add_scene(self, scene: Scene) -> None:
+        self.scenes.append(scene)
+
+    def mark_training(self) -> None:
+        self.has_training = True
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def close(self) -> None:
+        """Send the final blueprint, flush everything and write the footer. Idempotent."""
+        if self._closed:
+            return
+        import rerun.blueprint as rrb
+
+        self._closed = True
+        if self.scenes or self.has_training:
+            self.stream.send_blueprint(build_blueprint(rrb, self.scenes, self.has_training, self.kind))
+        self.stream.flush()
+        # disconnect() finalises the file sink: the footer is written and the file closed.
+        self.stream.disconnect()
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Recorder({str(self.path)!r}, kind={self.kind!r}, scenes={len(self.scenes)})"
+
+
+def _generic_blueprint(rrb, kind: str):
+    """Layout that does not depend on what gets logged (stored first, for killed runs)."""
+    world = rrb.Spatial2DView(origin="/", contents=["+ /world/**", "+ /sim/**"], name="world (top-down)")
+    bev = rrb.Spatial2DView(origin="/bev", name="BEV")
+    plots = rrb.Vertical(
+        rrb.TimeSeriesView(origin="/metrics", name="TTC / progress"),
+        rrb.TimeSeriesView(origin="/train", name="training"),
+    )
+    events = rrb.TextLogView(origin="/events", name="events")
+    if kind == "train":
+        main = rrb.Vertical(rrb.TimeSeriesView(origin="/train", name="training"), rrb.Horizontal(world, bev, events))
+    else:
+        main = rrb.Vertical(rrb.Horizontal(world, rrb.Vertical(bev, plots), column_shares=[2, 1]), events, row_shares=[4, 1])
+    return rrb.Blueprint(main, collapse_panels=False)
+
+
+def _scene_tab(rrb, s: Scene):
+    # The world view's origin is "/" so the y-flip transform logged at the scene root
+    # (world y up on screen) applies; contents restrict it to this scene.
+    bounds = None
+    if s.bounds is not None:
+        x0, x1, y0, y1 = s.bounds
+        bounds = rrb.VisualBounds2D(x_range=[x0, x1], y_range=[-y1, -y0])  # view space is y-flipped
+    world = rrb.Spatial2DView(origin="/", contents=[f"+ /{s.world}/**"], name=f"{s.title} world", visual_bounds=bounds)
+    top = [world]
+    if s.bev:
+        bev_bounds = None
+        if s.bev_size is not None:
+            bev_bounds = rrb.VisualBounds2D(x_range=[0, s.bev_size[1]], y_range=[0, s.bev_size[0]])
+        top.append(
+            rrb.Vertical(
+                rrb.Spatial2DView(origin=f"/{s.bev}/reference", name="BEV reference", visual_bounds=bev_bounds),
+                rrb.Spatial2DView(origin=f"/{s.bev}/warped", name="BEV warped", visual_bounds=bev_bounds),
+            )
+        )
+    bottom = []
+    if s.metrics:
+        bottom.append(rrb.TimeSeriesView(origin=f"/{s.metrics}", name="TTC / progress"))
+    if s.events:
+        bottom.append(rrb.TextLogView(origin=f"/{s.events}", name="events"))
+    upper = rrb.Horizontal(*top, column_shares=[2, 1]) if len(top) == 2 else top[0]
+    if not bottom:
+        return rrb.Vertical(upper, name=s.title)
+    return rrb.Vertical(upper, rrb.Horizontal(*bottom), row_shares=[3, 1], name=s.title)
+
+
+def build_blueprint(rrb, scenes: list[Scene], has_training: bool, kind: str):
+    """One tab per scene (at most :data:`MAX_TABS`), an "all scenes" tab past that, training."""
+    tabs = [_scene_tab(rrb, s) for s in scenes[:MAX_TABS]]
+    if len(scenes) > MAX_TABS:
+        roots = sorted({s.world.split("/")[0] for s in scenes})
+        tabs.append(rrb.Spatial2DView(origin="/", contents=[f"+ /{r}/**" for r in roots], name="all scenes"))
+    if has_training:
+        train = rrb.TimeSeriesView(origin="/train", name="training")
+        tabs = [train, *tabs] if kind == "train" else [*tabs, train]
+    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=0), collapse_panels=False)
