@@ -69,7 +69,7 @@ def simulate(dataset: str, planners: list[str], *, clips: int | None = None, h_r
                 tables.append(rollout_table(scene, res, planner=p.name))
                 for t in tr:
                     t.rollout = lo + t.rollout
-                    t.clip_id = f"{p.name}/{t.clip_id}"
+                    t.clip_id = f"{p.name}.{t.clip_id}"
                 traces.extend(tr)
                 if on_progress is not None:
                     on_progress(len(chunk))
