@@ -26,12 +26,12 @@ from rad2cli.sim.scene import pack_scenes
 from rad2cli.sim.warp import relative_transform, warp
 
 
-def env_steps_per_s(scene, B: int, h_reuse: int, steps: int, repeats: int = 2) -> dict:
+def env_steps_per_s(scene, provider, B: int, h_reuse: int, steps: int, repeats: int = 3) -> dict:
     cfg = EnvConfig(h_reuse=h_reuse)
     idx = np.arange(B) % scene.num_clips
     best = None
     for _ in range(repeats):
-        env = BEVWarpEnv(scene, idx, cfg)
+        env = BEVWarpEnv(scene, idx, cfg, provider=provider)
         t_plan = 0.0
         done_steps = 0
         t0 = time.perf_counter()
@@ -98,7 +98,7 @@ def main() -> None:
     rows = []
     for h in a.h_reuse:
         for B in a.batches:
-            rows.append(env_steps_per_s(scene, B, h, a.steps))
+            rows.append(env_steps_per_s(scene, warm.provider, B, h, a.steps))
     mem = memcpy_bandwidth()
     warps = [warp_bandwidth(64, np.uint8), warp_bandwidth(64, np.float32)]
     for w in warps:
