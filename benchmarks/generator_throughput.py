@@ -1,0 +1,127 @@
+"""Throughput of the default generator and discriminator; prints one JSON object.
+
+  scene_decisions_per_s       generator sampling (scene encoding + K DDIM steps, M
+                              candidates) for B scenes, scenes per second
+  decisions_with_scoring_per_s  the same plus discriminator scoring and argmax
+  disc_score_ms               discriminator scoring of B × M candidates (ms)
+  il_train_samples_per_s      IL loss forward + backward + AdamW step, scenes per second
+
+Medians over ``--repeats`` timed runs after one warm-up. For stable CPU timings run with
+MALLOC_MMAP_THRESHOLD_=1073741824 MALLOC_TRIM_THRESHOLD_=1073741824 (glibc otherwise
+returns big buffers to the OS between calls, and timings jump).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from rad2cli.models.discriminator import Discriminator  # noqa: E402
+from rad2cli.models.encoders import ModelConfig  # noqa: E402
+from rad2cli.models.generator import Generator  # noqa: E402
+from rad2cli.sim.types import AGENT_FEATURES, BEVConfig, Observation, ObsConfig, PlanConfig  # noqa: E402
+
+
+def random_obs(batch: int, obs: ObsConfig, bev: BEVConfig, device: str) -> Observation:
+    g = torch.Generator().manual_seed(0)
+    o = Observation(
+        bev=torch.rand(batch, len(bev.channels), bev.height_px, bev.width_px, generator=g),
+        map_pts=torch.randn(batch, obs.num_map, obs.map_points, 2, generator=g) * 20,
+        map_kind=torch.randint(0, 4, (batch, obs.num_map), generator=g),
+        map_mask=torch.rand(batch, obs.num_map, generator=g) < 0.8,
+        agents=torch.randn(batch, obs.num_agents, obs.history_steps, len(AGENT_FEATURES), generator=g) * 5,
+        agent_kind=torch.randint(0, 4, (batch, obs.num_agents), generator=g),
+        agent_mask=torch.rand(batch, obs.num_agents, obs.history_steps, generator=g) < 0.7,
+        route=torch.cumsum(torch.rand(batch, obs.route_points, 2, generator=g) * 3, 1),
+        route_mask=torch.ones(batch, obs.route_points, dtype=torch.bool),
+        ego=torch.rand(batch, 3, generator=g) * torch.tensor([15.0, 2.0, 0.2]),
+    )
+    return o.to(device)
+
+
+def timed(fn, repeats: int, device: str) -> float:
+    """Median seconds of fn() over repeats (after one warm-up)."""
+    def sync():
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+
+    fn()
+    sync()
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        sync()
+        out.append(time.perf_counter() - t0)
+    return statistics.median(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--candidates", type=int, default=None, help="M (default: ModelConfig.num_candidates)")
+    ap.add_argument("--steps", type=int, default=None, help="K (default: ModelConfig.sample_steps)")
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--device", default="cpu")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+
+    cfg, plan, obs_cfg, bev_cfg = ModelConfig(), PlanConfig(), ObsConfig(), BEVConfig()
+    m = args.candidates or cfg.num_candidates
+    k = args.steps or cfg.sample_steps
+    dev = args.device
+    gen = Generator(cfg, plan, obs_cfg, bev_cfg).to(dev).eval()
+    disc = Discriminator(cfg, plan, obs_cfg, bev_cfg).to(dev).eval()
+    obs = random_obs(args.batch, obs_cfg, bev_cfg, dev)
+    seed = torch.Generator(device=dev).manual_seed(0)
+
+    with torch.inference_mode():
+        t_gen = timed(lambda: gen.sample(obs, m, k, generator=seed), args.repeats, dev)
+        traj = gen.sample(obs, m, k, generator=seed)
+        t_disc = timed(lambda: disc(obs, traj), args.repeats, dev)
+        t_dec = timed(lambda: disc(obs, gen.sample(obs, m, k, generator=seed)).argmax(1), args.repeats, dev)
+
+    gen.train()
+    opt = torch.optim.AdamW(gen.parameters(), lr=1e-4)
+    target = torch.cumsum(torch.rand(args.batch, plan.num_waypoints, 2, device=dev), 1)
+
+    def train_step():
+        loss, _ = gen.loss(obs, target)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    t_train = timed(train_step, args.repeats, dev)
+
+    print(json.dumps({
+        "device": dev,
+        "threads": torch.get_num_threads(),
+        "malloc_env_set": "MALLOC_MMAP_THRESHOLD_" in os.environ,
+        "batch": args.batch,
+        "num_candidates": m,
+        "sample_steps": k,
+        "generator_params": sum(p.numel() for p in gen.parameters()),
+        "discriminator_params": sum(p.numel() for p in disc.parameters()),
+        "scene_decisions_per_s": round(args.batch / t_gen, 1),
+        "generator_sample_ms": round(t_gen * 1e3, 1),
+        "disc_score_ms": round(t_disc * 1e3, 1),
+        "decisions_with_scoring_per_s": round(args.batch / t_dec, 1),
+        "il_train_samples_per_s": round(args.batch / t_train, 1),
+        "il_draws_per_scene": cfg.il_draws_per_scene,
+        "torch": torch.__version__,
+    }, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,42 @@
+"""``rad2 eval``: open- and closed-loop metrics of a trained generator, with baselines."""
+
+from __future__ import annotations
+
+from typing import List, Optional
+
+import typer
+
+
+def eval_cmd(
+    run: str = typer.Argument(..., help="A pretrain run id (or unique prefix)."),
+    dataset: Optional[str] = typer.Option(None, "--dataset", help="Dataset to evaluate on (default: the run's; its held-out clips)."),
+    clips: Optional[int] = typer.Option(None, "--clips", help="Evaluate a seeded sample of this many clips."),
+    candidates: int = typer.Option(32, "--candidates", "-M", help="Candidates per decision (M)."),
+    steps: Optional[int] = typer.Option(None, "--steps", "-K", help="DDIM denoising steps (K; default the model's)."),
+    h_reuse: int = typer.Option(4, "--h-reuse", help="Latched execution steps."),
+    baseline: List[str] = typer.Option(["log_replay", "constant_velocity", "pdm"], "--baseline", help="Baseline planners (repeatable)."),
+    record: int = typer.Option(8, "--record", help="Generator rollouts recorded for the viewer."),
+    seed: int = typer.Option(0, "--seed"),
+):
+    """Tables on screen and in the eval run (Parquet + Markdown)."""
+    import sys
+
+    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+    from rad2cli.cli.common import console
+    from rad2cli.evaluate import EvalConfig, evaluate
+    from rad2cli.sim.results import print_table
+
+    cfg = EvalConfig(candidates=candidates, sample_steps=steps, h_reuse=h_reuse, baselines=tuple(baseline), record=record)
+    with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
+                  console=console(stderr=True), transient=True) as prog:
+        task = prog.add_task("evaluating", total=None)
+        run_id, ol, cl = evaluate(run, dataset, clips=clips, cfg=cfg, seed=seed, argv=sys.argv,
+                                  on_status=lambda s: prog.update(task, description=s))
+    con = console()
+    print_table(ol, title=f"open loop — eval run {run_id}", console=con)
+    print_table(cl, title=f"closed loop — eval run {run_id}", console=con)
+
+
+def register(root: typer.Typer) -> None:
+    root.command("eval")(eval_cmd)

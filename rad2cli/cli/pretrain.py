@@ -1,0 +1,66 @@
+"""``rad2 pretrain``: imitation-learn the diffusion generator."""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import typer
+
+
+def pretrain(
+    dataset: Optional[str] = typer.Option(None, "--dataset", help="Dataset NAME or NAME@VERSION (not needed with --resume)."),
+    epochs: Optional[int] = typer.Option(None, "--epochs", help="Passes over the training samples (default 8)."),
+    batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Scenes per step (default 64)."),
+    lr: Optional[float] = typer.Option(None, "--lr", help="Peak learning rate (default 1e-3)."),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Stop after this many optimiser steps."),
+    sample_every: Optional[int] = typer.Option(None, "--sample-every", help="Training samples every N steps of a clip (default 5)."),
+    val_clips: Optional[int] = typer.Option(None, "--val-clips", help="Held-out clips (default 15 % of the dataset)."),
+    seed: int = typer.Option(0, "--seed"),
+    resume: Optional[str] = typer.Option(None, "--resume", help="Continue a pretrain run from its last checkpoint."),
+):
+    """Train G_θ on expert futures with pose-perturbation augmentation; checkpoints best and last."""
+    import sys
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from rad2cli.cli.common import console
+    from rad2cli.errors import Rad2InputError
+    from rad2cli.pretrain import PretrainConfig, pretrain as run_pretrain, with_overrides
+
+    if dataset is None and resume is None:
+        raise Rad2InputError("name a dataset with --dataset (or a run with --resume)", field="dataset")
+    for name, v in (("epochs", epochs), ("batch_size", batch_size), ("max_steps", max_steps), ("sample_every", sample_every)):
+        if v is not None and v < 1:
+            raise Rad2InputError(f"--{name.replace('_', '-')} must be at least 1", field=name)
+    cfg = with_overrides(PretrainConfig(), epochs=epochs, batch_size=batch_size, lr=lr, max_steps=max_steps,
+                         sample_every=sample_every, val_clips=val_clips)
+    if resume is not None:
+        from rad2cli.tracking.runs import find_run
+
+        old = find_run(resume)["config"]
+        keep = {k: old[k] for k in ("batch_size", "lr", "sample_every", "val_clips", "val_fraction", "weight_decay")
+                if k in old and old[k] is not None}
+        cfg = with_overrides(cfg, **{k: v for k, v in keep.items() if locals().get(k) is None})
+    con = console(stderr=True)
+    prog = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                    TimeElapsedColumn(), TimeRemainingColumn(), console=con)
+    task = prog.add_task("pretrain", total=None, info="")
+
+    def on_event(kind, info):
+        if kind == "status":
+            prog.update(task, description=str(info))
+        elif kind == "start":
+            prog.update(task, description="pretrain", total=info["total"], completed=info["done"])
+        elif kind == "step":
+            prog.update(task, completed=info["step"], info=f"loss {info['loss']:.3f}")
+        elif kind == "epoch":
+            con.print(f"epoch {info['epoch']}: val ADE {info['val/ade']:.3f} m, FDE {info['val/fde']:.3f} m, "
+                      + ", ".join(f"{k[4:]} {v:.3f}" for k, v in info.items() if k.startswith("val/min")))
+
+    with prog:
+        run_id = run_pretrain(dataset, cfg, seed=seed, resume=resume, on_event=on_event, argv=sys.argv)
+    console().print(f"pretrain run [bold]{run_id}[/] (checkpoints in runs/{run_id}/checkpoints)")
+
+
+def register(root: typer.Typer) -> None:
+    root.command("pretrain")(pretrain)

@@ -1,0 +1,178 @@
+"""``rad2 eval``: open- and closed-loop evaluation of a trained generator, with baselines.
+
+Open loop, at every ``open_loop_every``-th step of each clip (observation at the logged
+pose): ADE, FDE, CR, DCR, SCR of the first sample and of the best of M (lowest ADE),
+plus constant velocity. Closed loop in BEV-Warp: the generator as planner with one
+candidate drawn at random per decision (the imitation baseline), and the simulator's
+baseline planners on the same clips.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from rad2cli.errors import Rad2InputError
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation settings."""
+
+    candidates: int = 32
+    """M candidates per decision."""
+    sample_steps: int | None = None
+    """DDIM steps K (None: the model's default)."""
+    h_reuse: int = 4
+    """Latched execution steps in closed loop."""
+    open_loop_every: int = 10
+    """Open-loop samples every this many steps of a clip."""
+    baselines: tuple[str, ...] = ("log_replay", "constant_velocity", "pdm")
+    """Simulator baselines evaluated on the same clips."""
+    batch: int = 64
+    """Environments simulated at once."""
+    record: int = 8
+    """Generator rollouts recorded for the viewer."""
+
+
+def _checkpoint(info: dict) -> Path:
+    ck = Path(info["path"]) / "checkpoints"
+    for name in ("best.safetensors", "last.safetensors"):
+        if (ck / name).is_file():
+            return ck / name
+    raise Rad2InputError(f"run {info['id']} has no generator checkpoint", file=ck, field="checkpoints")
+
+
+def eval_clip_ids(info: dict, ds, clips: int | None, seed: int) -> list[str]:
+    """The run's held-out clips when evaluating on its own dataset, else all (or a sample)."""
+    from rad2cli.simulate import select_clips
+
+    split = Path(info["path"]) / "split.json"
+    trained_on = (info.get("config") or {}).get("dataset")
+    if trained_on == ds.ref and split.is_file():
+        ids = json.loads(split.read_text())["val"]
+        if clips is not None and clips < len(ids):
+            rng = np.random.default_rng(seed)
+            ids = [ids[i] for i in sorted(rng.choice(len(ids), clips, replace=False))]
+        return ids
+    return select_clips(ds, clips, seed)
+
+
+def open_loop(gen, clips, cfg: EvalConfig, seed: int) -> pd.DataFrame:
+    """Open-loop table: generator first sample, best of M, and constant velocity."""
+    from rad2cli.geometry import to_local
+    from rad2cli.samples import build_samples, draw
+    from rad2cli.sim.metrics import displacement_errors, open_loop_collisions, open_loop_metrics, static_agents
+
+    ss = build_samples(clips, cfg.open_loop_every, bev_cfg=gen.bev_cfg, obs_cfg=gen.obs_cfg, plan=gen.plan_cfg)
+    sc = ss.scene
+    per_wp = int(round(gen.plan_cfg.waypoint_dt_s / sc.dt))
+    Tp = gen.plan_cfg.num_waypoints
+    g = torch.Generator().manual_seed(seed)
+    rows = {k: {"ade": [], "fde": [], "CR": [], "DCR": [], "SCR": []} for k in ("generator", f"generator best-of-{cfg.candidates}", "constant_velocity")}
+    speed = np.linalg.norm(sc.agent_vel, axis=-1)
+    static_all = static_agents(sc.agent_kind, speed, sc.agent_valid)  # (S, N)
+    for lo in range(0, len(ss), 128):
+        idx = np.arange(lo, min(lo + 128, len(ss)))
+        obs, target, mask, pose = draw(ss, idx)
+        with torch.inference_mode():
+            pred = gen.sample(obs, cfg.candidates, cfg.sample_steps, generator=g).numpy().astype(np.float64)
+        tgt, m = target.numpy().astype(np.float64), mask.numpy()
+        B, M = pred.shape[:2]
+        a, f = displacement_errors(pred.reshape(B * M, Tp, 2), np.repeat(tgt, M, 0), np.repeat(m, M, 0))
+        a = a.reshape(B, M)
+        best = np.argmin(np.where(np.isnan(a), np.inf, a), 1)
+        s, t = ss.scene_idx[idx], ss.step[idx]
+        fut = np.minimum(t[:, None] + per_wp * np.arange(1, Tp + 1)[None], sc.num_steps[s][:, None] - 1)  # (B, Tp)
+        ap = sc.agent_pose[s[:, None], :, fut]  # (B, Tp, N, 3)
+        ap = np.swapaxes(ap, 1, 2)  # (B, N, Tp, 3)
+        local = to_local(ap[..., :2].reshape(B, -1, 2), pose).reshape(ap.shape[:3] + (2,))
+        yaw = ap[..., 2] - pose[:, None, None, 2]
+        size = np.broadcast_to(sc.agent_size[s][:, :, None, :], ap.shape[:3] + (2,))
+        boxes = np.concatenate([local, yaw[..., None], size], -1)
+        valid = np.swapaxes(sc.agent_valid[s[:, None], :, fut], 1, 2) & m[:, None, :]
+        ego_size = sc.ego_size[s]
+        start = np.zeros((B, 3))
+        cv = np.zeros((B, Tp, 2))
+        cv[..., 0] = obs.ego[:, 0].numpy()[:, None] * gen.plan_cfg.waypoint_dt_s * np.arange(1, Tp + 1)[None]
+        for key, p in (("generator", pred[:, 0]), (f"generator best-of-{cfg.candidates}", pred[np.arange(B), best]),
+                       ("constant_velocity", cv)):
+            ade, fde = displacement_errors(p, tgt, m)
+            col = open_loop_collisions(p, ego_size, boxes, valid, static_all[s], start_pose=start)
+            r = rows[key]
+            r["ade"].append(ade), r["fde"].append(fde)
+            for k in ("CR", "DCR", "SCR"):
+                r[k].append(col[k])
+    out = []
+    for key, r in rows.items():
+        cat = {k: np.concatenate(v) for k, v in r.items()}
+        out.append({"planner": key, "samples": len(cat["ade"]),
+                    **open_loop_metrics(cat["ade"], cat["fde"], {k: cat[k] for k in ("CR", "DCR", "SCR")})})
+    return pd.DataFrame(out)
+
+
+def evaluate(run_id: str, dataset: str | None = None, *, clips: int | None = None, cfg: EvalConfig = EvalConfig(),
+             seed: int = 0, on_status=None, argv=None):
+    """Evaluate the generator of run ``run_id``; returns (eval run id, open-loop table, closed-loop table)."""
+    from rad2cli.data.store import open_dataset
+    from rad2cli.models.checkpoint import load_generator
+    from rad2cli.models.planner import GeneratorPlanner
+    from rad2cli.sim.env import EnvConfig
+    from rad2cli.sim.planners import make_planner
+    from rad2cli.sim.results import metrics_table, rollout_table, write_tables
+    from rad2cli.sim.rollout import run_closed_loop
+    from rad2cli.sim.scene import pack_scenes
+    from rad2cli.simulate import record_traces
+    from rad2cli.tracking.runs import find_run, start_run
+
+    info = find_run(run_id)
+    ckpt = _checkpoint(info)
+    gen = load_generator(ckpt)
+    gen.check_sampling_args(cfg.candidates, cfg.sample_steps)
+    if cfg.h_reuse < 1:
+        raise Rad2InputError("--h-reuse must be at least 1", field="h_reuse")
+    baselines = [make_planner(b) for b in cfg.baselines]
+    dataset = dataset or (info.get("config") or {}).get("dataset")
+    if dataset is None:
+        raise Rad2InputError("name the dataset to evaluate on with --dataset", field="dataset")
+    ds = open_dataset(dataset)
+    ids = eval_clip_ids(info, ds, clips, seed)
+    config = {"run": info["id"], "checkpoint": str(ckpt), "dataset": ds.ref, "clips": len(ids), **asdict(cfg)}
+    with start_run("eval", config=config, seed=seed, parents={"datasets": [ds.ref], "runs": [info["id"]]},
+                   argv=argv) as run:
+        (run.path / "clips.json").write_text(json.dumps(ids))
+        clips_all = ds.clips(ids)
+        if on_status:
+            on_status(f"open loop on {len(ids)} clips")
+        ol = open_loop(gen, clips_all, cfg, seed)
+        env_cfg = EnvConfig(h_reuse=cfg.h_reuse, plan=gen.plan_cfg, obs=gen.obs_cfg, bev=gen.bev_cfg)
+        tables, traces = [], []
+        planner = GeneratorPlanner(gen, cfg.candidates, cfg.sample_steps, seed=seed)
+        for p, select in [(planner, "random")] + [(b, "argmax") for b in baselines]:
+            if on_status:
+                on_status(f"closed loop: {p.name}")
+            for lo in range(0, len(ids), cfg.batch):
+                chunk = clips_all[lo:lo + cfg.batch]
+                scene = pack_scenes(chunk)
+                want = [i for i in range(len(chunk)) if lo + i < cfg.record] if p is planner else []
+                res, tr = run_closed_loop(scene, p, env_cfg, select=select, seed=seed, trace_envs=want)
+                tables.append(rollout_table(scene, res, planner=p.name))
+                for x in tr:
+                    x.rollout = lo + x.rollout
+                traces.extend(tr)
+        rollouts = pd.concat(tables, ignore_index=True)
+        cl = metrics_table(rollouts)
+        write_tables(run.path / "results", {"open_loop": ol, "closed_loop": cl, "rollouts": rollouts})
+        for r in ol.itertuples(index=False):
+            run.log_metrics(0, {f"open_loop/{r.planner}/{k}": float(getattr(r, k)) for k in ("ADE", "FDE", "CR", "DCR", "SCR")})
+        for _, r in cl[cl.clips == "all"].iterrows():
+            run.log_metrics(0, {f"closed_loop/{r['planner']}/{k}": float(r[k])
+                                for k in ("CR", "AF-CR", "Safety@1", "Safety@2", "EP-Mean", "EP@1.0", "EP@0.9")})
+        if traces:
+            record_traces(run.path / "recording.rrd", run.id, traces)
+        return run.id, ol, cl

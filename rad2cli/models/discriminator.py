@@ -1,0 +1,143 @@
+"""RL discriminator D_φ (paper Sec. 3.1.2): scores candidate trajectories in [0, 1].
+
+- Trajectory encoding: a shared per-point MLP embeds each waypoint (position, its Fourier
+  features — the same basis as the BEV patch centres — and its time), a learnable [cls] token is prepended and a small transformer encoder runs over
+  the Tp + 1 tokens; the [cls] output is the query Q_τ. Deviation: the ego state
+  embedding is added to [cls], so D can judge a candidate against the current speed.
+- Scene: own map and agent encoders E*_m, E*_a (same classes as the generator's,
+  separate weights) and its own BEV CNN for T_b (the paper shares the perception BEV;
+  here the BEV CNN plays that role). :meth:`Discriminator.init_from_generator` copies all
+  three from a generator.
+- Interaction: Ψ = cross-attention block (residual, pre-norm, MLP).
+  O_m = Ψ(Q_τ, T*_m), O_b = Ψ(Q_τ, T_b), O_a = Ψ(Q_τ, T*_a), T_a∩m = Ψ(T*_a, T*_m),
+  O_a∩m = Ψ(Q_τ, T_a∩m); score = σ(MLP([O_m; O_b; O_a; O_a∩m])).
+- Every key set gets one learned always-valid "null" token, so a scene without map
+  elements or agents still attends to something (no NaN from an all-masked row).
+
+The scene is encoded once per scene and shared by its M candidates; each candidate's
+score depends only on that candidate (queries are independent in cross-attention).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from rad2cli.errors import Rad2InputError
+from rad2cli.models.encoders import (
+    NUM_FOURIER,
+    POS_SCALE_M,
+    AgentEncoder,
+    BEVEncoder,
+    EgoEncoder,
+    MapEncoder,
+    ModelConfig,
+    TransformerLayer,
+    check_observation,
+    fourier_xy,
+    mlp,
+)
+from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig
+
+SCENE_SETS = ("map", "bev", "agent", "agent_map")
+
+
+class DiscriminatorScene:
+    """Per-scene key sets, computed once: name → (tokens (B, S, d), mask (B, S))."""
+
+    def __init__(self, sets: dict[str, tuple[torch.Tensor, torch.Tensor]]):
+        self.sets = sets
+
+
+class Discriminator(nn.Module):
+    """D_φ(τ | o): ``forward(obs, traj (B, M, Tp, 2)) -> scores (B, M)`` in [0, 1]."""
+
+    architecture = "rad2.discriminator.cls-xattn.v1"
+
+    def __init__(
+        self,
+        cfg: ModelConfig = ModelConfig(),
+        plan: PlanConfig = PlanConfig(),
+        obs: ObsConfig = ObsConfig(),
+        bev: BEVConfig = BEVConfig(),
+    ):
+        super().__init__()
+        self.cfg, self.plan_cfg, self.obs_cfg, self.bev_cfg = cfg, plan, obs, bev
+        d, tp, h, r = cfg.d_model, plan.num_waypoints, cfg.num_heads, cfg.mlp_ratio
+        self.num_waypoints = tp
+        # Same classes and attribute names as SceneEncoder, so weights copy across.
+        self.map_enc = MapEncoder(d)
+        self.agent_enc = AgentEncoder(d, obs.history_steps)
+        self.bev_enc = BEVEncoder(d, bev, cfg.bev_stem_channels)
+        self.ego_enc = EgoEncoder(d)
+
+        self.point_mlp = mlp(3 + NUM_FOURIER, d, d)
+        self.point_pos = nn.Parameter(torch.randn(tp, d) * 0.02)
+        self.cls = nn.Parameter(torch.randn(d) * 0.02)
+        self.traj_layers = nn.ModuleList(TransformerLayer(d, h, r, cfg.dropout) for _ in range(cfg.disc_traj_layers))
+        self.traj_norm = nn.LayerNorm(d)
+
+        self.null = nn.ParameterDict({k: nn.Parameter(torch.randn(1, d) * 0.02) for k in SCENE_SETS})
+        self.agent_map = TransformerLayer(d, h, r, cfg.dropout)  # T_a∩m = Ψ(T*_a, T*_m)
+        self.psi = nn.ModuleDict({k: TransformerLayer(d, h, r, cfg.dropout) for k in SCENE_SETS})
+        self.head = mlp(len(SCENE_SETS) * d, cfg.disc_fusion_hidden, 1, cfg.dropout)
+        self.register_buffer("t_s", torch.arange(1, tp + 1, dtype=torch.float32) * plan.waypoint_dt_s, persistent=False)
+
+    @torch.no_grad()
+    def init_from_generator(self, gen: nn.Module) -> None:
+        """Copy the generator's map, agent, BEV and ego encoder weights (E*_· ← E_·)."""
+        for name in ("map_enc", "agent_enc", "bev_enc", "ego_enc"):
+            getattr(self, name).load_state_dict(getattr(gen.encoder, name).state_dict())
+
+    def _with_null(self, name: str, tok: torch.Tensor, mask: torch.Tensor):
+        B = tok.shape[0]
+        null = self.null[name].expand(B, 1, -1)
+        return torch.cat([tok, null], 1), torch.cat([mask, mask.new_ones(B, 1)], 1)
+
+    def encode_scene(self, obs: Observation) -> DiscriminatorScene:
+        """Key sets for the four cross-attentions (each with its null token)."""
+        check_observation(obs, self.obs_cfg, self.bev_cfg)
+        t_m = self.map_enc(obs.map_pts, obs.map_kind, obs.map_mask)
+        t_a, a_mask = self.agent_enc(obs.agents, obs.agent_kind, obs.agent_mask)
+        t_b = self.bev_enc(obs.bev)
+        m_kv = self._with_null("map", t_m, obs.map_mask)
+        # Agents attend to the map (padded agents' outputs are masked out below).
+        t_am = self.agent_map(t_a, m_kv[1], keys=m_kv[0]) * a_mask[..., None]
+        sets = {
+            "map": m_kv,
+            "bev": self._with_null("bev", t_b, torch.ones(t_b.shape[:2], dtype=torch.bool, device=t_b.device)),
+            "agent": self._with_null("agent", t_a, a_mask),
+            "agent_map": self._with_null("agent_map", t_am, a_mask),
+        }
+        return DiscriminatorScene(sets)
+
+    def encode_trajectories(self, traj: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
+        """traj (B, M, Tp, 2), ego (B, 3) → Q_τ (B, M, d)."""
+        B, M, tp, _ = traj.shape
+        t = (self.t_s / self.t_s[-1]).expand(B, M, tp)[..., None]
+        feat = torch.cat([traj / POS_SCALE_M, t, fourier_xy(traj)], -1)
+        x = self.point_mlp(feat) + self.point_pos  # (B, M, Tp, d)
+        cls = (self.cls + self.ego_enc(ego))[:, None].expand(B, M, 1, -1)  # (B, M, 1, d)
+        x = torch.cat([cls, x], 2).reshape(B * M, tp + 1, -1)
+        n = len(self.traj_layers)
+        for i, layer in enumerate(self.traj_layers):
+            x = layer(x, num_queries=1 if i == n - 1 else None)  # last layer: only [cls] is read
+        return self.traj_norm(x[:, 0]).view(B, M, -1)
+
+    def logits_from_scene(self, scene: DiscriminatorScene, obs: Observation, traj: torch.Tensor) -> torch.Tensor:
+        """Pre-sigmoid scores (B, M) for an already encoded scene."""
+        if traj.ndim != 4 or traj.shape[0] != obs.batch_size or traj.shape[2:] != (self.num_waypoints, 2):
+            raise Rad2InputError(
+                f"trajectory shape {tuple(traj.shape)} is not (B, M, {self.num_waypoints}, 2)", field="traj"
+            )
+        q = self.encode_trajectories(traj, obs.ego)
+        outs = [self.psi[k](q, scene.sets[k][1], keys=scene.sets[k][0]) for k in SCENE_SETS]
+        return self.head(torch.cat(outs, -1)).squeeze(-1)
+
+    def logits(self, obs: Observation, traj: torch.Tensor) -> torch.Tensor:
+        """Pre-sigmoid scores (B, M)."""
+        return self.logits_from_scene(self.encode_scene(obs), obs, traj)
+
+    def forward(self, obs: Observation, traj: torch.Tensor) -> torch.Tensor:
+        """Scores s(τ) = σ(logit) ∈ [0, 1], shape (B, M)."""
+        return torch.sigmoid(self.logits(obs, traj))

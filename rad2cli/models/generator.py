@@ -1,0 +1,271 @@
+"""Diffusion generator G_θ (paper Sec. 3.1.1): scene encoder + DiT denoiser + DDIM.
+
+Design (why it is fast):
+- Each candidate trajectory is ONE token: the whole (Tp, 2) trajectory is embedded by an
+  MLP. Candidates never attend to each other (the paper's M modes are independent), so
+  M can change at inference without retraining and candidate m's sample depends only on
+  its own noise.
+- A DiT block is adaLN-Zero-modulated (timestep + pooled scene) cross-attention from
+  the candidate tokens to E_scene, then an adaLN MLP. E_scene and every block's K/V
+  projections are computed once per scene and reused by all M candidates and K steps.
+
+Parameterisation: the network predicts x0 (the clean normalised residual) — x0 (not ε)
+prediction stays accurate at the few-step end of DDIM (K = 1 is a single x0 guess from
+pure noise). The residual is ``(traj - cv) / scale(t)``, ``cv`` = ego speed × t along
++x (see :class:`ModelConfig` for the scale constants). Schedule: cosine ᾱ over T =
+``train_steps`` discrete steps with ᾱ(T-1) ≈ 0, so sampling starts from pure noise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from rad2cli.errors import Rad2InputError
+from rad2cli.models.encoders import ModelConfig, MultiheadCrossAttention, SceneEncoder, check_observation, mlp
+from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig
+
+MAX_CANDIDATES = 1024
+
+
+def cosine_alpha_bar(steps: int, s: float = 0.008) -> torch.Tensor:
+    """ᾱ_t for t = 0..steps-1 (Nichol & Dhariwal cosine schedule), float64, ᾱ_{T-1} ≈ 0."""
+    t = torch.arange(1, steps + 1, dtype=torch.float64) / steps
+    f = torch.cos((t + s) / (1 + s) * math.pi / 2) ** 2
+    return (f / math.cos(s / (1 + s) * math.pi / 2) ** 2).clamp(0.0, 1.0)
+
+
+def ddim_timesteps(train_steps: int, k: int) -> list[int]:
+    """K decreasing timesteps with 'trailing' spacing: starts at T-1, ends at T/K - 1."""
+    return [int(round((i + 1) * train_steps / k)) - 1 for i in reversed(range(k))]
+
+
+def timestep_embedding(t: torch.Tensor, dim: int, train_steps: int) -> torch.Tensor:
+    """Sinusoidal embedding of integer diffusion times t (...,) → (..., dim)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(10_000.0) * torch.arange(half, device=t.device, dtype=torch.float32) / half)
+    arg = (t.float() * (1000.0 / train_steps))[..., None] * freqs
+    return torch.cat([arg.cos(), arg.sin()], -1)
+
+
+class DiTBlock(nn.Module):
+    """adaLN-Zero block on candidate tokens: x += g1·CrossAttn(mod(LN x), E_scene);
+    x += g2·MLP(mod(LN x)). cond (B, 1 or M, d) broadcasts over candidates."""
+
+    def __init__(self, d: int, heads: int, mlp_ratio: int, dropout: float):
+        super().__init__()
+        self.norm1 = nn.LayerNorm(d, elementwise_affine=False)
+        self.norm2 = nn.LayerNorm(d, elementwise_affine=False)
+        self.attn = MultiheadCrossAttention(d, heads, dropout)
+        self.mlp = mlp(d, mlp_ratio * d, d, dropout)
+        self.ada = nn.Linear(d, 6 * d)
+        nn.init.zeros_(self.ada.weight)  # adaLN-Zero: every block starts as the identity
+        nn.init.zeros_(self.ada.bias)
+
+    def forward(self, x, cond, kv, key_mask):
+        sh1, sc1, g1, sh2, sc2, g2 = self.ada(F.silu(cond)).chunk(6, -1)
+        x = x + g1 * self.attn.attend(self.norm1(x) * (1 + sc1) + sh1, kv, key_mask)
+        return x + g2 * self.mlp(self.norm2(x) * (1 + sc2) + sh2)
+
+
+class SceneContext:
+    """What the denoiser needs from a scene, computed once: tokens, mask, pooled
+    conditioning vector and every block's cached K/V."""
+
+    def __init__(self, tokens, mask, pooled, kvs):
+        self.tokens, self.mask, self.pooled, self.kvs = tokens, mask, pooled, kvs
+
+
+class Generator(nn.Module):
+    """G_θ(τ | o): M candidate trajectories (B, M, Tp, 2) ego frame per observation."""
+
+    architecture = "rad2.generator.dit-token.v1"
+
+    def __init__(
+        self,
+        cfg: ModelConfig = ModelConfig(),
+        plan: PlanConfig = PlanConfig(),
+        obs: ObsConfig = ObsConfig(),
+        bev: BEVConfig = BEVConfig(),
+    ):
+        super().__init__()
+        self.cfg, self.plan_cfg, self.obs_cfg, self.bev_cfg = cfg, plan, obs, bev
+        d, tp = cfg.d_model, plan.num_waypoints
+        self.num_waypoints = tp
+        self.encoder = SceneEncoder(cfg, obs, bev)
+        self.pool = nn.Linear(d, d)
+        self.t_mlp = mlp(d, d, d)
+        self.in_mlp = mlp(tp * 2, d, d)
+        self.blocks = nn.ModuleList(DiTBlock(d, cfg.num_heads, cfg.mlp_ratio, cfg.dropout) for _ in range(cfg.dit_layers))
+        self.final_norm = nn.LayerNorm(d, elementwise_affine=False)
+        self.final_ada = nn.Linear(d, 2 * d)
+        self.out = nn.Linear(d, tp * 2)
+        for lin in (self.final_ada, self.out):  # start by predicting x0 = 0, i.e. constant velocity
+            nn.init.zeros_(lin.weight)
+            nn.init.zeros_(lin.bias)
+
+        t = (torch.arange(1, tp + 1, dtype=torch.float32) * plan.waypoint_dt_s)
+        self.register_buffer("t_s", t, persistent=False)  # (Tp,) waypoint times (s)
+        scale = torch.stack([cfg.res_scale_floor_m + cfg.res_scale_x_m_s2 * t**2,
+                             cfg.res_scale_floor_m + cfg.res_scale_y_m_s2 * t**2], -1)
+        self.register_buffer("res_scale", scale, persistent=False)  # (Tp, 2) metres
+        self.register_buffer("alpha_bar", cosine_alpha_bar(cfg.train_steps).float(), persistent=False)
+
+    # ------------------------------------------------------------------ normalisation
+
+    def cv_extrapolation(self, ego: torch.Tensor) -> torch.Tensor:
+        """Constant-velocity prior (B, Tp, 2): x = speed · t, y = 0."""
+        x = ego[:, 0:1] * self.t_s
+        return torch.stack([x, torch.zeros_like(x)], -1)
+
+    def normalise(self, traj: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
+        """traj (B, M, Tp, 2) metres → normalised residual (B, M, Tp, 2)."""
+        return (traj - self.cv_extrapolation(ego)[:, None]) / self.res_scale
+
+    def denormalise(self, z: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
+        return z * self.res_scale + self.cv_extrapolation(ego)[:, None]
+
+    # ------------------------------------------------------------------ network
+
+    def encode_scene(self, obs: Observation) -> tuple[torch.Tensor, torch.Tensor]:
+        """E_scene (B, S_tok, d) and its mask (B, S_tok) bool."""
+        check_observation(obs, self.obs_cfg, self.bev_cfg)
+        return self.encoder(obs)
+
+    def scene_context(self, obs: Observation) -> SceneContext:
+        tokens, mask = self.encode_scene(obs)
+        m = mask[..., None].to(tokens.dtype)
+        pooled = self.pool((tokens * m).sum(1) / m.sum(1))  # (B, d)
+        kvs = [blk.attn.kv(tokens) for blk in self.blocks]
+        return SceneContext(tokens, mask, pooled, kvs)
+
+    def predict_x0(self, ctx: SceneContext, z_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """Denoiser: noisy normalised residuals z_t (B, M, Tp, 2) at integer times t
+        (B, M) or (B, 1) → predicted clean residuals (B, M, Tp, 2)."""
+        B, M, tp, _ = z_t.shape
+        cond = ctx.pooled[:, None, :] + self.t_mlp(timestep_embedding(t, self.cfg.d_model, self.cfg.train_steps))
+        x = self.in_mlp(z_t.reshape(B, M, tp * 2))
+        for blk, kv in zip(self.blocks, ctx.kvs):
+            x = blk(x, cond, kv, ctx.mask)
+        sh, sc = self.final_ada(F.silu(cond)).chunk(2, -1)
+        return self.out(self.final_norm(x) * (1 + sc) + sh).view(B, M, tp, 2)
+
+    # ------------------------------------------------------------------ training
+
+    def loss(
+        self,
+        obs: Observation,
+        target: torch.Tensor,
+        target_mask: torch.Tensor | None = None,
+        weight: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Imitation (denoising) loss.
+
+        target (B, Tp, 2) ego-frame expert waypoints, target_mask (B, Tp) bool (True =
+        supervise), weight (B,) optional per-scene weights. For each scene,
+        ``il_draws_per_scene`` diffusion times t ~ U{0..T-1} and noises ε are drawn;
+        z_t = √ᾱ z0 + √(1-ᾱ) ε; loss = masked MSE(x0̂, z0) in normalised units.
+        Returns (scalar loss, logs: loss, mse_m (masked MSE in metres² of the x0 guess)).
+        """
+        B, tp = target.shape[0], self.num_waypoints
+        if target.shape != (B, tp, 2):
+            raise Rad2InputError(f"target shape {tuple(target.shape)} is not (B, {tp}, 2)", field="target")
+        if target_mask is None:
+            target_mask = torch.ones(B, tp, dtype=torch.bool, device=target.device)
+        n = self.cfg.il_draws_per_scene
+        ctx = self.scene_context(obs)
+        z0 = self.normalise(target[:, None], obs.ego) * target_mask[:, None, :, None]  # unsupervised points → CV
+        z0 = z0.expand(B, n, tp, 2)
+        dev = target.device
+        t = torch.randint(0, self.cfg.train_steps, (B, n), generator=generator, device=generator.device if generator else dev).to(dev)
+        eps = torch.randn(z0.shape, generator=generator, device=generator.device if generator else dev).to(dev)
+        ab = self.alpha_bar[t][..., None, None]
+        z_t = ab.sqrt() * z0 + (1 - ab).sqrt() * eps
+        x0 = self.predict_x0(ctx, z_t, t)
+        m = target_mask[:, None, :, None].to(x0.dtype).expand_as(x0)
+        per_scene = ((x0 - z0) ** 2 * m).sum((1, 2, 3)) / m.sum((1, 2, 3)).clamp_min(1.0)
+        w = torch.ones_like(per_scene) if weight is None else weight.to(per_scene.dtype)
+        loss = (per_scene * w).sum() / w.sum().clamp_min(1e-8)
+        with torch.no_grad():
+            err_m = ((x0 - z0) * self.res_scale) ** 2
+            mse_m = float((err_m * m).sum() / m.sum().clamp_min(1.0) * 2)  # per waypoint, x²+y²
+        return loss, {"loss": float(loss.detach()), "mse_m2": mse_m}
+
+    def finetune_loss(
+        self,
+        obs: Observation,
+        target: torch.Tensor,
+        target_mask: torch.Tensor | None = None,
+        weight: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """OGO fine-tuning loss L_op toward optimised trajectories τ_opt (B, Tp, 2).
+
+        Choice: the same x0-prediction denoising MSE as :meth:`loss`, toward the new
+        targets. In x0-parameterisation this is exactly an MSE between the generator's
+        one-shot denoised trajectory x0̂ (from noisy versions of τ_opt) and τ_opt, summed
+        over the horizon — the paper's L_op — while keeping the model a proper diffusion
+        model (back-propagating through a full K-step sample would collapse modes and
+        cost K× more). Mix with :meth:`loss` on expert data as the paper suggests.
+        """
+        return self.loss(obs, target, target_mask, weight, generator)
+
+    # ------------------------------------------------------------------ sampling
+
+    def check_sampling_args(self, num_candidates: int, num_steps: int | None) -> int:
+        """Validate M and K; returns K (the config's default when None)."""
+        if not isinstance(num_candidates, int) or not 1 <= num_candidates <= MAX_CANDIDATES:
+            raise Rad2InputError(f"num_candidates={num_candidates} must be in 1..{MAX_CANDIDATES}", field="num_candidates")
+        k = self.cfg.sample_steps if num_steps is None else num_steps
+        if not isinstance(k, int) or not 1 <= k <= self.cfg.train_steps:
+            raise Rad2InputError(f"num_steps={k} must be in 1..{self.cfg.train_steps}", field="num_steps")
+        return k
+
+    def initial_noise(self, batch: int, num_candidates: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """ε (B, M, Tp, 2). Drawn one candidate at a time, so candidate m's noise depends
+        only on the seed, B and m — not on M (makes candidate independence testable and
+        lets callers grow M reproducibly)."""
+        dev = generator.device if generator is not None else self.alpha_bar.device
+        draws = [torch.randn(batch, self.num_waypoints, 2, generator=generator, device=dev) for _ in range(num_candidates)]
+        return torch.stack(draws, 1).to(self.alpha_bar.device)
+
+    def sample(
+        self,
+        obs: Observation,
+        num_candidates: int | None = None,
+        num_steps: int | None = None,
+        generator: torch.Generator | None = None,
+        noise: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """DDIM (η = 0) sampling of M candidates per scene → (B, M, Tp, 2) ego frame (m).
+
+        Deterministic given ``generator``'s seed (or explicit ``noise`` (B, M, Tp, 2),
+        which then fixes M). The scene is encoded once and shared by the M candidates
+        and the K steps. Gradients flow if called outside no_grad/inference_mode.
+        """
+        if noise is not None:
+            num_candidates = int(noise.shape[1])
+        k = self.check_sampling_args(self.cfg.num_candidates if num_candidates is None else num_candidates, num_steps)
+        ctx = self.scene_context(obs)
+        B = obs.batch_size
+        if noise is None:
+            noise = self.initial_noise(B, num_candidates or self.cfg.num_candidates, generator)
+        elif noise.shape[0] != B or noise.shape[2:] != (self.num_waypoints, 2):
+            raise Rad2InputError(f"noise shape {tuple(noise.shape)} is not (B, M, {self.num_waypoints}, 2)", field="noise")
+        z = noise.to(ctx.tokens.dtype)
+        steps = ddim_timesteps(self.cfg.train_steps, k)
+        clip = self.cfg.x0_clip
+        for i, t in enumerate(steps):
+            tt = torch.full((B, 1), t, dtype=torch.long, device=z.device)
+            x0 = self.predict_x0(ctx, z, tt).clamp(-clip, clip)
+            if i == len(steps) - 1:
+                z = x0
+                break
+            ab, ab_next = self.alpha_bar[t], self.alpha_bar[steps[i + 1]]
+            eps = (z - ab.sqrt() * x0) / (1 - ab).sqrt()
+            z = ab_next.sqrt() * x0 + (1 - ab_next).sqrt() * eps
+        return self.denormalise(z, obs.ego)

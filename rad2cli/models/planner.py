@@ -1,0 +1,34 @@
+"""The generator (optionally reranked by a discriminator) as a closed-loop planner."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+class GeneratorPlanner:
+    """M candidates from G_θ per decision; scores from D_φ when given, else uniform.
+
+    With uniform scores the rollout picks a candidate at random (``select="random"``),
+    the imitation baseline of the paper's tables.
+    """
+
+    needs_observation = True
+
+    def __init__(self, generator, num_candidates: int = 32, num_steps: int | None = None, seed: int = 0,
+                 discriminator=None, name: str | None = None):
+        generator.check_sampling_args(num_candidates, num_steps)
+        self.gen = generator.eval()
+        self.disc = discriminator.eval() if discriminator is not None else None
+        self.M, self.K = num_candidates, num_steps
+        self.g = torch.Generator().manual_seed(seed)
+        self.name = name or ("generator+discriminator" if discriminator is not None else "generator")
+
+    @torch.inference_mode()
+    def plan(self, obs, env, idx):
+        cand = self.gen.sample(obs, self.M, self.K, generator=self.g)
+        if self.disc is not None:
+            scores = self.disc(obs, cand).numpy()
+        else:
+            scores = np.zeros(cand.shape[:2])
+        return cand.numpy().astype(np.float64), scores
