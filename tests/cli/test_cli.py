@@ -1,0 +1,166 @@
+"""The CLI end to end on tiny budgets, and its handling of bad input (one line, exit 2)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from rad2cli.cli.main import app
+
+runner = CliRunner()
+
+
+def rad2(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def _err_line(res) -> str:
+    lines = [l for l in res.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1, res.stderr
+    return lines[0]
+
+
+def test_help_is_instant_and_version():
+    t = time.perf_counter()
+    out = subprocess.run([sys.executable, "-m", "rad2cli.cli.main", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "ingest" in out.stdout
+    assert time.perf_counter() - t < 3.0  # includes interpreter start; heavy imports stay lazy
+    probe = subprocess.run([sys.executable, "-c", "import sys, rad2cli.cli.main; "
+                            "print(','.join(m for m in ('torch','pyarrow','cv2','rerun','pandas') if m in sys.modules))"],
+                           capture_output=True, text=True)
+    assert probe.stdout.strip() == ""
+    res = rad2("--version")
+    assert res.exit_code == 0 and res.stdout.startswith("rad2 ")
+
+
+@pytest.fixture(scope="module")
+def home(tmp_path_factory):
+    import os
+
+    h = tmp_path_factory.mktemp("home")
+    old = os.environ.get("RAD2_HOME")
+    os.environ["RAD2_HOME"] = str(h)
+    yield h
+    if old is None:
+        os.environ.pop("RAD2_HOME")
+    else:
+        os.environ["RAD2_HOME"] = old
+
+
+@pytest.fixture(scope="module")
+def dataset(home):
+    res = rad2("ingest", "synthetic", "--clips", 10, "--seed", 3, "--name", "tiny", "--workers", 1)
+    assert res.exit_code == 0, res.output
+    return "tiny"
+
+
+def test_ingest_makes_dataset_and_run(home, dataset):
+    res = rad2("datasets", "ls")
+    assert res.exit_code == 0 and "tiny" in res.stdout
+    res = rad2("datasets", "show", dataset, "--clips")
+    assert res.exit_code == 0 and "syn-3-00009" in res.stdout and "lead_brake" in res.stdout
+    (v,) = list((home / "datasets" / "tiny").iterdir())
+    m = json.loads((v / "manifest.json").read_text())
+    res = rad2("runs", "ls", "--command", "ingest synthetic")
+    assert res.exit_code == 0 and "ingest synthetic" in res.stdout
+    assert m["run_id"] and (home / "runs" / m["run_id"] / "run.json").is_file()
+    info = json.loads((home / "runs" / m["run_id"] / "run.json").read_text())
+    assert info["status"] == "finished" and info["outputs"]["datasets"] == [f"tiny@{v.name}"]
+    res = rad2("runs", "show", m["run_id"])
+    assert res.exit_code == 0 and "finished" in res.stdout
+
+
+def test_sim_pretrain_eval_view(home, dataset):
+    res = rad2("sim", "run", "--dataset", dataset, "--planner", "log_replay", "--planner", "pdm", "--clips", 3, "--record", 1)
+    assert res.exit_code == 0, res.output
+    assert "log_replay" in res.stdout and "Safety@1" in res.stdout
+    sim = sorted((home / "runs").glob("*-sim-run-*"))[-1]
+    assert (sim / "results" / "closed_loop.md").is_file() and (sim / "recording.rrd").is_file()
+    res = rad2("pretrain", "--dataset", dataset, "--epochs", 1, "--max-steps", 3, "--batch-size", 8, "--val-clips", 2)
+    assert res.exit_code == 0, res.output
+    pre = sorted((home / "runs").glob("*-pretrain-*"))[-1]
+    assert (pre / "checkpoints" / "best.safetensors").is_file() and (pre / "checkpoints" / "last.safetensors").is_file()
+    m = pq.read_table(pre / "metrics.parquet").to_pandas()
+    assert {"train/loss", "val/ade", "val/fde"} <= set(m["name"])
+    assert json.loads((pre / "run.json").read_text())["status"] == "finished"
+    res = rad2("pretrain", "--resume", pre.name, "--epochs", 2, "--max-steps", 6)
+    assert res.exit_code == 0, res.output
+    resumed = sorted((home / "runs").glob("*-pretrain-*"))[-1]
+    info = json.loads((resumed / "run.json").read_text())
+    assert info["parents"]["runs"] == [pre.name]
+    steps = pq.read_table(resumed / "metrics.parquet").to_pandas()["step"]
+    assert steps.min() > 3  # continued from the checkpoint's step
+    res = rad2("eval", pre.name, "--clips", 2, "-M", 4, "-K", 2, "--baseline", "constant_velocity", "--record", 1)
+    assert res.exit_code == 0, res.output
+    assert "generator best-of-4" in res.stdout and "constant_velocity" in res.stdout
+    ev = sorted((home / "runs").glob("*-eval-*"))[-1]
+    for t in ("open_loop", "closed_loop"):
+        assert (ev / "results" / f"{t}.parquet").is_file() and (ev / "results" / f"{t}.md").is_file()
+    assert (ev / "recording.rrd").is_file()
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["datasets", "show", "nope"], "unknown dataset"),
+    (["datasets", "show", "../etc"], "invalid dataset name"),
+    (["ingest", "synthetic", "--clips", 2, "--name", "a/b"], "invalid dataset name"),
+    (["ingest", "av2", "/no/such/place", "--name", "x"], "no such file"),
+    (["runs", "show", "nope"], "unknown run"),
+    (["runs", "ls", "--status", "bogus"], "unknown status"),
+    (["sim", "run", "--dataset", "tiny", "--planner", "teleport"], "unknown planner"),
+    (["sim", "run", "--dataset", "tiny", "--h-reuse", 0], "h-reuse"),
+    (["pretrain"], "--dataset"),
+    (["view", "tiny"], "--clip"),
+])
+def test_bad_input_one_line_exit_2(home, dataset, args, needle):
+    before = sorted(p.name for p in (home / "runs").iterdir())
+    res = rad2(*args)
+    assert res.exit_code == 2, res.output
+    assert needle in _err_line(res)
+    assert sorted(p.name for p in (home / "runs").iterdir()) == before  # no run left behind
+
+
+def test_bad_checkpoint_and_sampling_args(home, dataset):
+    pre = sorted((home / "runs").glob("*-pretrain-*"))
+    if not pre:
+        pytest.skip("needs the pretrain run of test_sim_pretrain_eval_view")
+    res = rad2("eval", pre[0].name, "-M", 0)
+    assert res.exit_code == 2 and "num_candidates" in _err_line(res)
+    res = rad2("eval", pre[0].name, "-K", 1000)
+    assert res.exit_code == 2 and "num_steps" in _err_line(res)
+    ck = pre[0] / "checkpoints" / "best.safetensors"
+    data = ck.read_bytes()
+    ck.write_bytes(data[: len(data) // 3])
+    try:
+        res = rad2("eval", pre[0].name, "--clips", 1)
+        assert res.exit_code == 2 and "best.safetensors" in _err_line(res)
+    finally:
+        ck.write_bytes(data)
+
+
+def test_corrupt_dataset_is_refused(home, dataset):
+    (v,) = list((home / "datasets" / "tiny").iterdir())
+    p = v / "map.parquet"
+    data = p.read_bytes()
+    p.write_bytes(data[:100])
+    try:
+        res = rad2("sim", "run", "--dataset", "tiny", "--clips", 1)
+        assert res.exit_code == 2 and "map.parquet" in _err_line(res)
+    finally:
+        p.write_bytes(data)
+
+
+def test_view_screenshot_of_dataset_clip(home, dataset, tmp_path):
+    out = tmp_path / "clip.png"
+    res = rad2("view", dataset, "--clip", "syn-3-00000", "--screenshot", out)
+    if res.exit_code == 2:
+        assert "mesa-vulkan-drivers" in _err_line(res)
+    else:
+        assert res.exit_code == 0, res.output
+        assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
