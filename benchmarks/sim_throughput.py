@@ -65,9 +65,18 @@ def memcpy_bandwidth(nbytes: int = 256 << 20) -> float:
     return 2 * nbytes / best  # bytes read + written per second
 
 
-def warp_bandwidth(B: int = 64, dtype=np.uint8, repeats: int = 20) -> dict:
+def warp_bandwidth(B: int = 64, dtype=np.uint8, layout: str | None = None, repeats: int = 20) -> dict:
+    """Best-of time of ``warp`` on random features (B, 8, 128, 128) in ``layout``: "planar"
+    (B, 2, 128, 128, 4), what RasterProvider stores and the simulator warps (default for
+    uint8), or "chw" (classic, e.g. float32 learned features; default otherwise); bytes
+    read + written per second."""
+    from rad2cli.sim.bev import to_planar
+
+    layout = layout or ("planar" if np.dtype(dtype) == np.uint8 else "chw")
     rng = np.random.default_rng(0)
     ref = rng.integers(0, 255, size=(B, 8, 128, 128)).astype(dtype)
+    if layout == "planar":
+        ref = to_planar(ref)
     pose = np.zeros((B, 3))
     pose[:, 0] = rng.uniform(-3, 3, B)
     pose[:, 1] = rng.uniform(-3, 3, B)
@@ -79,7 +88,8 @@ def warp_bandwidth(B: int = 64, dtype=np.uint8, repeats: int = 20) -> dict:
         t = time.perf_counter()
         warp(ref, M)
         best = min(best, time.perf_counter() - t)
-    return {"B": B, "dtype": np.dtype(dtype).name, "ms": round(best * 1e3, 2), "bytes_per_s": 2 * ref.nbytes / best}
+    return {"B": B, "layout": layout, "dtype": np.dtype(dtype).name, "ms": round(best * 1e3, 2),
+            "bytes_per_s": 2 * ref.nbytes / best}
 
 
 def main() -> None:

@@ -1,9 +1,12 @@
 """BEV-Warp throughput vs this machine's memory bandwidth; prints one JSON object.
 
 For B environments of C × H × W features (default raster: 8 × 128 × 128), times
-``rad2cli.sim.warp.warp`` (uint8 and float32), the bytes it moves (read + write) per
-second, and the ratio to ``np.copyto`` bandwidth of a large buffer (target: ≥ 25 % at
-B = 64). Also times rasterising one step of a hand-built clip.
+``rad2cli.sim.warp.warp`` on the planar uint8 layout the simulator uses (RasterProvider's
+(B, 2, H, W, 4)), and on the classic (B, C, H, W) layout in uint8 and float32 (learned
+features), the bytes it moves (read + write) per second, and the ratio to ``np.copyto``
+bandwidth of a large buffer (target: ≥ 25 % at B = 64, planar uint8). Also: the share of
+the planar time spent rotating the velocity pair, rasterising one step of a hand-built
+clip, and filling the reference cache for a whole clip vs every 4th step (h_reuse = 4).
 
     .venv/bin/python benchmarks/warp_bandwidth.py [--repeats 20] [--threads 2]
 """
@@ -65,7 +68,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from rad2cli.geometry import compose
-    from rad2cli.sim.bev import RasterProvider, rasterize_steps
+    from rad2cli.sim.bev import RasterProvider, rasterize_steps, to_planar
     from rad2cli.sim.types import BEVConfig
     from rad2cli.sim.warp import relative_transform, warp
 
@@ -74,17 +77,23 @@ def main() -> None:
     rng = np.random.default_rng(0)
     mem_bw = memcpy_bandwidth()
     rows = []
-    for dtype in ("uint8", "float32"):
+    for layout, dtype in (("planar", "uint8"), ("chw", "uint8"), ("chw", "float32")):
         for B in (1, 16, 64, 256):
             ref = (rng.random((B, C, H, W)) * 255).astype(dtype)
+            if layout == "planar":
+                ref = to_planar(ref)
             ref_pose = np.zeros((B, 3))
             pose = np.stack([rng.uniform(-3, 3, B), rng.uniform(-3, 3, B), np.deg2rad(rng.uniform(-10, 10, B))], -1)
             M = relative_transform(pose, ref_pose)
             t = _median_time(lambda: warp(ref, M, cfg, threads=args.threads), args.repeats)
             moved = 2 * ref.nbytes
-            rows.append({"dtype": dtype, "B": B, "ms": round(t * 1e3, 3), "us_per_env": round(t * 1e6 / B, 2),
-                         "bytes_moved": moved, "GBps": round(moved / t / 1e9, 3),
-                         "ratio_to_memcpy": round(moved / t / mem_bw, 4)})
+            row = {"layout": layout, "dtype": dtype, "B": B, "ms": round(t * 1e3, 3),
+                   "us_per_env": round(t * 1e6 / B, 2), "bytes_moved": moved, "GBps": round(moved / t / 1e9, 3),
+                   "ratio_to_memcpy": round(moved / t / mem_bw, 4)}
+            if layout == "planar" and B == 64:
+                t0 = _median_time(lambda: warp(ref, M, cfg, threads=args.threads, rotate_vectors=False), args.repeats)
+                row["ms_without_velocity_rotation"] = round(t0 * 1e3, 3)
+            rows.append(row)
 
     scene = _demo_scene()
     T = int(scene.num_steps[0])
@@ -92,8 +101,9 @@ def main() -> None:
     t_raster = _median_time(lambda: rasterize_steps(scene, 0, np.arange(T), poses, cfg), 3) / T
     prov = RasterProvider(cfg)
     t_cache = _median_time(lambda: (prov.cache.clear(), prov.reference(scene, 0, np.arange(T))), 3)
+    t_lazy = _median_time(lambda: (prov.cache.clear(), prov.reference(scene, 0, np.arange(0, T, 4))), 3)
 
-    at64 = {r["dtype"]: r["ratio_to_memcpy"] for r in rows if r["B"] == 64}
+    at64 = {f"{r['layout']}/{r['dtype']}": r["ratio_to_memcpy"] for r in rows if r["B"] == 64}
     print(json.dumps({
         "machine": {"cpus": os.cpu_count(), "threads": args.threads},
         "bev": {"C": C, "H": H, "W": W},
@@ -104,6 +114,7 @@ def main() -> None:
         "meets_target": {k: v >= 0.25 for k, v in at64.items()},
         "raster_ms_per_step": round(t_raster * 1e3, 3),
         "reference_clip_ms": {"steps": T, "ms": round(t_cache * 1e3, 1),
+                              "every_4th_step_ms": round(t_lazy * 1e3, 1),
                               "MB": round(prov.cache.nbytes / 1e6, 2)},
     }, indent=1))
 

@@ -21,10 +21,16 @@ Storage encoding (uint8, ``(C, H, W)``; one 150-step clip of 8 × 128 × 128 is 
 to 0 (0 for occupancy, 128 for velocity) is what the warp fills outside the reference view
 (:func:`storage_zero`).
 
+Layouts: :func:`rasterize` / :func:`rasterize_steps` return the classic ``(..., C, H, W)``;
+the reference cache stores the planar ``(..., P, H, W, 4)``, P = ⌈C/4⌉ (:func:`to_planar`,
+:func:`to_chw`): plane p is channels 4p..4p+3 channels-last, a contiguous 4-channel image
+OpenCV warps without copies. :func:`decode` takes either and returns float32 (..., C, H, W).
+
 Providers (:class:`BEVProvider`) hand the simulator reference features ``B_ref[t]`` of
-logged steps around the logged ego pose: :class:`RasterProvider` rasterises each clip once
-(:class:`ReferenceBEV`, an LRU cache with a byte budget); :class:`PrecomputedProvider`
-serves a user's learned BEV features from safetensors files (:func:`save_precomputed`).
+logged steps around the logged ego pose: :class:`RasterProvider` rasterises each clip step
+once, when first asked for (:class:`ReferenceBEV`, an LRU cache with a byte budget;
+planar); :class:`PrecomputedProvider` serves a user's learned BEV features from
+safetensors files (:func:`save_precomputed`; classic layout).
 """
 
 from __future__ import annotations
@@ -51,6 +57,8 @@ VEL_ZERO = 128
 """uint8 code of 0 m/s."""
 VEL_SCALE = 4.0
 """uint8 codes per m/s."""
+PLANE = 4
+"""Channels per plane of the planar layout (:func:`to_planar`)."""
 
 _SHIFT = 4  # fixed-point bits of OpenCV drawing coordinates (1/16 px)
 _VEHICLE_KINDS = (AGENT_KINDS.index("vehicle"), AGENT_KINDS.index("static"))
@@ -100,10 +108,107 @@ def _codec(channels: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     return scale[:, None, None], offset[:, None, None]
 
 
-def decode(bev: np.ndarray, channels: tuple[str, ...] = BEV_CHANNELS) -> np.ndarray:
-    """uint8 raster (..., C, H, W) -> float32: occupancy 0..1, velocity m/s."""
-    scale, offset = _codec(tuple(channels))
-    out = np.asarray(bev).astype(np.float32)
+# ---------------------------------------------------------------------------------------
+# Layouts: classic (..., C, H, W) and planar (..., P, H, W, 4)
+
+
+def num_planes(C: int) -> int:
+    """Planes of the planar layout holding C channels: ⌈C/4⌉."""
+    return -(-int(C) // PLANE)
+
+
+def is_planar(shape: tuple[int, ...], C: int, H: int | None = None, W: int | None = None) -> bool:
+    """Whether an array of ``shape`` is planar (..., ⌈C/4⌉, H, W, 4) rather than classic
+    (..., C, H, W). With H and W given this is unambiguous; without, a shape that fits both
+    counts as classic."""
+    shape = tuple(shape)
+    if len(shape) < 4 or shape[-1] != PLANE or shape[-4] != num_planes(C):
+        return False
+    if H is not None and W is not None:
+        return shape[-3:-1] == (H, W) and shape[-3:] != (C, H, W)
+    return shape[-3] != C
+
+
+def to_planar(bev: np.ndarray, fill: float = 0) -> np.ndarray:
+    """Classic (..., C, H, W) -> planar (..., ⌈C/4⌉, H, W, 4), same dtype; channel c is slot
+    c % 4 of plane c // 4, unused slots of the last plane hold ``fill``."""
+    bev = np.asarray(bev)
+    *lead, C, H, W = bev.shape
+    P = num_planes(C)
+    out = np.empty((*lead, P, H, W, PLANE), bev.dtype)
+    flat_in = bev.reshape(-1, C, H, W)
+    flat_out = out.reshape(-1, P, H, W, PLANE)
+    if C % PLANE:
+        flat_out[:, -1] = fill
+    if bev.dtype == np.uint8 and C % PLANE == 0 and flat_in.flags.c_contiguous:
+        for n in range(flat_in.shape[0]):  # cv2.merge interleaves ~3x faster than numpy
+            for p in range(P):
+                cv2.merge(list(flat_in[n, PLANE * p: PLANE * (p + 1)]), flat_out[n, p])
+        return out
+    for c in range(C):
+        flat_out[:, c // PLANE, :, :, c % PLANE] = flat_in[:, c]
+    return out
+
+
+def to_chw(bev: np.ndarray, C: int) -> np.ndarray:
+    """Planar (..., P, H, W, 4) -> classic (..., C, H, W) (contiguous, same dtype)."""
+    bev = np.asarray(bev)
+    *lead, P, H, W, _ = bev.shape
+    return np.ascontiguousarray(np.moveaxis(bev, -1, -3).reshape(*lead, P * PLANE, H, W)[..., :C, :, :])
+
+
+def _decode_planar(bev: np.ndarray, scale: np.ndarray, offset: np.ndarray, threads: int = 2) -> np.ndarray:
+    """Planar (..., P, H, W, 4) -> float32 (..., C, H, W) ``stored * scale + offset`` with
+    per-channel (C,) scale and offset: per item, cv2.split into planes, then one
+    ``cv2.addWeighted`` (to float32) per run of channels with equal coefficients; items
+    split across the warp's thread pool."""
+    from rad2cli.sim.warp import parallel_range
+
+    bev = np.asarray(bev)
+    C = len(scale)
+    if bev.dtype not in (np.uint8, np.float32):
+        chw = to_chw(bev, C).astype(np.float32)
+        return chw * scale[:, None, None].astype(np.float32) + offset[:, None, None].astype(np.float32)
+    bev = np.ascontiguousarray(bev)
+    *lead, P, H, W, _ = bev.shape
+    src = bev.reshape(-1, P, H, W, PLANE)
+    out = np.empty((src.shape[0], C, H, W), np.float32)
+    runs, c0 = [], 0
+    for c in range(1, C + 1):
+        if c == C or (scale[c], offset[c]) != (scale[c0], offset[c0]):
+            runs.append((c0, c, float(scale[c0]), float(offset[c0])))
+            c0 = c
+
+    def job(lo, hi):
+        u = np.empty((P * PLANE, H, W), bev.dtype)
+        planes = [list(u[PLANE * p: PLANE * (p + 1)]) for p in range(P)]
+        flat = [(u[a:b].reshape((b - a) * H, W), a, b, sc, of) for a, b, sc, of in runs]
+        for n in range(lo, hi):
+            sn, on = src[n], out[n]
+            for p in range(P):
+                cv2.split(sn[p], planes[p])
+            for s2, a, b, sc, of in flat:
+                cv2.addWeighted(s2, sc, s2, 0.0, of, on[a:b].reshape((b - a) * H, W), cv2.CV_32F)
+
+    parallel_range(job, src.shape[0], threads)
+    return out.reshape(*lead, C, H, W)
+
+
+def decode(bev: np.ndarray, channels: tuple[str, ...] = BEV_CHANNELS, layout: str | None = None) -> np.ndarray:
+    """uint8 raster -> float32 (..., C, H, W): occupancy 0..1, velocity m/s.
+
+    bev: classic (..., C, H, W) or planar (..., ⌈C/4⌉, H, W, 4) (``layout`` "chw" or
+    "planar"; default guessed by :func:`is_planar`).
+    """
+    channels = tuple(channels)
+    bev = np.asarray(bev)
+    if layout is None:
+        layout = "planar" if is_planar(bev.shape, len(channels)) else "chw"
+    if layout == "planar":
+        scale, offset = _codec(channels)
+        return _decode_planar(bev, scale[:, 0, 0], offset[:, 0, 0])
+    scale, offset = _codec(channels)
+    out = bev.astype(np.float32)
     out *= scale
     out += offset
     return out
@@ -314,17 +419,35 @@ def _broadcast_idx(scene_idx, steps) -> tuple[np.ndarray, np.ndarray]:
     return scene_idx, steps
 
 
-class ReferenceBEV:
-    """Reference rasters ``B_ref[t]`` of every step of a clip around the logged ego pose.
+class _ClipRasters:
+    """One clip's reference rasters, filled step by step: planar (T, P, H, W, 4) uint8 and
+    the (T,) mask of steps rasterised so far."""
 
-    Each clip is rasterised once, on first use, and kept in memory (uint8, (T, C, H, W))
-    in an LRU cache keyed by clip id with a byte budget.
+    def __init__(self, T: int, cfg: BEVConfig):
+        C = len(cfg.channels)
+        self.data = np.empty((T, num_planes(C), cfg.height_px, cfg.width_px, PLANE), np.uint8)
+        self.filled = np.zeros(T, bool)
+
+    @property
+    def nbytes(self) -> int:
+        return self.data.nbytes
+
+
+class ReferenceBEV:
+    """Reference rasters ``B_ref[t]`` of a clip's steps around the logged ego pose.
+
+    Stored planar (uint8, (T, P, H, W, 4), :func:`to_planar`) per clip in an LRU cache
+    keyed by clip id with a byte budget (a clip's whole array counts from its first use).
+    Steps are rasterised lazily, the first time they are asked for: with ``h_reuse`` = 4
+    only every 4th step is ever observed.
     """
 
     def __init__(self, cfg: BEVConfig = BEVConfig(), style: RasterStyle = RasterStyle(),
                  max_bytes: int = 2 << 30):
         self.cfg, self.style = cfg, style
         self._cache = _LRU(max_bytes)
+        self.rasterised = 0
+        """Steps rasterised so far (all clips)."""
 
     @property
     def nbytes(self) -> int:
@@ -338,22 +461,46 @@ class ReferenceBEV:
     def misses(self) -> int:
         return self._cache.misses
 
-    def clip(self, scene: SceneBatch, scene_idx: int) -> np.ndarray:
-        """(T, C, H, W) uint8 reference rasters of clip ``scene_idx`` (T = its own length)."""
-        s = int(scene_idx)
+    def _entry(self, scene: SceneBatch, s: int) -> _ClipRasters:
         key = scene.clips[s].clip_id
-        arr = self._cache.get(key)
-        if arr is None:
-            T = int(scene.num_steps[s])
-            arr = rasterize_steps(scene, s, np.arange(T), scene.ego_log[s, :T], self.cfg, self.style)
-            self._cache.put(key, arr)
-        return arr
+        e = self._cache.get(key)
+        if e is None:
+            e = _ClipRasters(int(scene.num_steps[s]), self.cfg)
+            self._cache.put(key, e)
+        return e
+
+    def _fill(self, e: _ClipRasters, scene: SceneBatch, s: int, steps: np.ndarray) -> None:
+        need = np.unique(steps[~e.filled[steps]])
+        if need.size:
+            r = rasterize_steps(scene, s, need, scene.ego_log[s, need], self.cfg, self.style)
+            e.data[need] = to_planar(r)
+            e.filled[need] = True
+            self.rasterised += int(need.size)
+
+    def filled(self, scene: SceneBatch, scene_idx: int) -> np.ndarray | None:
+        """(T,) steps of clip ``scene_idx`` rasterised so far (a copy), None if not cached
+        (does not count as a cache access)."""
+        e = self._cache._d.get(scene.clips[int(scene_idx)].clip_id)
+        return None if e is None else e.filled.copy()
+
+    def clip(self, scene: SceneBatch, scene_idx: int) -> np.ndarray:
+        """(T, P, H, W, 4) planar uint8 reference rasters of every step of clip ``scene_idx``
+        (T = its own length), rasterising the missing ones."""
+        s = int(scene_idx)
+        e = self._entry(scene, s)
+        self._fill(e, scene, s, np.arange(len(e.filled)))
+        return e.data
 
     def get(self, scene: SceneBatch, scene_idx, steps) -> np.ndarray:
-        """(K, C, H, W) references for scene indices (K,) (or one int) and steps (K,);
-        steps are clamped to each clip's last step."""
+        """(K, P, H, W, 4) planar references for scene indices (K,) (or one int) and steps
+        (K,); steps are clamped to each clip's last step. Only these steps are rasterised."""
         scene_idx, steps = _broadcast_idx(scene_idx, steps)
-        arrays = {int(s): self.clip(scene, int(s)) for s in np.unique(scene_idx)}
+        arrays = {}
+        for s in np.unique(scene_idx).tolist():
+            e = self._entry(scene, s)
+            T = len(e.filled)
+            self._fill(e, scene, s, np.clip(steps[scene_idx == s], 0, T - 1))
+            arrays[s] = e.data
         return _gather(arrays, scene, scene_idx, steps)
 
     def clear(self) -> None:
@@ -364,9 +511,12 @@ class ReferenceBEV:
 class BEVProvider(Protocol):
     """Source of reference BEV features for the warp.
 
-    ``reference`` returns features in the provider's storage dtype; ``border_for(dtype)``
-    (C,) is the stored value of "nothing here" (what the warp fills outside the reference
-    view); ``decode`` turns stored (warped) features into float32.
+    ``reference`` returns features in the provider's storage dtype and layout (classic
+    (K, C, H, W) or planar (K, P, H, W, 4), see :func:`to_planar`; :func:`rad2cli.sim.warp.warp`
+    takes either and keeps it); ``border_for(dtype)`` (C,) is the stored value of "nothing
+    here" (what the warp fills outside the reference view); ``decode`` turns stored
+    (warped) features into float32 (..., C, H, W); ``to_chw`` turns them into classic
+    (..., C, H, W) in the stored dtype (traces for the viewer).
     """
 
     config: BEVConfig
@@ -377,16 +527,26 @@ class BEVProvider(Protocol):
         ...
 
     def reference(self, scene: SceneBatch, scene_idx, steps) -> np.ndarray:
-        """(K, C, H, W) reference features at clip steps (K,) around the logged ego pose."""
+        """(K, ...) reference features at clip steps (K,) around the logged ego pose."""
         ...
 
     def decode(self, bev: np.ndarray) -> np.ndarray:
-        """Stored features (..., C, H, W) -> float32."""
+        """Stored features (..., C, H, W) or (..., P, H, W, 4) -> float32 (..., C, H, W)."""
+        ...
+
+    def to_chw(self, bev: np.ndarray) -> np.ndarray:
+        """Stored features in the provider's layout -> (..., C, H, W), stored dtype."""
         ...
 
 
+def _provider_planar(bev: np.ndarray, cfg: BEVConfig) -> bool:
+    return is_planar(np.shape(bev), len(cfg.channels), cfg.height_px, cfg.width_px)
+
+
 class RasterProvider:
-    """The semantic raster (uint8, module docstring) with a per-clip reference cache."""
+    """The semantic raster (uint8, module docstring) with a per-clip reference cache;
+    references are planar (K, P, H, W, 4) (P = 2 for the 8 default channels: drivable,
+    lane_center, lane_boundary, route | vehicle, pedestrian_cyclist, agent_vx, agent_vy)."""
 
     def __init__(self, cfg: BEVConfig = BEVConfig(), style: RasterStyle = RasterStyle(),
                  cache_bytes: int = 2 << 30):
@@ -401,7 +561,10 @@ class RasterProvider:
         return self.cache.get(scene, scene_idx, steps)
 
     def decode(self, bev: np.ndarray) -> np.ndarray:
-        return decode(bev, self.channels)
+        return decode(bev, self.channels, "planar" if _provider_planar(bev, self.config) else "chw")
+
+    def to_chw(self, bev: np.ndarray) -> np.ndarray:
+        return to_chw(bev, len(self.channels)) if _provider_planar(bev, self.config) else np.asarray(bev)
 
 
 META_FILE = "bev.json"
@@ -539,9 +702,17 @@ class PrecomputedProvider:
         return _gather(arrays, scene, scene_idx, steps)
 
     def decode(self, bev: np.ndarray) -> np.ndarray:
+        """Stored (..., C, H, W) (or planar (..., P, H, W, 4)) -> float32 (..., C, H, W)."""
+        if _provider_planar(bev, self.config):
+            C = len(self.channels)
+            return _decode_planar(bev, np.full(C, self.scale), np.full(C, self.offset))
         out = np.asarray(bev).astype(np.float32)
         if self.scale != 1.0:
             out *= self.scale
         if self.offset != 0.0:
             out += self.offset
         return out
+
+    def to_chw(self, bev: np.ndarray) -> np.ndarray:
+        """Features (stored classic, so unchanged; planar input is converted)."""
+        return to_chw(bev, len(self.channels)) if _provider_planar(bev, self.config) else np.asarray(bev)

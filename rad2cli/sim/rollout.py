@@ -75,6 +75,8 @@ def run_closed_loop(
         if len(live):
             ref = env.reference_bev(live)
             warped = env.warped_bev(live)
+            to_chw = getattr(env.provider, "to_chw", np.asarray)  # traces are (T, C, H, W)
+            ref, warped = to_chw(ref), to_chw(warped)
             if tr["bev_ref"] is None:
                 tr["bev_ref"] = np.zeros((len(trace_envs), Tm) + ref.shape[1:], ref.dtype)
                 tr["bev_warped"] = np.zeros_like(tr["bev_ref"])

@@ -19,26 +19,41 @@ Frames and conventions:
 Vector-valued channel pairs (the raster's ego-frame agent velocity) are also rotated by
 M's yaw, since moving pixels does not turn the vectors they hold.
 
-Implementation: ``cv2.warpAffine`` on ≤4-channel HWC planes (OpenCV's 4-channel kernels
-cost about as much as one plane), batch split across a 2-thread pool (OpenCV releases the
-GIL; it is set to one internal thread so the pool does not oversubscribe the cores).
+Layouts (:func:`warp` returns the layout it is given):
+
+- classic ``(B, C, H, W)`` (e.g. float32 learned features);
+- planar ``(B, P, H, W, 4)``, P = ⌈C/4⌉ (:func:`rad2cli.sim.bev.to_planar`): plane p holds
+  channels 4p..4p+3 channels-last, so each plane is a contiguous 4-channel image that
+  ``cv2.warpAffine`` reads and writes in place (OpenCV's 4-channel kernels cost about as
+  much as one plane). This is what :class:`~rad2cli.sim.bev.RasterProvider` stores.
+
+Implementation: ``cv2.warpAffine`` per plane (planar; classic merges 4 channels into a
+4-channel image per warp and splits it back), the batch split across a 2-thread pool
+(OpenCV releases the GIL; it is set to one internal thread so the pool does not
+oversubscribe the cores). The velocity rotation is two ``cv2.addWeighted`` passes on the
+pair's planes (planar: the plane holding them is warped to scratch, split, rotated and
+merged into the output, ~1/6 of a planar warp), skipped where it cannot change a uint8
+code (|yaw| below ~0.2°).
 """
 
 from __future__ import annotations
 
-import math
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
 
 from rad2cli.geometry import relative_pose, se2_matrix
-from rad2cli.sim.bev import VELOCITY_CHANNELS, storage_zero
+from rad2cli.sim.bev import PLANE, VELOCITY_CHANNELS, num_planes, storage_zero
 from rad2cli.sim.types import BEVConfig
 
 _FLAGS = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+_BORDER = cv2.BORDER_CONSTANT
 _POOL: ThreadPoolExecutor | None = None
 _POOL_THREADS = 0
+_POOL_PREFIX = "bev-warp"
+LAYOUTS = ("chw", "planar")
 
 
 def relative_transform(pose: np.ndarray, ref_pose: np.ndarray) -> np.ndarray:
@@ -85,10 +100,24 @@ def _pool(threads: int) -> ThreadPoolExecutor:
     if _POOL is None or _POOL_THREADS != threads:
         if _POOL is not None:
             _POOL.shutdown(wait=True)
-        _POOL = ThreadPoolExecutor(threads, thread_name_prefix="bev-warp", initializer=cv2.setNumThreads,
+        _POOL = ThreadPoolExecutor(threads, thread_name_prefix=_POOL_PREFIX, initializer=cv2.setNumThreads,
                                    initargs=(1,))
         _POOL_THREADS = threads
     return _POOL
+
+
+def parallel_range(fn, n: int, threads: int = 2, min_per_thread: int = 2) -> None:
+    """Run ``fn(lo, hi)`` over contiguous chunks of ``range(n)`` on the warp's thread pool
+    (inline when one chunk suffices). ``fn`` should spend its time in GIL-releasing code."""
+    threads = max(1, min(int(threads), n // max(min_per_thread, 1)))
+    if threads <= 1 or threading.current_thread().name.startswith(_POOL_PREFIX):  # no nesting
+        cv2.setNumThreads(1)
+        fn(0, n)
+        return
+    edges = np.linspace(0, n, threads + 1).astype(int).tolist()
+    futs = [_pool(threads).submit(fn, lo, hi) for lo, hi in zip(edges[:-1], edges[1:])]
+    for f in futs:
+        f.result()
 
 
 def _chunks(C: int) -> list[tuple[int, int]]:
@@ -102,65 +131,129 @@ def _vector_pairs(cfg: BEVConfig) -> tuple[tuple[int, int], ...]:
     return ()
 
 
-def _rotate_pair(vi: np.ndarray, vj: np.ndarray, z: float, c: float, s: float, tmp: np.ndarray) -> None:
-    """Rotate the vector field (vi, vj) (H, W planes, in place) by (c, s) about code z.
+def _rotation_needed(c: np.ndarray, s: np.ndarray, dtype, zs: list[float]) -> np.ndarray:
+    """(B,) whether rotating by (c, s) can change a stored value. uint8: the change of a code
+    u is ``(c-1)(u-z) - s(v-z)``, below half a code (so rounding undoes it) when
+    ``(1 - c + |s|) · max|u - z| < 0.5``; float: any rotation above 1e-9 rad."""
+    if np.dtype(dtype) != np.uint8 or not zs:
+        return np.abs(s) > 1e-9
+    span = max(max(z, 255.0 - z) for z in zs)
+    return (np.abs(s) > 1e-9) & ((1.0 - c + np.abs(s)) * span >= 0.49)
 
-    ``vi' = c·vi - s·vj + z(1 - c + s)``, ``vj' = s·vi + c·vj + z(1 - s - c)``; one
-    saturating OpenCV pass per plane.
-    """
-    cv2.addWeighted(vi, c, vj, -s, z * (1.0 - c + s), dst=tmp)
-    cv2.addWeighted(vi, s, vj, c, z * (1.0 - s - c), dst=vj)
-    vi[...] = tmp
+
+def _rotate_pair(vi, vj, di, dj, z: float, c: float, s: float) -> None:
+    """(di, dj) = (vi, vj) rotated by (c, s) about code z (H, W planes; di, dj distinct from
+    vi, vj): ``vi' = c·vi - s·vj + z(1 - c + s)``, ``vj' = s·vi + c·vj + z(1 - s - c)``; one
+    saturating OpenCV pass per plane."""
+    cv2.addWeighted(vi, c, vj, -s, z * (1.0 - c + s), dst=di)
+    cv2.addWeighted(vi, s, vj, c, z * (1.0 - s - c), dst=dj)
 
 
-def _warp_range(ref, out, A, yaw, identity, border, pairs, lo, hi):
-    """Warp environments lo..hi-1 (runs in a pool thread)."""
+def _warp_chw_range(ref, out, A, cs, rot, identity, border, pairs, lo, hi):
+    """Classic layout: warp environments lo..hi-1 (runs in a pool thread). Groups of 4
+    channels are merged into one 4-channel image per warp (OpenCV's 4-channel kernel costs
+    little more than its 1-channel one) and split into the output planes."""
     C, H, W = ref.shape[1:]
-    chunks = _chunks(C)
-    tmp = np.empty((H, W), ref.dtype)
+    dsize = (W, H)
+    rot_ch = {k for p in pairs for k in p}
+    tmp = {k: np.empty((H, W), ref.dtype) for k in rot_ch}
+    bvals = [float(v) for v in border]
+    chunks = [(c0, c1, tuple(bvals[c0:c1]) + (0.0,) * (4 - (c1 - c0))) for c0, c1 in _chunks(C)]
+    hwc = np.empty((H, W, 4), ref.dtype)
     for b in range(lo, hi):
         if identity[b]:
             out[b] = ref[b]
             continue
-        for c0, c1 in chunks:
+        a, rb, ob, rotb = A[b], ref[b], out[b], rot[b]
+        dst = [tmp[k] if rotb and k in rot_ch else ob[k] for k in range(C)]
+        for c0, c1, bv in chunks:
             n = c1 - c0
-            bv = tuple(float(v) for v in border[c0:c1]) + (0.0,) * (4 - n)
             if n == 1:
-                cv2.warpAffine(ref[b, c0], A[b], (W, H), dst=out[b, c0], flags=_FLAGS,
-                               borderMode=cv2.BORDER_CONSTANT, borderValue=bv)
+                cv2.warpAffine(rb[c0], a, dsize, dst[c0], _FLAGS, _BORDER, bv)
                 continue
-            planes = [ref[b, k] for k in range(c0, c1)]
+            planes = [rb[k] for k in range(c0, c1)]
             planes += [planes[-1]] * (4 - n)  # 2/3-channel kernels are slower than 4
-            hwc = cv2.warpAffine(cv2.merge(planes), A[b], (W, H), flags=_FLAGS,
-                                 borderMode=cv2.BORDER_CONSTANT, borderValue=bv)
+            cv2.warpAffine(cv2.merge(planes), a, dsize, hwc, _FLAGS, _BORDER, bv)
             if n == 4:
-                cv2.split(hwc, [out[b, k] for k in range(c0, c1)])
+                cv2.split(hwc, dst[c0:c1])
             else:
                 for k in range(n):
-                    out[b, c0 + k] = hwc[:, :, k]
-        c, s = math.cos(yaw[b]), math.sin(yaw[b])
-        if abs(s) > 1e-9:
+                    dst[c0 + k][...] = hwc[:, :, k]
+        if rotb:
+            c, s = cs[b]
             for i, j in pairs:
-                _rotate_pair(out[b, i], out[b, j], float(border[i]), c, s, tmp)
+                _rotate_pair(tmp[i], tmp[j], ob[i], ob[j], bvals[i], c, s)
+
+
+def _warp_planar_range(ref, out, A, cs, rot, identity, bv, pairs, lo, hi):
+    """Planar layout (B, P, H, W, 4): warp environments lo..hi-1 (runs in a pool thread).
+
+    pairs: ((plane_i, slot_i), (plane_j, slot_j), z) per vector pair."""
+    P, H, W = ref.shape[1:4]
+    dsize = (W, H)
+    rot_planes = sorted({p for (pi, _), (pj, _), _ in pairs for p in (pi, pj)})
+    tmp = {p: np.empty((H, W, PLANE), ref.dtype) for p in rot_planes}
+    split = {p: [np.empty((H, W), ref.dtype) for _ in range(PLANE)] for p in rot_planes}
+    res = [(np.empty((H, W), ref.dtype), np.empty((H, W), ref.dtype)) for _ in pairs]
+    merged = {p: list(split[p]) for p in rot_planes}  # split planes with rotated slots swapped in
+    for ((pi, si), (pj, sj), _), (ri, rj) in zip(pairs, res):
+        merged[pi][si], merged[pj][sj] = ri, rj
+    warp_affine = cv2.warpAffine
+    for b in range(lo, hi):
+        if identity[b]:
+            out[b] = ref[b]
+            continue
+        a, rb, ob = A[b], ref[b], out[b]
+        if not rot[b]:
+            for p in range(P):
+                warp_affine(rb[p], a, dsize, ob[p], _FLAGS, _BORDER, bv[p])
+            continue
+        for p in range(P):
+            warp_affine(rb[p], a, dsize, tmp[p] if p in tmp else ob[p], _FLAGS, _BORDER, bv[p])
+        for p in rot_planes:
+            cv2.split(tmp[p], split[p])
+        c, s = cs[b]
+        for ((pi, si), (pj, sj), z), (ri, rj) in zip(pairs, res):
+            _rotate_pair(split[pi][si], split[pj][sj], ri, rj, z, c, s)
+        for p in rot_planes:
+            cv2.merge(merged[p], ob[p])
 
 
 def warp(ref: np.ndarray, M: np.ndarray, cfg: BEVConfig = BEVConfig(), *,
          border: np.ndarray | None = None, rotate_vectors: bool | None = None,
-         threads: int = 2) -> np.ndarray:
-    """Warp reference features (B, C, H, W) by relative transforms M (B, 3, 3): (B, C, H, W).
+         threads: int = 2, layout: str | None = None) -> np.ndarray:
+    """Warp reference features by relative transforms M (B, 3, 3); returns ref's layout.
 
-    ref: uint8 or float32 (other dtypes are computed in float32). M: ``P⁻¹ · P_ref`` per
-    environment (:func:`relative_transform`). border: (C,) value filled where the output
-    sees outside the reference view; default the stored zero of each raster channel
-    (128 for uint8 velocity, else 0). rotate_vectors: rotate the (agent_vx, agent_vy)
-    channel pair by M's yaw; default True when both are in ``cfg.channels``. Identity
-    transforms return the input exactly. Bilinear; ``threads`` pool threads.
+    ref: classic (B, C, H, W) or planar (B, P, H, W, 4) with P = ⌈C/4⌉, C =
+    ``len(cfg.channels)`` (module docstring); ``layout`` ("chw" or "planar") overrides the
+    default (planar iff ``ref.ndim == 5``). uint8 or float32 (other dtypes are computed in
+    float32). M: ``P⁻¹ · P_ref`` per environment (:func:`relative_transform`). border: (C,)
+    value filled where the output sees outside the reference view; default the stored zero
+    of each raster channel (128 for uint8 velocity, else 0); planar pad slots get 0.
+    rotate_vectors: rotate the (agent_vx, agent_vy) channel pair by M's yaw; default True
+    when both are in ``cfg.channels`` (and, classic, C matches them). Identity transforms
+    return the input exactly. Bilinear; ``threads`` pool threads.
     """
     ref = np.asarray(ref)
+    if layout is None:
+        layout = "planar" if ref.ndim == 5 else "chw"
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {LAYOUTS}, not {layout!r}")
     if ref.dtype not in (np.uint8, np.float32):
         ref = ref.astype(np.float32)
     ref = np.ascontiguousarray(ref)
-    B, C, H, W = ref.shape
+    planar = layout == "planar"
+    if planar:
+        if ref.ndim != 5 or ref.shape[-1] != PLANE:
+            raise ValueError(f"planar features must be (B, P, H, W, {PLANE}), not {ref.shape}")
+        B, P, H, W = ref.shape[:4]
+        C = len(cfg.channels) if border is None else len(np.atleast_1d(border))
+        if num_planes(C) != P:
+            raise ValueError(f"{P} planes hold {PLANE * P} channels, but there are {C}")
+    else:
+        if ref.ndim != 4:
+            raise ValueError(f"features must be (B, C, H, W), not {ref.shape}")
+        B, C, H, W = ref.shape
     if (H, W) != (cfg.height_px, cfg.width_px):
         raise ValueError(f"features are {H}x{W}, config says {cfg.height_px}x{cfg.width_px}")
     M = np.asarray(M, np.float64).reshape(B, 3, 3)
@@ -171,17 +264,18 @@ def warp(ref: np.ndarray, M: np.ndarray, cfg: BEVConfig = BEVConfig(), *,
         rotate_vectors = len(cfg.channels) == C
     pairs = _vector_pairs(cfg) if rotate_vectors else ()
     A = pose_to_pixel_affine(_inverse_se2(M), cfg)  # output pixel -> reference pixel
-    identity = np.abs(M - np.eye(3)).reshape(B, -1).max(-1) < 1e-12
-    yaw = np.arctan2(M[:, 1, 0], M[:, 0, 0])
+    identity = (np.abs(M - np.eye(3)).reshape(B, -1).max(-1) < 1e-12).tolist()
+    c, s = M[:, 0, 0], M[:, 1, 0]  # cos, sin of M's yaw (M is a rigid transform)
+    rot = _rotation_needed(c, s, ref.dtype, [float(border[i]) for p in pairs for i in p]).tolist()
+    cs = np.stack([c, s], -1).tolist()
     out = np.empty_like(ref)
-    threads = max(1, min(int(threads), B))
-    if threads == 1 or B < 4:
-        cv2.setNumThreads(1)
-        _warp_range(ref, out, A, yaw, identity, border, pairs, 0, B)
-        return out
-    edges = np.linspace(0, B, threads + 1).astype(int)
-    futs = [_pool(threads).submit(_warp_range, ref, out, A, yaw, identity, border, pairs, lo, hi)
-            for lo, hi in zip(edges[:-1], edges[1:])]
-    for f in futs:
-        f.result()
+    if planar:
+        bvals = np.zeros(P * PLANE)
+        bvals[:C] = border
+        bv = [tuple(float(v) for v in bvals[PLANE * p: PLANE * (p + 1)]) for p in range(P)]
+        pp = tuple(((i // PLANE, i % PLANE), (j // PLANE, j % PLANE), float(border[i])) for i, j in pairs)
+        job = lambda lo, hi: _warp_planar_range(ref, out, A, cs, rot, identity, bv, pp, lo, hi)  # noqa: E731
+    else:
+        job = lambda lo, hi: _warp_chw_range(ref, out, A, cs, rot, identity, border, pairs, lo, hi)  # noqa: E731
+    parallel_range(job, B, threads)
     return out

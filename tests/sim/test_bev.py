@@ -9,8 +9,8 @@ import pytest
 
 from rad2cli.errors import Rad2InputError
 from rad2cli.sim.bev import (
-    BEVProvider, PrecomputedProvider, RasterProvider, ReferenceBEV, clip_file, decode, encode,
-    rasterize, save_precomputed, storage_zero,
+    BEVProvider, PrecomputedProvider, RasterProvider, ReferenceBEV, clip_file, decode, encode, is_planar,
+    rasterize, rasterize_steps, save_precomputed, storage_zero, to_chw, to_planar,
 )
 from rad2cli.sim.types import BEV_CHANNELS, BEVConfig
 
@@ -84,11 +84,11 @@ def test_drivable_without_polygons_buffers_lanes(road_scene):
 def test_reference_cache_lru(road_scene):
     ref = ReferenceBEV(CFG, max_bytes=int(1.5 * 60 * 8 * 128 * 128))  # room for one 60-step clip
     a = ref.clip(road_scene, 0)
-    assert a.shape == (60, 8, 128, 128) and a.dtype == np.uint8
-    np.testing.assert_array_equal(a[7], rasterize(road_scene, 0, 7, road_scene.ego_log[0, 7], CFG))
+    assert a.shape == (60, 2, 128, 128, 4) and a.dtype == np.uint8  # planar
+    np.testing.assert_array_equal(to_chw(a[7], 8), rasterize(road_scene, 0, 7, road_scene.ego_log[0, 7], CFG))
     assert ref.clip(road_scene, 0) is a and ref.hits == 1 and ref.misses == 1
     got = ref.get(road_scene, np.array([0, 1, 0]), np.array([3, 5, 100]))  # 100 clamps to the last step
-    assert got.shape == (3, 8, 128, 128)
+    assert got.shape == (3, 2, 128, 128, 4)
     np.testing.assert_array_equal(got[2], a[59])
     assert ref.nbytes <= 1.5 * 60 * 8 * 128 * 128  # clip 0 was evicted for clip 1
     ref.clip(road_scene, 0)
@@ -99,8 +99,54 @@ def test_raster_provider_protocol(road_scene):
     p = RasterProvider(CFG)
     assert isinstance(p, BEVProvider)
     out = p.reference(road_scene, 0, np.array([0, 1]))
-    assert out.shape == (2, 8, 128, 128) and out.dtype == np.uint8
-    assert p.decode(out).dtype == np.float32 and list(p.border_for(np.uint8))[-1] == 128
+    assert out.shape == (2, 2, 128, 128, 4) and out.dtype == np.uint8
+    chw = p.to_chw(out)
+    assert chw.shape == (2, 8, 128, 128) and chw.dtype == np.uint8
+    np.testing.assert_array_equal(chw, rasterize_steps(road_scene, 0, np.array([0, 1]), road_scene.ego_log[0, :2], CFG))
+    dec = p.decode(out)
+    assert dec.dtype == np.float32 and dec.shape == (2, 8, 128, 128) and dec.flags.c_contiguous
+    np.testing.assert_array_equal(dec, decode(chw))
+    np.testing.assert_array_equal(p.decode(chw), dec)  # classic input still decodes
+    assert list(p.border_for(np.uint8))[-1] == 128
+
+
+def test_planar_layout_roundtrip():
+    rng = np.random.default_rng(4)
+    for C in (8, 5, 1):
+        x = rng.integers(0, 256, (3, 2, C, 16, 12), dtype=np.uint8)
+        p = to_planar(x)
+        assert p.shape == (3, 2, -(-C // 4), 16, 12, 4) and p.dtype == np.uint8
+        np.testing.assert_array_equal(p[0, 1, 0, :, :, 0], x[0, 1, 0])
+        if C == 8:
+            np.testing.assert_array_equal(p[2, 0, 1, :, :, 3], x[2, 0, 7])  # channel 7: plane 1, slot 3
+        else:
+            assert np.all(p[..., -1, :, :, C % 4:] == 0)  # unused slots
+        np.testing.assert_array_equal(to_chw(p, C), x)
+        assert is_planar(p.shape, C, 16, 12) and not is_planar(x.shape, C, 16, 12)
+        f = x.astype(np.float32) * 0.5
+        np.testing.assert_array_equal(to_chw(to_planar(f), C), f)
+    # decode: planar == classic, whatever the leading dimensions
+    x = rng.integers(0, 256, (2, 3, 8, 4, 4), dtype=np.uint8)
+    np.testing.assert_array_equal(decode(to_planar(x), layout="planar"), decode(x))
+    np.testing.assert_array_equal(decode(to_planar(x[0, 0])), decode(x[0, 0]))
+    np.testing.assert_array_equal(decode(x), decode(x, layout="chw"))  # (..., 8, 4, 4) is classic
+
+
+def test_reference_cache_is_lazy(road_scene):
+    ref = ReferenceBEV(CFG)
+    got = ref.get(road_scene, np.array([0, 0, 1, 0]), np.array([4, 8, 4, 8]))
+    mask = ref.filled(road_scene, 0)
+    assert mask.shape == (60,) and np.flatnonzero(mask).tolist() == [4, 8]
+    assert np.flatnonzero(ref.filled(road_scene, 1)).tolist() == [4]
+    assert ref.rasterised == 3 and ref.nbytes == (60 + 40) * 8 * 128 * 128
+    np.testing.assert_array_equal(to_chw(got[1], 8), rasterize(road_scene, 0, 8, road_scene.ego_log[0, 8], CFG))
+    np.testing.assert_array_equal(to_chw(got[2], 8), rasterize(road_scene, 1, 4, road_scene.ego_log[1, 4], CFG))
+    ref.get(road_scene, 0, np.array([8, 12, 200]))  # 8 is cached; 200 clamps to step 59
+    assert np.flatnonzero(ref.filled(road_scene, 0)).tolist() == [4, 8, 12, 59] and ref.rasterised == 5
+    full = ref.clip(road_scene, 0)  # fills the rest
+    assert ref.filled(road_scene, 0).all() and ref.rasterised == 5 + 56
+    np.testing.assert_array_equal(to_chw(full[30], 8), rasterize(road_scene, 0, 30, road_scene.ego_log[0, 30], CFG))
+    np.testing.assert_array_equal(full[8], got[1])
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float16", "uint8"])
@@ -123,6 +169,9 @@ def test_precomputed_roundtrip(tmp_path, road_scene, dtype):
     assert dec.dtype == np.float32
     if dtype == "uint8":
         np.testing.assert_allclose(dec, out.astype(np.float32) * 0.5)
+    assert p.to_chw(out) is out or np.array_equal(p.to_chw(out), out)  # stored classic
+    np.testing.assert_array_equal(p.to_chw(to_planar(out)), out)
+    np.testing.assert_array_equal(p.decode(to_planar(out)), dec)
 
 
 def test_precomputed_errors(tmp_path, road_scene):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rad2cli.geometry import compose, se2_matrix
-from rad2cli.sim.bev import decode, rasterize
+from rad2cli.sim.bev import decode, rasterize, to_chw, to_planar
 from rad2cli.sim.types import BEV_CHANNELS, BEVConfig
 from rad2cli.sim.warp import pixel_matrix, pose_to_pixel_affine, relative_transform, warp
 
@@ -100,11 +100,54 @@ def test_unbatched_and_batched_and_thread_counts_agree():
     np.testing.assert_array_equal(six, full[:, :6])
 
 
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32])
+def test_planar_matches_classic(dtype):
+    """The planar layout (what RasterProvider stores) warps to the classic result, velocity
+    rotation included, for any thread count and channel count: exactly for uint8; float32
+    to float rounding (classic float32 uses OpenCV's 1-channel kernel, planar its 4-channel
+    one)."""
+    rng = np.random.default_rng(5)
+    B = 9
+    ref = (rng.random((B, 8, 128, 128)) * 255).astype(dtype)
+    blur = cv2.GaussianBlur(ref.reshape(B * 8, 128, 128).transpose(1, 2, 0), (5, 5), 1.5)
+    ref = np.ascontiguousarray(blur.transpose(2, 0, 1).reshape(ref.shape))
+    pose = np.stack([rng.uniform(-3, 3, B), rng.uniform(-3, 3, B), rng.uniform(-0.2, 0.2, B)], -1)
+    pose[3] = 0.0  # identity
+    pose[4, 2] = 1e-4  # rotation too small to change a uint8 code
+    M = relative_transform(pose, np.zeros((B, 3)))
+    classic = warp(ref, M, CFG)
+    planar = warp(to_planar(ref), M, CFG)
+    assert planar.shape == (B, 2, 128, 128, 4) and planar.dtype == dtype
+    same = np.testing.assert_array_equal if dtype == np.uint8 else \
+        (lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-3))
+    same(to_chw(planar, 8), classic)
+    np.testing.assert_array_equal(warp(to_planar(ref), M, CFG, threads=1), planar)
+    np.testing.assert_array_equal(warp(to_planar(ref[5:6]), M[5:6], CFG), planar[5:6])
+    np.testing.assert_array_equal(planar[3], to_planar(ref[3]))  # identity is exact
+    same(decode(planar), decode(classic))
+    if dtype == np.uint8:  # the rotation changed velocity codes (and only those, beyond the geometry)
+        plain = warp(ref, M, CFG, rotate_vectors=False)
+        assert np.any(classic[:, 6:] != plain[:, 6:]) and np.array_equal(classic[:, :6], plain[:, :6])
+        np.testing.assert_array_equal(to_chw(warp(to_planar(ref), M, CFG, rotate_vectors=False), 8), plain)
+    for C in (5, 6, 3):  # a partial last plane
+        cfg = BEVConfig(channels=BEV_CHANNELS[:C])
+        same(to_chw(warp(to_planar(ref[:, :C]), M, cfg), C), classic[:, :C])
+    # velocity pair split across planes (channel order is the config's)
+    order = (0, 1, 2, 6, 3, 4, 5, 7)
+    cfg = BEVConfig(channels=tuple(BEV_CHANNELS[k] for k in order))
+    got = to_chw(warp(to_planar(ref[:, order]), M, cfg), 8)
+    same(got, classic[:, order])
+    with pytest.raises(ValueError, match="planes"):
+        warp(to_planar(ref[:, :4]), M, CFG)
+
+
 def test_outside_reference_uses_border_values():
     ref = np.full((1, 8, 128, 128), 200, np.uint8)
     out = warp(ref, relative_transform(np.array([[40.0, 0.0, 0.0]]), np.zeros((1, 3))), CFG)
     assert np.all(out[0, :6, :40] == 0) and np.all(out[0, 6:, :40] == 128)  # 40 m ahead: top rows unseen
     assert np.all(out[0, :, 110:] == 200)
+    planar = warp(to_planar(ref), relative_transform(np.array([[40.0, 0.0, 0.0]]), np.zeros((1, 3))), CFG)
+    np.testing.assert_array_equal(to_chw(planar, 8), out)
 
 
 @pytest.mark.parametrize("step", [10, 30])
