@@ -15,7 +15,7 @@ import torch
 
 from rad2cli.errors import Rad2InputError
 from rad2cli.geometry import to_local, to_world, wrap_angle
-from rad2cli.sim.bev import RasterProvider, rasterize_steps
+from rad2cli.sim.bev import decode, rasterize_steps, to_planar
 from rad2cli.sim.observation import build_observation, logged_future
 from rad2cli.sim.scene import SceneBatch, pack_scenes
 from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig
@@ -42,8 +42,8 @@ class AugmentConfig:
 class SampleSet:
     """Sampled steps of a set of clips, with their reference rasters.
 
-    scene_idx, step: (N,) sample locations; bev: (N, C, H, W) uint8 reference rasters
-    around the logged ego pose at each sample.
+    scene_idx, step: (N,) sample locations; bev: (N, P, H, W, 4) uint8 reference rasters
+    around the logged ego pose at each sample, in the warp's planar layout.
     """
 
     scene: SceneBatch
@@ -71,7 +71,7 @@ def build_samples(clips, every: int, *, bev_cfg: BEVConfig = BEVConfig(), obs_cf
         steps = np.arange(0, T - min_future * per_wp, every)
         steps = steps[scene.ego_valid[s, steps]]
         if len(steps):
-            bevs.append(rasterize_steps(scene, s, steps, scene.ego_log[s, steps], bev_cfg))
+            bevs.append(to_planar(rasterize_steps(scene, s, steps, scene.ego_log[s, steps], bev_cfg)))
             s_list.append(np.full(len(steps), s))
             t_list.append(steps)
         if on_clip is not None:
@@ -94,8 +94,7 @@ def ego_motion_from_log(scene: SceneBatch, s: np.ndarray, t: np.ndarray) -> np.n
 
 
 def draw(ss: SampleSet, idx: np.ndarray, rng: np.random.Generator | None = None,
-         aug: AugmentConfig | None = None, provider: RasterProvider | None = None
-         ) -> tuple[Observation, torch.Tensor, torch.Tensor, np.ndarray]:
+         aug: AugmentConfig | None = None) -> tuple[Observation, torch.Tensor, torch.Tensor, np.ndarray]:
     """Observations, targets (B, Tp, 2), target masks (B, Tp) and ego poses (B, 3) world.
 
     With ``aug`` (and ``rng``), a random share of samples is displaced; the observation is
@@ -121,8 +120,7 @@ def draw(ss: SampleSet, idx: np.ndarray, rng: np.random.Generator | None = None,
     ref = ss.bev[idx]
     M = relative_transform(pose, log_pose)
     bev = warp(ref, M, ss.bev_cfg)
-    provider = provider or RasterProvider(ss.bev_cfg)
-    feats = provider.decode(bev)
+    feats = decode(bev, tuple(ss.bev_cfg.channels))
     obs = build_observation(sc, s, t, pose, ego_motion_from_log(sc, s, t), feats, ss.obs_cfg)
     fut, mask = logged_future(sc, s, t, log_pose, ss.plan)
     world = to_world(fut.numpy().astype(np.float64), log_pose)

@@ -80,7 +80,7 @@ class RasterStyle:
     min_agent_size_m: float = 1.5
     """Boxes are drawn at least this long and wide (m) so pedestrians (≈0.6 m, about a
     pixel) stay visible after warping (3 px)."""
-    supersample: int = 8
+    supersample: int = 4
     """Occupancy is drawn on a canvas this many times finer and box-filtered down, so
     pixels hold area coverage: a warped raster then matches one drawn at the warped pose
     (OpenCV's own anti-aliasing dilates shapes by about half a pixel). 1: hard 0/255."""
