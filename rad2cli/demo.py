@@ -13,7 +13,7 @@ class DemoConfig:
     """Synthetic clips generated (training + held out)."""
     val_clips: int = 200
     """Held-out clips for validation and evaluation."""
-    epochs: int = 4
+    epochs: int = 3
     """Pretraining epochs."""
     max_steps: int | None = None
     """Cap on pretraining optimiser steps."""

@@ -65,20 +65,28 @@ def build_samples(clips, every: int, *, bev_cfg: BEVConfig = BEVConfig(), obs_cf
         raise Rad2InputError("sample spacing must be at least 1 step", field="sample_every")
     scene = pack_scenes(clips)
     per_wp = int(round(plan.waypoint_dt_s / scene.dt))
-    s_list, t_list, bevs = [], [], []
+    chosen = []
     for s in range(scene.num_clips):
-        T = int(scene.num_steps[s])
-        steps = np.arange(0, T - min_future * per_wp, every)
-        steps = steps[scene.ego_valid[s, steps]]
+        steps = np.arange(0, int(scene.num_steps[s]) - min_future * per_wp, every)
+        chosen.append(steps[scene.ego_valid[s, steps]])
+    n = sum(len(c) for c in chosen)
+    if n == 0:
+        raise Rad2InputError("no usable steps: clips are too short for a single future waypoint", field="clips")
+    # one preallocated array: concatenating per-clip pieces would briefly need twice the memory
+    bev = None
+    s_all = np.repeat(np.arange(scene.num_clips), [len(c) for c in chosen])
+    t_all = np.concatenate(chosen)
+    lo = 0
+    for s, steps in enumerate(chosen):
         if len(steps):
-            bevs.append(to_planar(rasterize_steps(scene, s, steps, scene.ego_log[s, steps], bev_cfg)))
-            s_list.append(np.full(len(steps), s))
-            t_list.append(steps)
+            piece = to_planar(rasterize_steps(scene, s, steps, scene.ego_log[s, steps], bev_cfg))
+            if bev is None:
+                bev = np.empty((n,) + piece.shape[1:], piece.dtype)
+            bev[lo:lo + len(steps)] = piece
+            lo += len(steps)
         if on_clip is not None:
             on_clip(s)
-    if not s_list:
-        raise Rad2InputError("no usable steps: clips are too short for a single future waypoint", field="clips")
-    return SampleSet(scene, np.concatenate(s_list), np.concatenate(t_list), np.concatenate(bevs), bev_cfg, obs_cfg, plan)
+    return SampleSet(scene, s_all, t_all, bev, bev_cfg, obs_cfg, plan)
 
 
 def ego_motion_from_log(scene: SceneBatch, s: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -10,7 +10,7 @@ import typer
 def demo(
     clips: int = typer.Option(1200, "--clips", help="Synthetic clips (training + held out)."),
     val_clips: int = typer.Option(200, "--val-clips", help="Held-out clips."),
-    epochs: int = typer.Option(4, "--epochs", help="Pretraining epochs."),
+    epochs: int = typer.Option(3, "--epochs", help="Pretraining epochs."),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Cap on pretraining steps (quick runs)."),
     eval_clips: Optional[int] = typer.Option(None, "--eval-clips", help="Evaluate on this many held-out clips."),
     candidates: int = typer.Option(32, "--candidates", "-M"),

@@ -164,3 +164,18 @@ def test_view_screenshot_of_dataset_clip(home, dataset, tmp_path):
     else:
         assert res.exit_code == 0, res.output
         assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_runs_show_reports_a_truncated_recording(home, dataset):
+    res = rad2("sim", "run", "--dataset", dataset, "--planner", "constant_velocity", "--clips", 1, "--record", 1)
+    assert res.exit_code == 0, res.output
+    run = sorted((home / "runs").glob("*-sim-run-*"))[-1]
+    info = json.loads((run / "run.json").read_text())
+    assert info["packages"]["rerun-sdk"]  # the Rerun version is recorded with the run
+    res = rad2("runs", "show", run.name)
+    assert "recording.rrd (complete)" in res.stdout
+    rrd = run / "recording.rrd"
+    data = rrd.read_bytes()
+    rrd.write_bytes(data[: len(data) * 2 // 3])
+    res = rad2("runs", "show", run.name)
+    assert res.exit_code == 0 and "TRUNCATED" in res.stdout
