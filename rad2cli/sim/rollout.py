@@ -43,11 +43,14 @@ def run_closed_loop(
     trace_envs: np.ndarray | list[int] = (),
     provider=None,
     on_step=None,
+    bev_every: int | None = None,
 ) -> tuple[RolloutResult, list[RolloutTrace]]:
     """Roll ``planner`` out on environments ``scene_idx`` (default: one per clip).
 
     select: "argmax" (the planner's best) or "random" (uniform over candidates).
     trace_envs: environment indices to record as :class:`RolloutTrace` (with BEVs).
+    bev_every: traced BEVs every this many steps (default ``cfg.h_reuse``: what the
+    planner saw at its decisions), the rest of a trace at every step.
     """
     if select not in ("argmax", "random"):
         raise ValueError(f"select must be argmax or random, not {select!r}")
@@ -65,6 +68,8 @@ def run_closed_loop(
         tr["bev_warped"] = None
         tr["cand"] = None
     events: dict[int, list[tuple[int, str]]] = {int(e): [] for e in trace_envs}
+    bev_every = max(int(bev_every or cfg.h_reuse), 1)
+    bev_mask = np.zeros((len(trace_envs), Tm), bool)
 
     def record_step():
         if not len(trace_envs):
@@ -72,6 +77,7 @@ def run_closed_loop(
         live = trace_envs[~env.done[trace_envs] | (env.t[trace_envs] == env.collision_step[trace_envs])]
         for e in live:  # E is small (default 8)
             tr["pose"][np.searchsorted(trace_envs, e), env.t[e]] = env.state[e, :3]
+        live = live[(env.t[live] - env.start[live]) % bev_every == 0]
         if len(live):
             ref = env.reference_bev(live)
             warped = env.warped_bev(live)
@@ -83,6 +89,7 @@ def run_closed_loop(
             rows = np.searchsorted(trace_envs, live)
             tr["bev_ref"][rows, env.t[live]] = ref
             tr["bev_warped"][rows, env.t[live]] = warped
+            bev_mask[rows, env.t[live]] = True
 
     record_step()
     while not env.done.all():
@@ -143,7 +150,7 @@ def run_closed_loop(
             ttc=res.ttc[e, :T], progress=_progress_series(env, e, tr["pose"][r, :T], prog),
             bev_ref=None if tr["bev_ref"] is None else tr["bev_ref"][r, :T],
             bev_warped=None if tr["bev_warped"] is None else tr["bev_warped"][r, :T],
-            bev_config=env.provider.config, events=events[int(e)],
+            bev_config=env.provider.config, events=events[int(e)], bev_mask=bev_mask[r, :T],
         ))
     return res, traces
 

@@ -29,6 +29,7 @@ class RolloutTrace:
     progress:    (T,) progress along the route since the start (m)
     bev_ref:     (T, C, H, W) reference features, or None
     bev_warped:  (T, C, H, W) warped features the planner saw, or None
+    bev_mask:    (T,) bool, steps whose BEVs were recorded (None: all)
     events:      (step, text) pairs: collisions, off-road, end of rollout
     """
 
@@ -53,3 +54,4 @@ class RolloutTrace:
     bev_warped: np.ndarray | None = None
     bev_config: BEVConfig = field(default_factory=BEVConfig)
     events: list[tuple[int, str]] = field(default_factory=list)
+    bev_mask: np.ndarray | None = None

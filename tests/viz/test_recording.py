@@ -235,3 +235,14 @@ def test_viz_does_not_import_torch():
     code = ("import sys, rad2cli.viz.recording, rad2cli.viz.scene, rad2cli.viz.training, "
             "rad2cli.viz.inspect, rad2cli.viz.viewer; assert 'torch' not in sys.modules, 'torch imported'")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
+
+
+def test_bev_images_only_where_recorded(tmp_path, make_trace):
+    trace = make_trace()
+    trace.bev_mask = np.arange(STEPS) % 4 == 0
+    with Recorder(tmp_path / "sim.rrd", "sim-2", "sim") as rec:
+        log_rollout(rec, trace)
+    e = summary(tmp_path / "sim.rrd")["entities"]
+    for b in ("reference", "warped"):
+        assert e[f"bev/c0/0/{b}"]["rows"] == int(trace.bev_mask.sum())
+    assert e["sim/c0/0/ego"]["rows"] == STEPS
