@@ -7,7 +7,7 @@ points, R route points at ``route_spacing_m``. World frame, float64.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -57,9 +57,8 @@ class SceneBatch:
     route: np.ndarray  # (S, R, 2), padded by repeating the last point
     route_s: np.ndarray  # (S, R) arc length (m)
     route_len: np.ndarray  # (S,) number of real route points
-    drivable: tuple[np.ndarray, ...]  # per clip (Hd, Wd) uint8 world raster, row = y, col = x
-    drivable_origin: np.ndarray  # (S, 2) world x, y of pixel (0, 0)
-    drivable_resolution_m: float
+    config: "SceneConfig" = field(default_factory=lambda: SceneConfig())
+    _drivable: dict = field(default_factory=dict, repr=False)
 
     @property
     def num_clips(self) -> int:
@@ -120,14 +119,24 @@ class SceneBatch:
         pts = pts + beyond[..., None] * u
         return pts, np.arctan2(d[..., 1], d[..., 0])
 
+    def drivable(self, s: int) -> tuple[np.ndarray, np.ndarray]:
+        """World drivable raster of clip s: (Hd, Wd) uint8 (row = y, col = x) and the world
+        (x, y) of pixel (0, 0). Built on first use (pretraining never needs it)."""
+        g = self._drivable.get(int(s))
+        if g is None:
+            g = self._drivable[int(s)] = drivable_raster(self.clips[int(s)], self.config)
+        return g
+
     def on_drivable(self, scene_idx: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """Whether world points xy (B, 2) of scenes scene_idx (B,) lie on the drivable area."""
+        scene_idx = np.asarray(scene_idx, np.int64)
         out = np.zeros(len(scene_idx), dtype=bool)
-        px = np.floor((xy - self.drivable_origin[scene_idx]) / self.drivable_resolution_m).astype(np.int64)
+        res = self.config.drivable_resolution_m
         for s in np.unique(scene_idx):
             sel = np.flatnonzero(scene_idx == s)
-            grid = self.drivable[s]
-            c, r = px[sel, 0], px[sel, 1]
+            grid, origin = self.drivable(s)
+            px = np.floor((xy[sel] - origin) / res).astype(np.int64)
+            c, r = px[:, 0], px[:, 1]
             inside = (r >= 0) & (r < grid.shape[0]) & (c >= 0) & (c < grid.shape[1])
             out[sel[inside]] = grid[r[inside], c[inside]] > 0
         return out
@@ -208,7 +217,7 @@ def pack_scenes(clips: list[Clip] | tuple[Clip, ...], cfg: SceneConfig = SceneCo
     agent_size = np.ones((S, N, 2))
     agent_valid = np.zeros((S, N, T), bool)
     agent_kind = np.zeros((S, N), np.int64)
-    pieces_all, routes, drivables, origins = [], [], [], []
+    pieces_all, routes = [], []
     for s, c in enumerate(clips):
         e = c.ego_index
         n = c.num_steps
@@ -242,9 +251,6 @@ def pack_scenes(clips: list[Clip] | tuple[Clip, ...], cfg: SceneConfig = SceneCo
         else:
             rpts = np.stack([r.xs, r.ys], -1)
         routes.append(resample_polyline(rpts, spacing=cfg.route_spacing_m))
-        g, o = drivable_raster(c, cfg)
-        drivables.append(g)
-        origins.append(o)
 
     E = max(max(len(p) for p in pieces_all), 1)
     map_pts = np.zeros((S, E, cfg.map_points, 2))
@@ -271,6 +277,5 @@ def pack_scenes(clips: list[Clip] | tuple[Clip, ...], cfg: SceneConfig = SceneCo
         ego_log=ego_log, ego_speed_log=ego_speed, ego_valid=ego_valid, ego_size=ego_size,
         agent_pose=agent_pose, agent_vel=agent_vel, agent_size=agent_size, agent_valid=agent_valid,
         agent_kind=agent_kind, map_pts=map_pts, map_kind=map_kind, map_mask=map_mask,
-        route=route, route_s=route_s, route_len=route_len, drivable=tuple(drivables),
-        drivable_origin=np.stack(origins), drivable_resolution_m=cfg.drivable_resolution_m,
+        route=route, route_s=route_s, route_len=route_len, config=cfg,
     )
