@@ -110,7 +110,7 @@ def main() -> None:
         for B in a.batches:
             rows.append(env_steps_per_s(scene, warm.provider, B, h, a.steps))
     mem = memcpy_bandwidth()
-    warps = [warp_bandwidth(64, np.uint8), warp_bandwidth(64, np.float32)]
+    warps = [warp_bandwidth(64, np.uint8), warp_bandwidth(64, np.float32, "planar"), warp_bandwidth(64, np.float32, "chw")]
     for w in warps:
         w["fraction_of_memcpy"] = round(w.pop("bytes_per_s") / mem, 3)
     print(json.dumps({

@@ -161,17 +161,18 @@ def test_precomputed_roundtrip(tmp_path, road_scene, dtype):
     assert meta["channels"] == ["f0", "f1", "f2"] and meta["height_px"] == 32
     p = PrecomputedProvider(tmp_path)
     assert isinstance(p, BEVProvider) and p.config == cfg and p.channels == cfg.channels
-    out = p.reference(road_scene, np.array([1, 0]), np.array([4, 9]))
-    assert out.dtype == np.dtype(dtype) and out.shape == (2, 3, 32, 32)
+    planar = p.reference(road_scene, np.array([1, 0]), np.array([4, 9]))
+    assert planar.dtype == np.dtype(dtype) and planar.shape == (2, 1, 32, 32, 4)  # served planar
+    out = p.to_chw(planar)
+    assert out.shape == (2, 3, 32, 32)
     np.testing.assert_array_equal(out[0], feats["road_nopoly"][4])
     np.testing.assert_array_equal(out[1], feats["road"][9])
-    dec = p.decode(out)
-    assert dec.dtype == np.float32
+    dec = p.decode(planar)
+    assert dec.dtype == np.float32 and dec.shape == (2, 3, 32, 32)
     if dtype == "uint8":
         np.testing.assert_allclose(dec, out.astype(np.float32) * 0.5)
-    assert p.to_chw(out) is out or np.array_equal(p.to_chw(out), out)  # stored classic
-    np.testing.assert_array_equal(p.to_chw(to_planar(out)), out)
-    np.testing.assert_array_equal(p.decode(to_planar(out)), dec)
+    np.testing.assert_array_equal(p.decode(out), dec)
+    np.testing.assert_array_equal(p.to_chw(out), out)
 
 
 def test_precomputed_errors(tmp_path, road_scene):
