@@ -64,12 +64,10 @@ def run_closed_loop(
     if len(trace_envs):
         E = len(trace_envs)
         tr["pose"] = np.full((E, Tm, 3), np.nan)
-        tr["bev_ref"] = None
-        tr["bev_warped"] = None
         tr["cand"] = None
     events: dict[int, list[tuple[int, str]]] = {int(e): [] for e in trace_envs}
     bev_every = max(int(bev_every or cfg.h_reuse), 1)
-    bev_mask = np.zeros((len(trace_envs), Tm), bool)
+    bev_steps: list[list[tuple[int, np.ndarray, np.ndarray]]] = [[] for _ in trace_envs]
 
     def record_step():
         if not len(trace_envs):
@@ -79,17 +77,11 @@ def run_closed_loop(
             tr["pose"][np.searchsorted(trace_envs, e), env.t[e]] = env.state[e, :3]
         live = live[(env.t[live] - env.start[live]) % bev_every == 0]
         if len(live):
-            ref = env.reference_bev(live)
-            warped = env.warped_bev(live)
-            to_chw = getattr(env.provider, "to_chw", np.asarray)  # traces are (T, C, H, W)
-            ref, warped = to_chw(ref), to_chw(warped)
-            if tr["bev_ref"] is None:
-                tr["bev_ref"] = np.zeros((len(trace_envs), Tm) + ref.shape[1:], ref.dtype)
-                tr["bev_warped"] = np.zeros_like(tr["bev_ref"])
+            to_chw = getattr(env.provider, "to_chw", np.asarray)  # traces are (K, C, H, W)
+            ref, warped = to_chw(env.reference_bev(live)), to_chw(env.warped_bev(live))
             rows = np.searchsorted(trace_envs, live)
-            tr["bev_ref"][rows, env.t[live]] = ref
-            tr["bev_warped"][rows, env.t[live]] = warped
-            bev_mask[rows, env.t[live]] = True
+            for j, r in enumerate(rows):  # compact: only the recorded steps are kept
+                bev_steps[r].append((int(env.t[live[j]]), ref[j], warped[j]))
 
     record_step()
     while not env.done.all():
@@ -148,9 +140,10 @@ def run_closed_loop(
             scores=tr["scores"][r, :T] if tr.get("cand") is not None else np.full((T, 1), np.nan),
             chosen=tr["chosen"][r, :T] if tr.get("cand") is not None else np.full(T, -1),
             ttc=res.ttc[e, :T], progress=_progress_series(env, e, tr["pose"][r, :T], prog),
-            bev_ref=None if tr["bev_ref"] is None else tr["bev_ref"][r, :T],
-            bev_warped=None if tr["bev_warped"] is None else tr["bev_warped"][r, :T],
-            bev_config=env.provider.config, events=events[int(e)], bev_mask=bev_mask[r, :T],
+            bev_ref=np.stack([b[1] for b in bev_steps[r]]) if bev_steps[r] else None,
+            bev_warped=np.stack([b[2] for b in bev_steps[r]]) if bev_steps[r] else None,
+            bev_config=env.provider.config, events=events[int(e)],
+            bev_mask=np.isin(np.arange(T), [b[0] for b in bev_steps[r]]),
         ))
     return res, traces
 

@@ -27,8 +27,9 @@ class RolloutTrace:
     chosen:      (T,) index of the chosen candidate, -1 at latched (no-decision) steps
     ttc:         (T,) time-to-collision (s, capped at T_max)
     progress:    (T,) progress along the route since the start (m)
-    bev_ref:     (T, C, H, W) reference features, or None
-    bev_warped:  (T, C, H, W) warped features the planner saw, or None
+    bev_ref:     (T, C, H, W) reference features, or (K, C, H, W) for the K steps of
+                 ``bev_mask``, or None
+    bev_warped:  warped features the planner saw, shaped like ``bev_ref``, or None
     bev_mask:    (T,) bool, steps whose BEVs were recorded (None: all)
     events:      (step, text) pairs: collisions, off-road, end of rollout
     """

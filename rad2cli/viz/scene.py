@@ -357,7 +357,9 @@ def log_rollout(rec: Recorder, trace: "RolloutTrace", prefix: str | None = None)
         bev_size = (int(np.shape(raster)[-2]), int(np.shape(raster)[-1]))
         path = f"{bev_root}/{name}"
         sel = np.ones(len(times), bool) if trace.bev_mask is None else np.asarray(trace.bev_mask, bool)[: len(times)]
-        _send_image(s, path, times[sel], bev_composite(np.asarray(raster)[: len(times)][sel], tuple(cfg.channels)))
+        raster = np.asarray(raster)
+        frames = raster if len(raster) == sel.sum() and len(raster) != len(times) else raster[: len(times)][sel]
+        _send_image(s, path, times[sel], bev_composite(frames, tuple(cfg.channels)))
         if name == "reference":
             # the raster is centred on the logged ego; show where the simulated ego sits in it
             _rr_log_path(s, f"{path}/ego_log", ego_to_pixels(centre_box, cfg), EGO_LOG_COLOR, 1.5, 20.0)
