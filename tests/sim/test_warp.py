@@ -154,7 +154,8 @@ def test_outside_reference_uses_border_values():
 def test_warp_matches_raster_at_offset_pose(road_scene, step):
     """The acceptance test: warping B_ref to an offset pose ≈ rasterising at that pose.
 
-    Occupied = decoded value > 0.5. Map channels must reach IoU ≥ 0.9 at every offset; agent
+    Occupied = decoded value > 0.5. The occupied pixels of the raster (any occupancy channel)
+    and each map channel must reach IoU ≥ 0.9 at every offset; agent
     boxes are only 4-10 px across (pedestrians 3 px), where one pixel of resampling blur at
     the outline is a large share of the area, so vehicles need ≥ 0.9 over the whole grid
     (≥ 0.85 at each offset) and pedestrians/cyclists ≥ 0.85 over the grid (≥ 0.6 each),
@@ -171,6 +172,9 @@ def test_warp_matches_raster_at_offset_pose(road_scene, step):
     for k in range(len(offs)):
         direct = decode(rasterize(road_scene, 0, step, poses[k], CFG))
         keep = _inside_reference(M[k : k + 1])
+        # the issue's measure: occupied pixels of the raster (any occupancy channel), IoU >= 0.9
+        a, b = (warped[k, :6] > 0.5).any(0) & keep, (direct[:6] > 0.5).any(0) & keep
+        assert (a & b).sum() / (a | b).sum() >= 0.9, ("occupied", offs[k])
         for ci, name in enumerate(BEV_CHANNELS[:6]):
             a, b = (warped[k, ci] > 0.5) & keep, (direct[ci] > 0.5) & keep
             i, u = int((a & b).sum()), int((a | b).sum())
