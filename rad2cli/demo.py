@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """Sizes of the embedded default run (about 12 minutes on a 2-core laptop CPU)."""
+    """Sizes of the embedded default run (about 10 minutes on a 2-core laptop CPU)."""
 
     clips: int = 1200
     """Synthetic clips generated (training + held out)."""
