@@ -179,10 +179,9 @@ def pretrain(dataset: str, cfg: PretrainConfig = PretrainConfig(), *, seed: int 
                 opt.step()
                 step += 1
                 seen += len(idx)
-                if step % 10 == 0 or step == total:
-                    run.log_metrics(step, {"train/loss": logs["loss"], "train/mse_m2": logs["mse_m2"],
-                                           "train/grad_norm": float(gn), "train/lr": opt.param_groups[0]["lr"],
-                                           "train/samples_per_s": seen / (time.perf_counter() - t0)})
+                run.log_metrics(step, {"train/loss": logs["loss"], "train/mse_m2": logs["mse_m2"],
+                                       "train/grad_norm": float(gn), "train/lr": opt.param_groups[0]["lr"],
+                                       "train/samples_per_s": seen / (time.perf_counter() - t0)})
                 if on_event:
                     on_event("step", {"step": step, "loss": logs["loss"], "epoch": epoch})
             val = validate(gen, vs, vidx, cfg.val_candidates, seed)
@@ -212,6 +211,27 @@ def _record(run) -> None:
     run.flush_metrics()
     with Recorder(run.path / "recording.rrd", run.id, "train") as rec:
         log_metrics_table(rec, read_metrics(run.path))
+
+
+def model_config(pairs: list[str]) -> ModelConfig:
+    """A ModelConfig from ``KEY=VALUE`` strings (e.g. ``d_model=192``, ``dit_layers=6``)."""
+    import dataclasses
+
+    fields = {f.name: f for f in dataclasses.fields(ModelConfig)}
+    kw = {}
+    for p in pairs:
+        key, sep, val = p.partition("=")
+        if not sep or key not in fields:
+            raise Rad2InputError(f"--model takes KEY=VALUE with KEY one of {', '.join(fields)}; got {p!r}", field="model")
+        default = getattr(ModelConfig(), key)
+        try:
+            if isinstance(default, tuple):
+                kw[key] = tuple(type(default[0])(v) for v in val.split(","))
+            else:
+                kw[key] = type(default)(val)
+        except ValueError:
+            raise Rad2InputError(f"--model {key}: {val!r} is not a {type(default).__name__}", field=key) from None
+    return ModelConfig(**kw)
 
 
 def with_overrides(cfg: PretrainConfig, **kw) -> PretrainConfig:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import List, Optional
 
 import typer
 
@@ -15,6 +15,7 @@ def pretrain(
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Stop after this many optimiser steps."),
     sample_every: Optional[int] = typer.Option(None, "--sample-every", help="Training samples every N steps of a clip (default 5)."),
     val_clips: Optional[int] = typer.Option(None, "--val-clips", help="Held-out clips (default 15 % of the dataset)."),
+    model: List[str] = typer.Option([], "--model", help="Model size/diffusion setting KEY=VALUE (repeatable), e.g. d_model=192, dit_layers=6, sample_steps=5."),
     seed: int = typer.Option(0, "--seed"),
     resume: Optional[str] = typer.Option(None, "--resume", help="Continue a pretrain run from its last checkpoint."),
 ):
@@ -25,7 +26,7 @@ def pretrain(
 
     from rad2cli.cli.common import console
     from rad2cli.errors import Rad2InputError
-    from rad2cli.pretrain import PretrainConfig, pretrain as run_pretrain, with_overrides
+    from rad2cli.pretrain import PretrainConfig, model_config, pretrain as run_pretrain, with_overrides
 
     if dataset is None and resume is None:
         raise Rad2InputError("name a dataset with --dataset (or a run with --resume)", field="dataset")
@@ -33,7 +34,7 @@ def pretrain(
         if v is not None and v < 1:
             raise Rad2InputError(f"--{name.replace('_', '-')} must be at least 1", field=name)
     cfg = with_overrides(PretrainConfig(), epochs=epochs, batch_size=batch_size, lr=lr, max_steps=max_steps,
-                         sample_every=sample_every, val_clips=val_clips)
+                         sample_every=sample_every, val_clips=val_clips, model=model_config(model) if model else None)
     if resume is not None:
         from rad2cli.tracking.runs import find_run
 
