@@ -252,6 +252,12 @@ class Dataset:
         return self._clips_df
 
     @property
+    def _index(self) -> dict[str, int]:
+        """Clip id -> row in the clips table."""
+        self.clips_table  # noqa: B018  (loads the table and the index)
+        return self._pos
+
+    @property
     def clip_ids(self) -> list[str]:
         return list(self.clips_table["clip_id"])
 
@@ -275,8 +281,7 @@ class Dataset:
 
     def clip(self, clip_id: str) -> Clip:
         """One clip by id (reads one row group of each table)."""
-        self.clips_table
-        pos = self._pos.get(clip_id)
+        pos = self._index.get(clip_id)
         if pos is None:
             raise Rad2InputError(f"dataset {self.ref} has no clip {clip_id!r}", clip=clip_id, field="clip_id")
         return self._group_clips(pos // self._chunk(), [clip_id])[0]
@@ -291,10 +296,9 @@ class Dataset:
         """Clips by id (in the given order), or all clips."""
         if ids is None:
             return list(self)
-        self.clips_table
         by_group: dict[int, list[str]] = {}
         for cid in ids:
-            pos = self._pos.get(cid)
+            pos = self._index.get(cid)
             if pos is None:
                 raise Rad2InputError(f"dataset {self.ref} has no clip {cid!r}", clip=cid, field="clip_id")
             by_group.setdefault(pos // self._chunk(), []).append(cid)

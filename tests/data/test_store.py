@@ -82,7 +82,6 @@ def test_corrupt_tables_refused(tmp_path, clip_factory):
     p.write_bytes(data[: len(data) // 2])
     with pytest.raises(Rad2InputError, match="corrupt Parquet.*tracks.parquet"):
         open_dataset("d", tmp_path).clip("c0")
-    import pyarrow as pa
 
     ds2 = write_dataset("e", [clip_factory()], source="test", root=tmp_path)
     t = pq.read_table(ds2.path / "tracks.parquet").drop(["vx"])
