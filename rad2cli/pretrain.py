@@ -109,7 +109,7 @@ def pretrain(dataset: str, cfg: PretrainConfig = PretrainConfig(), *, seed: int 
              on_event=None, argv: list[str] | None = None) -> str:
     """Train the generator on ``dataset``; returns the run id. ``on_event(kind, info)`` reports progress."""
     from rad2cli.data.store import open_dataset
-    from rad2cli.models.checkpoint import load_generator, save_checkpoint
+    from rad2cli.models.checkpoint import load_generator
     from rad2cli.models.generator import Generator
     from rad2cli.tracking.runs import find_run, start_run
 
@@ -157,60 +157,84 @@ def pretrain(dataset: str, cfg: PretrainConfig = PretrainConfig(), *, seed: int 
         if on_event:
             on_event("start", {"total": total, "done": step, "train_samples": len(ts), "val_samples": len(vs)})
         ck = run.checkpoints_dir
-        tg = torch.Generator().manual_seed(seed)
-        t0 = time.perf_counter()
-        seen = 0
-        gen.train()
-        for epoch in range(start_epoch, cfg.epochs):
-            if step >= total:
-                break
-            order = rng.permutation(len(ts))
-            for b in range(steps_per_epoch):
-                if step >= total:
-                    break
-                idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
-                obs, target, mask, _ = draw(ts, idx, rng, cfg.augment)
-                for g in opt.param_groups:
-                    g["lr"] = _lr(step, total, cfg.lr)
-                loss, logs = gen.loss(obs, target, mask, generator=tg)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                gn = torch.nn.utils.clip_grad_norm_(gen.parameters(), 1.0)
-                opt.step()
-                step += 1
-                seen += len(idx)
-                run.log_metrics(step, {"train/loss": logs["loss"], "train/mse_m2": logs["mse_m2"],
-                                       "train/grad_norm": float(gn), "train/lr": opt.param_groups[0]["lr"],
-                                       "train/samples_per_s": seen / (time.perf_counter() - t0)})
-                if on_event:
-                    on_event("step", {"step": step, "loss": logs["loss"], "epoch": epoch})
-            val = validate(gen, vs, vidx, cfg.val_candidates, seed)
-            run.log_metrics(step, {**val, "epoch": epoch})
-            extra = {"run": run.id, "epoch": epoch, "step": step, **val}
-            save_checkpoint(gen, ck / "last.safetensors", extra)
-            if val["val/ade"] < best:
-                best = val["val/ade"]
-                save_checkpoint(gen, ck / "best.safetensors", extra)
-            _save_state(ck / "training_state.pt", opt, epoch, step, best, rng)
-            if on_event:
-                on_event("epoch", {"epoch": epoch, **val})
-        run.update(results={"best_val_ade": best, "steps": step,
-                            "train_samples_per_s": seen / max(time.perf_counter() - t0, 1e-9)})
-        _record(run)
+        live = _LiveRecording(run)
+        try:
+            _train_loop(gen, opt, ts, vs, vidx, cfg, run, live, ck, rng, seed, start_epoch, step, best, total, on_event)
+        finally:
+            live.close()
         return run.id
 
 
-def _record(run) -> None:
-    """Losses and validation metrics on the recording's train_step timeline."""
-    try:
-        from rad2cli.tracking.runs import read_metrics
-        from rad2cli.viz.recording import Recorder
-        from rad2cli.viz.training import log_metrics_table
-    except ImportError:  # the viewer is optional
-        return
-    run.flush_metrics()
-    with Recorder(run.path / "recording.rrd", run.id, "train") as rec:
-        log_metrics_table(rec, read_metrics(run.path))
+def _train_loop(gen, opt, ts, vs, vidx, cfg, run, live, ck, rng, seed, start_epoch, step, best, total, on_event):
+    """Epochs of IL steps with validation, checkpoints and metrics after each epoch."""
+    from rad2cli.models.checkpoint import save_checkpoint
+
+    steps_per_epoch = max(len(ts) // cfg.batch_size, 1)
+    tg = torch.Generator().manual_seed(seed)
+    t0 = time.perf_counter()
+    seen = 0
+    gen.train()
+    for epoch in range(start_epoch, cfg.epochs):
+        if step >= total:
+            break
+        order = rng.permutation(len(ts))
+        for b in range(steps_per_epoch):
+            if step >= total:
+                break
+            idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
+            obs, target, mask, _ = draw(ts, idx, rng, cfg.augment)
+            for g in opt.param_groups:
+                g["lr"] = _lr(step, total, cfg.lr)
+            loss, logs = gen.loss(obs, target, mask, generator=tg)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            gn = torch.nn.utils.clip_grad_norm_(gen.parameters(), 1.0)
+            opt.step()
+            step += 1
+            seen += len(idx)
+            values = {"train/loss": logs["loss"], "train/mse_m2": logs["mse_m2"], "train/grad_norm": float(gn),
+                      "train/lr": opt.param_groups[0]["lr"], "train/samples_per_s": seen / (time.perf_counter() - t0)}
+            run.log_metrics(step, values)
+            live.log(step, values)
+            if on_event:
+                on_event("step", {"step": step, "loss": logs["loss"], "epoch": epoch})
+        val = validate(gen, vs, vidx, cfg.val_candidates, seed)
+        run.log_metrics(step, {**val, "epoch": epoch})
+        live.log(step, val)
+        extra = {"run": run.id, "epoch": epoch, "step": step, **val}
+        save_checkpoint(gen, ck / "last.safetensors", extra)
+        if val["val/ade"] < best:
+            best = val["val/ade"]
+            save_checkpoint(gen, ck / "best.safetensors", extra)
+        _save_state(ck / "training_state.pt", opt, epoch, step, best, rng)
+        if on_event:
+            on_event("epoch", {"epoch": epoch, **val})
+    run.update(results={"best_val_ade": best, "steps": step,
+                        "train_samples_per_s": seen / max(time.perf_counter() - t0, 1e-9)})
+
+
+class _LiveRecording:
+    """Losses and validation metrics streamed to the run's recording on ``train_step``
+    (a run killed mid-way leaves a recording that ``rad2 runs show`` reports as cut short).
+    A no-op when the viewer package is unavailable."""
+
+    def __init__(self, run):
+        try:
+            from rad2cli.viz.recording import Recorder
+            from rad2cli.viz.training import log_training_scalars
+        except ImportError:
+            self.rec = None
+            return
+        self.rec = Recorder(run.path / "recording.rrd", run.id, "train")
+        self._log = log_training_scalars
+
+    def log(self, step: int, values: dict) -> None:
+        if self.rec is not None:  # entities train/<name>: "train/loss" -> train/loss, "val/ade" -> train/val/ade
+            self._log(self.rec, step, {k.removeprefix("train/"): v for k, v in values.items()})
+
+    def close(self) -> None:
+        if self.rec is not None:
+            self.rec.close()
 
 
 def model_config(pairs: list[str]) -> ModelConfig:

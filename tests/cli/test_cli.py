@@ -89,6 +89,11 @@ def test_sim_pretrain_eval_view(home, dataset):
     m = pq.read_table(pre / "metrics.parquet").to_pandas()
     assert {"train/loss", "val/ade", "val/fde"} <= set(m["name"])
     assert json.loads((pre / "run.json").read_text())["status"] == "finished"
+    from rad2cli.viz.inspect import is_truncated, summary
+
+    rec = summary(pre / "recording.rrd")
+    assert "train/loss" in rec["entities"] and rec["entities"]["train/loss"]["rows"] == 3
+    assert "train_step" in rec["timelines"] and not is_truncated(pre / "recording.rrd")
     res = rad2("pretrain", "--resume", pre.name, "--epochs", 2, "--max-steps", 6)
     assert res.exit_code == 0, res.output
     resumed = sorted((home / "runs").glob("*-pretrain-*"))[-1]
