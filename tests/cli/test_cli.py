@@ -183,3 +183,31 @@ def test_runs_show_reports_a_truncated_recording(home, dataset):
     rrd.write_bytes(data[: len(data) * 2 // 3])
     res = rad2("runs", "show", run.name)
     assert res.exit_code == 0 and "TRUNCATED" in res.stdout
+
+
+def test_killed_pretrain_is_reported(home, dataset):
+    import os
+    import signal
+
+    env = {**os.environ, "RAD2_HOME": str(home)}
+    p = subprocess.Popen([sys.executable, "-m", "rad2cli.cli.main", "pretrain", "--dataset", dataset, "--epochs", "500",
+                          "--batch-size", "4", "--val-clips", "2"], env=env, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 120
+        rrd = None
+        while time.time() < deadline:
+            found = list((home / "runs" / ".staging").glob("*-pretrain-*/recording.rrd"))
+            if found and found[0].stat().st_size > 20_000:  # some training steps are in
+                rrd = found[0]
+                break
+            time.sleep(0.5)
+        assert rrd is not None, "pretraining did not start recording in time"
+    finally:
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+    run_id = rrd.parent.name
+    res = rad2("runs", "ls", "--status", "killed")
+    assert run_id in res.stdout
+    res = rad2("runs", "show", run_id)
+    assert "status: killed" in res.stdout and "TRUNCATED" in res.stdout
