@@ -69,10 +69,11 @@ def run_closed_loop(
     bev_every = max(int(bev_every or cfg.h_reuse), 1)
     bev_steps: list[list[tuple[int, np.ndarray, np.ndarray]]] = [[] for _ in trace_envs]
 
-    def record_step():
+    def record_step(stepped: np.ndarray):
+        """Trace the environments that just moved (stepped: (B,) bool)."""
         if not len(trace_envs):
             return
-        live = trace_envs[~env.done[trace_envs] | (env.t[trace_envs] == env.collision_step[trace_envs])]
+        live = trace_envs[stepped[trace_envs]]
         for e in live:  # E is small (default 8)
             tr["pose"][np.searchsorted(trace_envs, e), env.t[e]] = env.state[e, :3]
         live = live[(env.t[live] - env.start[live]) % bev_every == 0]
@@ -83,7 +84,7 @@ def run_closed_loop(
             for j, r in enumerate(rows):  # compact: only the recorded steps are kept
                 bev_steps[r].append((int(env.t[live[j]]), ref[j], warped[j]))
 
-    record_step()
+    record_step(np.ones(env.B, bool))
     while not env.done.all():
         idx = env.plan_indices()
         if len(idx):
@@ -112,13 +113,13 @@ def run_closed_loop(
                     tr["chosen"][r, t] = chosen[j]
         before_coll = env.collided.copy()
         before_off = env.off_road.copy()
-        env.advance()
+        stepped = env.advance()
         for e in trace_envs:
             if env.collided[e] and not before_coll[e]:
                 events[int(e)].append((int(env.t[e]), "collision" + (" (at fault)" if env.fault[e] else " (not at fault)")))
             if env.off_road[e] and not before_off[e]:
                 events[int(e)].append((int(env.t[e]), "off-road"))
-        record_step()
+        record_step(stepped)
         if on_step is not None:
             on_step(env)
     res = env.result()
