@@ -17,7 +17,7 @@ from rad2cli.errors import Rad2InputError
 from rad2cli.geometry import to_local, to_world, wrap_angle
 from rad2cli.sim.bev import decode, rasterize_steps, to_planar
 from rad2cli.sim.observation import build_observation, logged_future
-from rad2cli.sim.scene import SceneBatch, pack_scenes
+from rad2cli.sim.scene import SceneBatch, ego_motion_from_log, pack_scenes
 from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig
 from rad2cli.sim.warp import relative_transform, warp
 
@@ -87,18 +87,6 @@ def build_samples(clips, every: int, *, bev_cfg: BEVConfig = BEVConfig(), obs_cf
         if on_clip is not None:
             on_clip(s)
     return SampleSet(scene, s_all, t_all, bev, bev_cfg, obs_cfg, plan)
-
-
-def ego_motion_from_log(scene: SceneBatch, s: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """(B, 3) logged speed, acceleration and yaw rate at steps t (finite differences)."""
-    T = scene.num_steps[s]
-    t0 = np.where(t > 0, t - 1, t)
-    t1 = np.where(t > 0, t, np.minimum(t + 1, T - 1))
-    dt = scene.dt * np.maximum(t1 - t0, 1)
-    v = scene.ego_speed_log[s, t]
-    acc = (scene.ego_speed_log[s, t1] - scene.ego_speed_log[s, t0]) / dt
-    yr = wrap_angle(scene.ego_log[s, t1, 2] - scene.ego_log[s, t0, 2]) / dt
-    return np.stack([v, acc, yr], -1)
 
 
 def draw(ss: SampleSet, idx: np.ndarray, rng: np.random.Generator | None = None,

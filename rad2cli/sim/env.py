@@ -32,7 +32,7 @@ from rad2cli.sim import dynamics, ilqr
 from rad2cli.sim.bev import BEVProvider, RasterProvider
 from rad2cli.sim.collision import at_fault, boxes_overlap, time_to_collision
 from rad2cli.sim.observation import build_observation, logged_future
-from rad2cli.sim.scene import SceneBatch
+from rad2cli.sim.scene import SceneBatch, ego_motion_from_log
 from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig
 from rad2cli.sim.warp import relative_transform, warp
 
@@ -101,8 +101,10 @@ class BEVWarpEnv:
         v0 = scene.ego_speed_log[self.idx, self.start]
         self.state = np.concatenate([log, v0[:, None]], 1)  # (B, 4) x, y, yaw, v
         self.prev_control = np.zeros((B, 2))
-        self.accel = np.zeros(B)
-        self.yaw_rate = np.zeros(B)
+        # the logged motion at the start, as pretraining observations see it
+        motion = ego_motion_from_log(scene, self.idx, self.start)
+        self.accel = motion[:, 1].copy()
+        self.yaw_rate = motion[:, 2].copy()
         self.controls = np.zeros((B, cfg.tracker.horizon_steps, 2))
         self.k = np.full(B, cfg.h_reuse, dtype=np.int64)  # index into latched controls
         self.done = np.zeros(B, bool)

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from rad2cli.data.clip import Clip
-from rad2cli.geometry import polyline_arclength, resample_polyline
+from rad2cli.geometry import polyline_arclength, resample_polyline, wrap_angle
 from rad2cli.sim.types import AGENT_KINDS, MAP_TOKEN_KINDS
 
 
@@ -279,3 +279,15 @@ def pack_scenes(clips: list[Clip] | tuple[Clip, ...], cfg: SceneConfig = SceneCo
         agent_kind=agent_kind, map_pts=map_pts, map_kind=map_kind, map_mask=map_mask,
         route=route, route_s=route_s, route_len=route_len, config=cfg,
     )
+
+
+def ego_motion_from_log(scene: SceneBatch, s: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(B, 3) logged speed, acceleration and yaw rate at steps t (finite differences)."""
+    T = scene.num_steps[s]
+    t0 = np.where(t > 0, t - 1, t)
+    t1 = np.where(t > 0, t, np.minimum(t + 1, T - 1))
+    dt = scene.dt * np.maximum(t1 - t0, 1)
+    v = scene.ego_speed_log[s, t]
+    acc = (scene.ego_speed_log[s, t1] - scene.ego_speed_log[s, t0]) / dt
+    yr = wrap_angle(scene.ego_log[s, t1, 2] - scene.ego_log[s, t0, 2]) / dt
+    return np.stack([v, acc, yr], -1)
