@@ -44,6 +44,8 @@ class Scene:
     """World (x0, x1, y0, y1) to frame in the world view (the ego's path plus a margin)."""
     bev_size: tuple[int, int] | None = None
     """BEV (height, width) in pixels, to frame the BEV views on the image."""
+    bev_metres: tuple[float, float, float, float] | None = None
+    """BEV image extent (x0, x1, y0, y1) in the view's metres, when it is placed in metres."""
 
 
 class Recorder:
@@ -134,14 +136,17 @@ def _scene_tab(rrb, s: Scene):
     top = [world]
     if s.bev:
         bev_bounds = None
-        if s.bev_size is not None:
-            bev_bounds = rrb.VisualBounds2D(x_range=[0, s.bev_size[1]], y_range=[0, s.bev_size[0]])
-        top.append(
-            rrb.Vertical(
-                rrb.Spatial2DView(origin=f"/{s.bev}/reference", name="BEV reference", visual_bounds=bev_bounds),
-                rrb.Spatial2DView(origin=f"/{s.bev}/warped", name="BEV warped", visual_bounds=bev_bounds),
-            )
-        )
+        if s.bev_metres is not None:  # images placed in metres around the ego (origin "/": the transform applies)
+            x0, x1, y0, y1 = s.bev_metres
+            bev_bounds = rrb.VisualBounds2D(x_range=[x0, x1], y_range=[y0, y1])
+            views = [rrb.Spatial2DView(origin="/", contents=[f"+ /{s.bev}/{n}/**"], name=f"BEV {n} (m)",
+                                       visual_bounds=bev_bounds) for n in ("reference", "warped")]
+        else:
+            if s.bev_size is not None:
+                bev_bounds = rrb.VisualBounds2D(x_range=[0, s.bev_size[1]], y_range=[0, s.bev_size[0]])
+            views = [rrb.Spatial2DView(origin=f"/{s.bev}/{n}", name=f"BEV {n}", visual_bounds=bev_bounds)
+                     for n in ("reference", "warped")]
+        top.append(rrb.Vertical(*views))
     bottom = []
     if s.metrics:
         bottom.append(rrb.TimeSeriesView(origin=f"/{s.metrics}", name="TTC / progress"))

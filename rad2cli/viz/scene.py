@@ -290,8 +290,8 @@ def log_rollout(rec: Recorder, trace: "RolloutTrace", prefix: str | None = None)
     each; ``candidates`` (M strips coloured by score, starting at the ego) and ``chosen``
     (thick magenta, labelled with its score) — one row per decision step (``chosen >= 0``),
     so between decisions the viewer keeps showing the latched plan.
-    BEV (``bev/<clip>/<rollout>/{reference,warped}``): colour composites in pixel space with
-    overlays: the logged ego and the simulated ego (relative) on the reference, the
+    BEV (``bev/<clip>/<rollout>/{reference,warped}``): colour composites placed in metres
+    (a static transform: 1 px = resolution_m, the ego at the origin) with overlays: the logged ego and the simulated ego (relative) on the reference, the
     simulated ego and candidates on the warped one (the warp is to the simulated pose).
     Metrics: ``metrics/<clip>/<rollout>/{ttc,progress}``; events: ``events/<clip>/<rollout>``.
     """
@@ -356,6 +356,10 @@ def log_rollout(rec: Recorder, trace: "RolloutTrace", prefix: str | None = None)
             continue
         bev_size = (int(np.shape(raster)[-2]), int(np.shape(raster)[-1]))
         path = f"{bev_root}/{name}"
+        # placed in metres: 1 px = resolution_m, the ego at the origin (columns = -y, rows = -x of the ego frame)
+        res = float(cfg.resolution_m)
+        s.log(path, _rr().Transform3D(translation=[-cfg.ego_col_px * res, -cfg.ego_row_px * res, 0.0],
+                                      scale=[res, res, 1.0]), static=True)
         sel = np.ones(len(times), bool) if trace.bev_mask is None else np.asarray(trace.bev_mask, bool)[: len(times)]
         raster = np.asarray(raster)
         frames = raster if len(raster) == sel.sum() and len(raster) != len(times) else raster[: len(times)][sel]
@@ -390,5 +394,8 @@ def log_rollout(rec: Recorder, trace: "RolloutTrace", prefix: str | None = None)
             events=events_root,
             bounds=_bounds(ego_pose[:, :2]),
             bev_size=bev_size,
+            bev_metres=None if bev_size is None else (
+                -cfg.ego_col_px * cfg.resolution_m, (bev_size[1] - cfg.ego_col_px) * cfg.resolution_m,
+                -cfg.ego_row_px * cfg.resolution_m, (bev_size[0] - cfg.ego_row_px) * cfg.resolution_m),
         )
     )

@@ -156,7 +156,7 @@ def test_blueprint_is_stored(tmp_path, make_trace):
                 if n.endswith(":display_name"):
                     names |= {str(v[0]) for v in batch.column(n).to_pylist() if v}
         per_store.append(names)
-    assert any({"c0 #0", "c0 #1", "BEV reference", "BEV warped", "TTC / progress", "events"} <= n for n in per_store)
+    assert any({"c0 #0", "c0 #1", "BEV reference (m)", "BEV warped (m)", "TTC / progress", "events"} <= n for n in per_store)
 
 
 def test_truncated_bytes_detected(tmp_path, make_trace):
@@ -246,3 +246,21 @@ def test_bev_images_only_where_recorded(tmp_path, make_trace):
     for b in ("reference", "warped"):
         assert e[f"bev/c0/0/{b}"]["rows"] == int(trace.bev_mask.sum())
     assert e["sim/c0/0/ego"]["rows"] == STEPS
+
+
+def test_bev_images_are_placed_in_metres(tmp_path, make_trace):
+    trace = make_trace()
+    with Recorder(tmp_path / "m.rrd", "m", "sim") as rec:
+        log_rollout(rec, trace)
+    cfg = trace.bev_config
+    found = {}
+    for ch in RrdReader(tmp_path / "m.rrd").stream().to_chunks():
+        if ch.entity_path.lstrip("/") == "bev/c0/0/reference" and ch.is_static:
+            batch = ch.to_record_batch()
+            for n in batch.schema.names:
+                for key in ("scale", "translation"):
+                    if n.endswith(f":{key}"):
+                        found[key] = np.asarray(batch.column(n).to_pylist()[0]).reshape(-1)
+    assert np.allclose(found["scale"][:2], cfg.resolution_m)
+    # the ego's pixel lands on the origin: px * res + translation = 0
+    assert np.allclose(np.array([cfg.ego_col_px, cfg.ego_row_px]) * cfg.resolution_m + found["translation"][:2], 0)
