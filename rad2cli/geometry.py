@@ -93,26 +93,35 @@ def resample_polyline(pts: np.ndarray, num: int | None = None, spacing: float | 
     return np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], -1)
 
 
-def project_to_polyline(points: np.ndarray, pts: np.ndarray, s: np.ndarray | None = None):
-    """Project points (Q, 2) onto a polyline (P, 2).
+def project_to_polylines(points: np.ndarray, lines: np.ndarray, window: int | None = None):
+    """Project points (B, Q, 2) onto polylines (B, R, 2), one polyline per batch row.
 
-    Returns (arc length along the polyline (Q,) m, signed lateral offset (Q,) m, left
-    positive). Exact nearest point over all segments; vectorised over Q × segments.
+    Returns (arc length along the polyline (B, Q) m, signed lateral offset (B, Q) m, left
+    of the direction of travel positive). Padding a polyline by repeating its last point
+    is fine (zero-length segments never win). ``window=None`` checks every segment;
+    ``window=w`` only the w segments on each side of the nearest vertex (same answer
+    unless the polyline doubles back within that distance; much faster for long lines).
     """
     points = np.asarray(points, dtype=np.float64)
-    if s is None:
-        s = polyline_arclength(pts)
-    a, b = pts[:-1], pts[1:]
-    ab = b - a
-    L2 = np.maximum((ab**2).sum(-1), 1e-12)
-    ap = points[:, None, :] - a[None]
-    t = np.clip((ap * ab[None]).sum(-1) / L2[None], 0.0, 1.0)
-    proj = a[None] + t[..., None] * ab[None]
-    d2 = ((points[:, None, :] - proj) ** 2).sum(-1)
-    j = np.argmin(d2, axis=1)
-    q = np.arange(len(points))
-    seg_len = np.sqrt(L2[j])
-    arc = s[j] + t[q, j] * seg_len
-    cross = ab[j, 0] * ap[q, j, 1] - ab[j, 1] * ap[q, j, 0]
-    lat = np.sign(cross) * np.sqrt(d2[q, j])
-    return arc, lat
+    lines = np.asarray(lines, dtype=np.float64)
+    B, R = lines.shape[:2]
+    seg = lines[:, 1:] - lines[:, :-1]  # (B, R-1, 2)
+    seg_len = np.sqrt((seg**2).sum(-1))
+    s0 = np.concatenate([np.zeros((B, 1)), np.cumsum(seg_len, 1)], 1)[:, :-1]  # (B, R-1)
+    if window is None:
+        j = np.broadcast_to(np.arange(R - 1), points.shape[:2] + (R - 1,))  # (B, Q, S)
+    else:
+        d2v = ((points[:, :, None, :] - lines[:, None]) ** 2).sum(-1)  # (B, Q, R)
+        near = np.argmin(d2v, -1)
+        j = np.clip(near[..., None] + np.arange(-window, window)[None, None], 0, R - 2)  # (B, Q, 2w)
+    b = np.arange(B)[:, None, None]
+    a, ab, L = lines[b, j], seg[b, j], seg_len[b, j]  # (B, Q, S, 2), (B, Q, S)
+    ap = points[:, :, None, :] - a
+    L2 = np.maximum(L**2, 1e-12)
+    t = np.clip((ap * ab).sum(-1) / L2, 0.0, 1.0)
+    d2 = ((ap - t[..., None] * ab) ** 2).sum(-1)
+    k = np.argmin(d2, -1)[..., None]  # (B, Q, 1)
+    pick = lambda x: np.take_along_axis(x, k, -1)[..., 0]  # noqa: E731
+    arc = pick(s0[b, j] + t * L)
+    cross = pick(ab[..., 0] * ap[..., 1] - ab[..., 1] * ap[..., 0])
+    return arc, np.where(cross < 0, -1.0, 1.0) * np.sqrt(pick(d2))

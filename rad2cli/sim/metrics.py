@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rad2cli.geometry import wrap_angle
+from rad2cli.geometry import project_to_polylines, wrap_angle
 from rad2cli.sim.collision import boxes_overlap
 from rad2cli.sim.types import AGENT_KINDS
 
@@ -71,21 +71,11 @@ def project_to_route(points: np.ndarray, route: np.ndarray) -> tuple[np.ndarray,
     """Arc length along each environment's route of points.
 
     points: (B, Q, 2); route: (B, R, 2) polyline (padding by repeating the last point is
-    fine: zero-length segments never win). Returns (arc length (B, Q) m, distance to the
-    route (B, Q) m). Exact nearest point over all segments, vectorised over B × Q × R.
+    fine). Returns (arc length (B, Q) m, distance to the route (B, Q) m); exact, see
+    :func:`rad2cli.geometry.project_to_polylines`.
     """
-    points = np.asarray(points, dtype=np.float64)
-    route = np.asarray(route, dtype=np.float64)
-    a, ab = route[:, :-1], np.diff(route, axis=1)  # (B, R-1, 2)
-    seg = np.sqrt((ab**2).sum(-1))
-    s0 = np.concatenate([np.zeros((len(route), 1)), np.cumsum(seg, 1)], 1)[:, :-1]
-    L2 = np.maximum(seg**2, 1e-12)
-    ap = points[:, :, None, :] - a[:, None]  # (B, Q, R-1, 2)
-    t = np.clip((ap * ab[:, None]).sum(-1) / L2[:, None], 0.0, 1.0)
-    d2 = ((ap - t[..., None] * ab[:, None]) ** 2).sum(-1)
-    j = np.argmin(d2, -1)[..., None]  # (B, Q, 1)
-    arc = np.take_along_axis(s0[:, None, :] + t * seg[:, None, :], j, -1)[..., 0]
-    return arc, np.sqrt(np.take_along_axis(d2, j, -1)[..., 0])
+    arc, lat = project_to_polylines(points, route)
+    return arc, np.abs(lat)
 
 
 def progress_ratio(ego_progress_m: np.ndarray, expert_progress_m: np.ndarray, min_expert_m: float = 1.0) -> np.ndarray:

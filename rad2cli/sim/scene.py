@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from rad2cli.data.clip import Clip
-from rad2cli.geometry import polyline_arclength, resample_polyline, wrap_angle
+from rad2cli.geometry import polyline_arclength, project_to_polylines, resample_polyline, wrap_angle
 from rad2cli.sim.types import AGENT_KINDS, MAP_TOKEN_KINDS
 
 
@@ -72,23 +72,11 @@ class SceneBatch:
         """Project world points xy (B, 2) onto the routes of scenes scene_idx (B,).
 
         Returns arc length along the route (B,) m and signed lateral offset (B,) m (left
-        positive). Nearest route point, refined on its following segment.
+        positive), on the segments around the nearest route point.
         """
         scene_idx = np.asarray(scene_idx, np.int64)
-        route = self.route[scene_idx]  # (B, R, 2)
-        n = self.route_len[scene_idx]
-        R = route.shape[1]
-        d2 = ((route - xy[:, None]) ** 2).sum(-1)
-        d2 = np.where(np.arange(R)[None] < n[:, None], d2, np.inf)
-        j = np.minimum(np.argmin(d2, 1), np.maximum(n - 2, 0))
-        b = np.arange(len(scene_idx))
-        a, c = route[b, j], route[b, np.minimum(j + 1, R - 1)]
-        ab = c - a
-        L = np.sqrt(np.maximum((ab**2).sum(-1), 1e-12))
-        ap = xy - a
-        t = np.clip((ap * ab).sum(-1) / L, -L, None)  # metres along the segment; allow before the start
-        lat = (ab[:, 0] * ap[:, 1] - ab[:, 1] * ap[:, 0]) / L
-        return self.route_s[scene_idx, j] + t, lat
+        arc, lat = project_to_polylines(xy[:, None, :], self.route[scene_idx], window=3)
+        return arc[:, 0], lat[:, 0]
 
     def route_points(self, scene_idx: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Route positions (B, Q, 2) and headings (B, Q) at arc lengths arc (B, Q) (clamped)."""

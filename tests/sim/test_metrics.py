@@ -111,3 +111,19 @@ def test_static_kind_and_metric_table():
     # a slow step that is invalid does not count
     np.testing.assert_array_equal(static_agents(kind, speed, np.array([[[1, 1], [1, 0]]], bool)), [[True, True]])
     assert not METRICS["CR"].higher_is_better and METRICS["EP-Mean"].higher_is_better
+
+
+def test_windowed_projection_matches_exact():
+    from rad2cli.geometry import project_to_polylines
+
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 3 * np.pi, 300)
+    line = np.stack([30 * t, 20 * np.sin(t)], -1)[None]  # a long wavy route
+    pts = line[:, rng.integers(0, 300, 50)] + rng.normal(0, 2.0, (1, 50, 2))
+    exact = project_to_polylines(pts, line)
+    fast = project_to_polylines(pts, line, window=3)
+    np.testing.assert_allclose(fast[0], exact[0], atol=1e-9)
+    np.testing.assert_allclose(fast[1], exact[1], atol=1e-9)
+    # left of the direction of travel is positive
+    arc, lat = project_to_polylines(np.array([[[5.0, 1.0], [5.0, -2.0]]]), np.array([[[0.0, 0.0], [10.0, 0.0]]]))
+    np.testing.assert_allclose(arc, [[5.0, 5.0]]) and np.testing.assert_allclose(lat, [[1.0, -2.0]])
