@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Optional
 
 import typer
 
 from rad2cli import __version__
-from rad2cli.cli import datasets, ingest, runs
+from rad2cli.cli import datasets, demo, evaluate, ingest, pretrain, runs, sim, view
 from rad2cli.cli.common import Rad2Group
 
 app = typer.Typer(
@@ -27,7 +26,7 @@ def _version(value: bool):
 
 @app.callback()
 def _root(
-    version: Optional[bool] = typer.Option(None, "--version", callback=_version, is_eager=True, help="Show the version and exit."),
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Show the version and exit."),
 ):
     pass
 
@@ -36,16 +35,8 @@ app.add_typer(ingest.app, name="ingest")
 app.add_typer(datasets.app, name="datasets")
 app.add_typer(runs.app, name="runs")
 
-for _mod in ("sim", "pretrain", "evaluate", "view", "demo"):
-    try:
-        __import__(f"rad2cli.cli.{_mod}")
-    except ModuleNotFoundError as _e:  # a command module not written yet
-        if _e.name != f"rad2cli.cli.{_mod}":
-            raise
-    else:
-        import sys as _sys
-
-        _sys.modules[f"rad2cli.cli.{_mod}"].register(app)
+for _mod in (sim, pretrain, evaluate, view, demo):
+    _mod.register(app)
 
 
 def main() -> None:
