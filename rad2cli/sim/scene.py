@@ -115,18 +115,29 @@ class SceneBatch:
             g = self._drivable[int(s)] = drivable_raster(self.clips[int(s)], self.config)
         return g
 
+    def _drivable_flat(self):
+        """All clips' drivable rasters in one flat buffer (built once, on the first query),
+        so a batch of points from many clips is looked up without a per-clip loop."""
+        if "flat" not in self._drivable:
+            grids = [self.drivable(k) for k in range(self.num_clips)]
+            shapes = np.array([g.shape for g, _ in grids], np.int64)  # (S, 2) rows, cols
+            offsets = np.concatenate([[0], np.cumsum(shapes[:, 0] * shapes[:, 1])[:-1]])
+            buf = np.concatenate([g.ravel() for g, _ in grids])
+            origins = np.stack([o for _, o in grids])
+            self._drivable["flat"] = (buf, offsets, shapes, origins)
+        return self._drivable["flat"]
+
     def on_drivable(self, scene_idx: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """Whether world points xy (B, 2) of scenes scene_idx (B,) lie on the drivable area."""
         scene_idx = np.asarray(scene_idx, np.int64)
+        buf, offsets, shapes, origins = self._drivable_flat()
+        px = np.floor((np.asarray(xy, np.float64) - origins[scene_idx]) / self.config.drivable_resolution_m)
+        px = px.astype(np.int64)
+        c, r = px[:, 0], px[:, 1]
+        rows, cols = shapes[scene_idx, 0], shapes[scene_idx, 1]
+        inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
         out = np.zeros(len(scene_idx), dtype=bool)
-        res = self.config.drivable_resolution_m
-        for s in np.unique(scene_idx):
-            sel = np.flatnonzero(scene_idx == s)
-            grid, origin = self.drivable(s)
-            px = np.floor((xy[sel] - origin) / res).astype(np.int64)
-            c, r = px[:, 0], px[:, 1]
-            inside = (r >= 0) & (r < grid.shape[0]) & (c >= 0) & (c < grid.shape[1])
-            out[sel[inside]] = grid[r[inside], c[inside]] > 0
+        out[inside] = buf[offsets[scene_idx[inside]] + r[inside] * cols[inside] + c[inside]] > 0
         return out
 
 

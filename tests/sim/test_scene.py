@@ -1,0 +1,36 @@
+"""Scene packing: drivable lookups, route projection and route points with known answers."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rad2cli.sim.scene import pack_scenes
+
+
+@pytest.fixture
+def scene(clip_factory):
+    a = clip_factory("a")  # road y in [-1.75, 5.25], route along y = 0 from x = 0
+    b = clip_factory("b")
+    # clip b: the same road shifted 100 m up in y, without drivable polygons (lanes buffered instead)
+    b = replace(b, y=b.y + 100.0, map=tuple(replace(m, ys=m.ys + 100.0) for m in b.map if m.kind != "drivable_area"))
+    return pack_scenes([a, b])
+
+
+def test_on_drivable_across_clips(scene):
+    s = np.array([0, 0, 0, 1, 1, 1])
+    xy = np.array([[50, 0], [50, 5.0], [50, 7.0], [50, 100.0], [50, 103.5], [50, 106.5]])
+    # clip a: polygon up to 5.25; clip b: lane centres at 0 and 3.5 buffered by 1.9 m
+    assert scene.on_drivable(s, xy).tolist() == [True, True, False, True, True, False]
+    assert not scene.on_drivable(np.array([0]), np.array([[1e5, 1e5]]))[0]  # far outside the raster
+
+
+def test_route_projection_and_points(scene):
+    arc, lat = scene.route_projection(np.array([0, 1]), np.array([[12.0, 1.5], [30.0, 98.0]]))
+    np.testing.assert_allclose(arc, [12.0, 30.0], atol=1e-9)
+    np.testing.assert_allclose(lat, [1.5, -2.0], atol=1e-9)
+    pts, head = scene.route_points(np.array([0]), np.array([[0.0, 10.0, 400.0]]))
+    np.testing.assert_allclose(pts[0], [[0, 0], [10, 0], [400, 0]], atol=1e-9)  # beyond the end: straight on
+    np.testing.assert_allclose(head, 0.0, atol=1e-12)
