@@ -124,10 +124,8 @@ def evaluate(run_id: str, dataset: str | None = None, *, clips: int | None = Non
     from rad2cli.models.planner import GeneratorPlanner
     from rad2cli.sim.env import EnvConfig
     from rad2cli.sim.planners import make_planner
-    from rad2cli.sim.results import metrics_table, rollout_table, write_tables
-    from rad2cli.sim.rollout import run_closed_loop
-    from rad2cli.sim.scene import pack_scenes
-    from rad2cli.simulate import record_traces
+    from rad2cli.sim.results import metrics_table, write_tables
+    from rad2cli.simulate import closed_loop, record_traces
     from rad2cli.tracking.runs import find_run, start_run
 
     info = find_run(run_id)
@@ -151,21 +149,11 @@ def evaluate(run_id: str, dataset: str | None = None, *, clips: int | None = Non
             on_status(f"open loop on {len(ids)} clips")
         ol = open_loop(gen, clips_all, cfg, seed)
         env_cfg = EnvConfig(h_reuse=cfg.h_reuse, plan=gen.plan_cfg, obs=gen.obs_cfg, bev=gen.bev_cfg)
-        tables, traces = [], []
         planner = GeneratorPlanner(gen, cfg.candidates, cfg.sample_steps, seed=seed)
-        for p, select in [(planner, "random")] + [(b, "argmax") for b in baselines]:
-            if on_status:
-                on_status(f"closed loop: {p.name}")
-            for lo in range(0, len(ids), cfg.batch):
-                chunk = clips_all[lo:lo + cfg.batch]
-                scene = pack_scenes(chunk)
-                want = [i for i in range(len(chunk)) if lo + i < cfg.record] if p is planner else []
-                res, tr = run_closed_loop(scene, p, env_cfg, select=select, seed=seed, trace_envs=want)
-                tables.append(rollout_table(scene, res, planner=p.name))
-                for x in tr:
-                    x.rollout = lo + x.rollout
-                traces.extend(tr)
-        rollouts = pd.concat(tables, ignore_index=True)
+        if on_status:
+            on_status(f"closed loop: {', '.join([planner.name] + [b.name for b in baselines])}")
+        rollouts, traces = closed_loop(clips_all, [(planner, "random", True)] + [(b, "argmax", False) for b in baselines],
+                                       env_cfg, seed=seed, record=cfg.record, batch=cfg.batch)
         cl = metrics_table(rollouts)
         write_tables(run.path / "results", {"open_loop": ol, "closed_loop": cl, "rollouts": rollouts})
         for r in ol.itertuples(index=False):

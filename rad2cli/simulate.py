@@ -39,16 +39,48 @@ def record_traces(path, run_id: str, traces) -> None:
             log_rollout(rec, tr)
 
 
+def closed_loop(clips, planners, cfg, *, seed: int = 0, record: int = 0, batch: int = 64, name_traces: bool = False,
+                on_chunk=None):
+    """Roll each planner out on ``clips`` in chunks of ``batch`` environments.
+
+    planners: (planner, select, traced) triples; the first ``record`` clips of traced
+    planners are kept as traces (their clip ids prefixed ``<planner>.`` with ``name_traces``,
+    so several planners' rollouts of a clip stay apart in one recording). Each chunk is packed once and shares one reference-BEV
+    cache across planners. Returns (rollouts table in planner order, traces).
+    """
+    import pandas as pd
+
+    from rad2cli.sim.bev import RasterProvider
+    from rad2cli.sim.results import rollout_table
+    from rad2cli.sim.rollout import run_closed_loop
+    from rad2cli.sim.scene import pack_scenes
+
+    tables = [[] for _ in planners]
+    traces = []
+    for lo in range(0, len(clips), batch):
+        chunk = clips[lo:lo + batch]
+        scene = pack_scenes(chunk)
+        provider = RasterProvider(cfg.bev)
+        for k, (p, select, traced) in enumerate(planners):
+            want = [i for i in range(len(chunk)) if lo + i < record] if traced else []
+            res, tr = run_closed_loop(scene, p, cfg, select=select, seed=seed, trace_envs=want, provider=provider)
+            tables[k].append(rollout_table(scene, res, planner=p.name))
+            for t in tr:
+                t.rollout = lo + t.rollout
+                if name_traces:
+                    t.clip_id = f"{p.name}.{t.clip_id}"
+            traces.extend(tr)
+        if on_chunk is not None:
+            on_chunk(len(chunk))
+    return pd.concat([t for ts in tables for t in ts], ignore_index=True), traces
+
+
 def simulate(dataset: str, planners: list[str], *, clips: int | None = None, h_reuse: int = 4, seed: int = 0,
              record: int = 8, batch: int = 64, scenario: str | None = None, on_progress=None):
     """Run each planner closed-loop on the dataset's clips; returns (run id, metrics, rollouts)."""
-    import pandas as pd
-
     from rad2cli.sim.env import EnvConfig
     from rad2cli.sim.planners import make_planner
-    from rad2cli.sim.results import metrics_table, rollout_table, write_tables
-    from rad2cli.sim.rollout import run_closed_loop
-    from rad2cli.sim.scene import pack_scenes
+    from rad2cli.sim.results import metrics_table, write_tables
 
     if h_reuse < 1:
         raise Rad2InputError("--h-reuse must be at least 1", field="h_reuse")
@@ -59,21 +91,9 @@ def simulate(dataset: str, planners: list[str], *, clips: int | None = None, h_r
     config = {"dataset": ds.ref, "planners": planners, "clips": len(ids), "h_reuse": h_reuse, "batch": batch,
               "record": record, "scenario": scenario, "env": asdict(cfg)}
     with start_run("sim run", config=config, seed=seed, parents={"datasets": [ds.ref]}) as run:
-        tables, traces = [], []
-        for p in planner_objs:
-            for lo in range(0, len(ids), batch):
-                chunk = ds.clips(ids[lo:lo + batch])
-                scene = pack_scenes(chunk)
-                want = [i for i in range(len(chunk)) if lo + i < record]
-                res, tr = run_closed_loop(scene, p, cfg, seed=seed, trace_envs=want)
-                tables.append(rollout_table(scene, res, planner=p.name))
-                for t in tr:
-                    t.rollout = lo + t.rollout
-                    t.clip_id = f"{p.name}.{t.clip_id}"
-                traces.extend(tr)
-                if on_progress is not None:
-                    on_progress(len(chunk))
-        rollouts = pd.concat(tables, ignore_index=True)
+        rollouts, traces = closed_loop(ds.clips(ids), [(p, "argmax", True) for p in planner_objs], cfg, seed=seed,
+                                       record=record, batch=batch, name_traces=True,
+                                       on_chunk=lambda n: on_progress(n * len(planner_objs)) if on_progress else None)
         metrics = metrics_table(rollouts)
         write_tables(run.path / "results", {"closed_loop": metrics, "rollouts": rollouts})
         for _, r in metrics[metrics.clips == "all"].iterrows():
