@@ -123,10 +123,10 @@ class PDMClosedPlanner:
         sc = env.scene
         idx = np.asarray(idx, np.int64)
         K = len(idx)
-        s_idx = sc_idx = env.idx[idx]  # noqa: F841
+        s_idx = env.idx[idx]
         t_now = env.t[idx]
         ego = env.state[idx]
-        ego_l, ego_w = sc.ego_size[sc_idx, 0], sc.ego_size[sc_idx, 1]
+        ego_l, ego_w = sc.ego_size[s_idx, 0], sc.ego_size[s_idx, 1]
         dt = env.cfg.vehicle.dt_s
         H = env.cfg.tracker.horizon_steps
         fr = np.asarray(c.speed_fractions)
@@ -137,14 +137,14 @@ class PDMClosedPlanner:
         po = np.tile(off, F)  # (P,) proposal offset
 
         s0, lat0 = sc.route_projection(s_idx, ego[:, :2])
-        v_limit = np.maximum(sc.ego_speed_log[sc_idx].max(1), c.min_speed_limit_mps)
+        v_limit = np.maximum(sc.ego_speed_log[s_idx].max(1), c.min_speed_limit_mps)
 
         # agents now, in route coordinates
         N = sc.agent_pose.shape[1]
-        ap = sc.agent_pose[sc_idx, :, t_now]  # (K, N, 3)
-        av = sc.agent_vel[sc_idx, :, t_now]  # (K, N, 2)
-        avalid = sc.agent_valid[sc_idx, :, t_now]
-        asize = sc.agent_size[sc_idx]  # (K, N, 2)
+        ap = sc.agent_pose[s_idx, :, t_now]  # (K, N, 3)
+        av = sc.agent_vel[s_idx, :, t_now]  # (K, N, 2)
+        avalid = sc.agent_valid[s_idx, :, t_now]
+        asize = sc.agent_size[s_idx]  # (K, N, 2)
         a_s, a_lat = sc.route_projection(np.repeat(s_idx, N), ap.reshape(-1, 3)[:, :2])
         a_s, a_lat = a_s.reshape(K, N), a_lat.reshape(K, N)
         _, a_head = sc.route_points(s_idx, a_s)
