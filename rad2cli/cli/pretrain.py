@@ -39,9 +39,10 @@ def pretrain(
         from rad2cli.tracking.runs import find_run
 
         old = find_run(resume)["config"]
+        given = {"batch_size": batch_size, "lr": lr, "sample_every": sample_every, "val_clips": val_clips}
         keep = {k: old[k] for k in ("batch_size", "lr", "sample_every", "val_clips", "val_fraction", "weight_decay")
-                if k in old and old[k] is not None}
-        cfg = with_overrides(cfg, **{k: v for k, v in keep.items() if locals().get(k) is None})
+                if old.get(k) is not None and given.get(k) is None}  # the resumed run's settings, unless overridden
+        cfg = with_overrides(cfg, **keep)
     con = console(stderr=True)
     prog = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                     TimeElapsedColumn(), TimeRemainingColumn(), console=con)
