@@ -43,7 +43,3 @@ class Rad2Group(TyperGroup):
         finally:
             if prev is not None:
                 signal.signal(signal.SIGTERM, prev)
-
-
-def echo_err(msg: str) -> None:
-    print(msg, file=sys.stderr)

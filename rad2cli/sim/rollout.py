@@ -7,22 +7,12 @@ or uniformly at random: the imitation baseline of the paper's tables) and latche
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from rad2cli.geometry import to_world
 from rad2cli.sim.env import BEVWarpEnv, EnvConfig, RolloutResult
 from rad2cli.sim.scene import SceneBatch
 from rad2cli.sim.trace import RolloutTrace
-
-
-@dataclass
-class _Tracer:
-    env_ids: np.ndarray
-    T: int
-    M: int | None = None
-    data: dict = field(default_factory=dict)
 
 
 def _validate_plan(cand: np.ndarray, scores: np.ndarray, K: int, Tp: int, name: str) -> None:
