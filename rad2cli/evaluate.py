@@ -50,16 +50,12 @@ def _checkpoint(info: dict) -> Path:
 
 def eval_clip_ids(info: dict, ds, clips: int | None, seed: int) -> list[str]:
     """The run's held-out clips when evaluating on its own dataset, else all (or a sample)."""
-    from rad2cli.simulate import select_clips
+    from rad2cli.simulate import sample_ids, select_clips
 
     split = Path(info["path"]) / "split.json"
     trained_on = (info.get("config") or {}).get("dataset")
     if trained_on == ds.ref and split.is_file():
-        ids = json.loads(split.read_text())["val"]
-        if clips is not None and clips < len(ids):
-            rng = np.random.default_rng(seed)
-            ids = [ids[i] for i in sorted(rng.choice(len(ids), clips, replace=False))]
-        return ids
+        return sample_ids(json.loads(split.read_text())["val"], clips, seed)
     return select_clips(ds, clips, seed)
 
 

@@ -20,13 +20,19 @@ def select_clips(ds, clips: int | None, seed: int, scenario: str | None = None) 
     if not ids:
         raise Rad2InputError(f"dataset {ds.ref} has no clips" + (f" of scenario {scenario!r}" if scenario else ""),
                              field="clips")
-    if clips is not None:
-        if clips < 1:
-            raise Rad2InputError("--clips must be at least 1", field="clips")
-        if clips < len(ids):
-            rng = np.random.default_rng(seed)
-            ids = [ids[i] for i in sorted(rng.choice(len(ids), size=clips, replace=False))]
-    return ids
+    return sample_ids(ids, clips, seed)
+
+
+def sample_ids(ids: list[str], n: int | None, seed: int) -> list[str]:
+    """A seeded sample of ``n`` ids in their original order (all when n is None or ≥ len)."""
+    if n is None:
+        return list(ids)
+    if n < 1:
+        raise Rad2InputError("--clips must be at least 1", field="clips")
+    if n >= len(ids):
+        return list(ids)
+    rng = np.random.default_rng(seed)
+    return [ids[i] for i in sorted(rng.choice(len(ids), size=n, replace=False))]
 
 
 def record_traces(path, run_id: str, traces) -> None:
