@@ -1,10 +1,15 @@
-"""Runs on disk: ``runs/<run-id>/`` with run.json, metrics.parquet, checkpoints/, artifacts.
+"""Runs on disk: ``runs/<run-id>/`` with run.json, metrics/, checkpoints/, artifacts.
 
 A run is staged in ``runs/.staging/<id>/`` while it works and moved into place when it
 ends, whatever the ending: finished, failed (an exception) or interrupted (Ctrl-C,
 SIGTERM). Bad user input (:class:`Rad2InputError`) leaves no run behind. A process
 killed outright leaves its staging folder with status ``running`` and a dead pid; the
 registry reports it as ``killed``.
+
+Metrics are appended in Parquet parts under ``metrics/`` at most a couple of seconds
+after they are logged (:mod:`rad2cli.tracking.metrics_log`); ``run.json`` is written
+only by the owning process, always atomically; user tags and notes go to
+``tags.json`` (:mod:`rad2cli.tracking.tags`).
 """
 
 from __future__ import annotations
@@ -22,16 +27,14 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Iterator
 
-import pyarrow as pa
-import pyarrow.parquet as pq
-
 from rad2cli import __version__
 from rad2cli.errors import Rad2InputError
-from rad2cli.paths import check_name, runs_dir
+from rad2cli.paths import check_inside, check_name, is_inside, runs_dir
+from rad2cli.tracking.metrics_log import METRICS_DIR, METRICS_SCHEMA, MetricsWriter, read_metrics_table
+from rad2cli.tracking.tags import matches, read_tags
 
 STATUSES = ("running", "finished", "failed", "interrupted", "killed")
 _PACKAGES = ("numpy", "pyarrow", "pandas", "torch", "opencv-python-headless", "rerun-sdk", "typer", "rich", "safetensors")
-METRICS_SCHEMA = pa.schema([("step", pa.int64()), ("name", pa.string()), ("value", pa.float64())])
 
 
 def _now() -> str:
@@ -75,7 +78,7 @@ def _pid_alive(pid: int | None) -> bool:
 
 
 def _write_json_atomic(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp = path.parent / f".{path.name}.{secrets.token_hex(3)}.tmp"
     tmp.write_text(json.dumps(obj, indent=2, default=str))
     os.replace(tmp, path)
 
@@ -88,9 +91,7 @@ class Run:
         self.id = run_id
         self.info = info
         self.path = root / ".staging" / run_id
-        self._metrics: list[tuple[int, str, float]] = []
-        self._metric_tables: list[pa.Table] = []
-        self._last_flush = time.monotonic()
+        self._log = MetricsWriter(self.path / METRICS_DIR)
 
     @property
     def checkpoints_dir(self) -> Path:
@@ -103,21 +104,12 @@ class Run:
         return self.root / self.id
 
     def log_metrics(self, step: int, values: dict[str, float]) -> None:
-        for k, v in values.items():
-            self._metrics.append((int(step), str(k), float(v)))
-        if time.monotonic() - self._last_flush > 30.0:
-            self.flush_metrics()
+        """Append one value per name at ``step``; on disk within ``FLUSH_EVERY_S`` (2 s)."""
+        self._log.log(step, values)
 
     def flush_metrics(self) -> None:
-        if self._metrics:
-            s, n, v = zip(*self._metrics)
-            self._metric_tables.append(pa.table({"step": list(s), "name": list(n), "value": list(v)}, schema=METRICS_SCHEMA))
-            self._metrics.clear()
-        table = pa.concat_tables(self._metric_tables) if self._metric_tables else METRICS_SCHEMA.empty_table()
-        tmp = self.path / "metrics.parquet.tmp"
-        pq.write_table(table, tmp)
-        os.replace(tmp, self.path / "metrics.parquet")
-        self._last_flush = time.monotonic()
+        """Write the metrics logged so far now (one new part; nothing when none are pending)."""
+        self._log.flush()
 
     def update(self, **fields) -> None:
         """Merge fields into run.json (e.g. results, dataset outputs)."""
@@ -131,11 +123,13 @@ class Run:
         _write_json_atomic(self.path / "run.json", self.info)
 
     def _end(self, status: str, error: str | None = None) -> None:
-        self.flush_metrics()
-        self.info.update(status=status, end=_now(), error=error)
-        _write_json_atomic(self.path / "run.json", self.info)
-        os.rename(self.path, self.final_path)
-        self.path = self.final_path
+        with self._log.lock:  # the flush timer must not write while the folder moves
+            self._log.close()
+            self.info.update(status=status, end=_now(), error=error)
+            _write_json_atomic(self.path / "run.json", self.info)
+            os.rename(self.path, self.final_path)
+            self.path = self.final_path
+            self._log.folder = self.path / METRICS_DIR
 
 
 def new_run_id(command: str) -> str:
@@ -179,6 +173,7 @@ def start_run(
     try:
         yield run
     except Rad2InputError:
+        run._log.discard()
         shutil.rmtree(run.path, ignore_errors=True)
         raise
     except KeyboardInterrupt:
@@ -194,28 +189,41 @@ def start_run(
 def _load_info(d: Path) -> dict | None:
     try:
         info = json.loads((d / "run.json").read_text())
-    except (OSError, json.JSONDecodeError):
+    except (OSError, ValueError, RecursionError):  # ValueError: JSONDecodeError, UnicodeDecodeError
+        return None
+    if not isinstance(info, dict):
         return None
     if info.get("status") == "running" and not _pid_alive(info.get("pid")):
         info["status"] = "killed"
     info["path"] = str(d)
+    try:
+        extra = read_tags(d)
+    except Rad2InputError:
+        extra = {"tags": {}, "notes": []}
+    info["tags"], info["notes"] = extra["tags"], extra["notes"]
     return info
 
 
-def list_runs(root: Path | None = None, command: str | None = None, status: str | None = None) -> list[dict]:
-    """Run infos (newest last), finished ones and those still staged."""
+def list_runs(root: Path | None = None, command: str | None = None, status: str | None = None,
+              tags: list[tuple[str, str | None]] | None = None) -> list[dict]:
+    """Run infos (newest last), finished ones and those still staged.
+
+    ``tags``: keep runs with all of these (KEY, VALUE) tags ((KEY, None): KEY is set).
+    """
     root = Path(root) if root is not None else runs_dir()
     dirs = []
     if root.is_dir():
         dirs += [d for d in root.iterdir() if d.is_dir() and not d.name.startswith(".")]
         st = root / ".staging"
         if st.is_dir():
-            dirs += [d for d in st.iterdir() if d.is_dir()]
-    infos = [i for i in (_load_info(d) for d in dirs) if i is not None]
+            dirs += [d for d in st.iterdir() if d.is_dir() and not d.name.startswith(".")]
+    infos = [i for i in (_load_info(d) for d in dirs if is_inside(d, root)) if i is not None]
     if command:
         infos = [i for i in infos if i.get("command") == command or str(i.get("command", "")).startswith(command + " ")]
     if status:
         infos = [i for i in infos if i.get("status") == status]
+    if tags:
+        infos = [i for i in infos if matches(i.get("tags") or {}, tags)]
     return sorted(infos, key=lambda i: (i.get("start") or "", i["id"]))
 
 
@@ -225,7 +233,7 @@ def find_run(run_id: str, root: Path | None = None) -> dict:
     root = Path(root) if root is not None else runs_dir()
     for d in (root / run_id, root / ".staging" / run_id):
         if (d / "run.json").is_file():
-            info = _load_info(d)
+            info = _load_info(check_inside(d, root, "run"))
             if info is None:
                 raise Rad2InputError("corrupt run.json", file=d / "run.json")
             return info
@@ -238,8 +246,12 @@ def find_run(run_id: str, root: Path | None = None) -> dict:
 
 
 def read_metrics(run_path: Path):
-    """metrics.parquet of a run as pandas (step, name, value)."""
-    p = Path(run_path) / "metrics.parquet"
-    if not p.exists():
-        return METRICS_SCHEMA.empty_table().to_pandas()
-    return pq.read_table(p).to_pandas()
+    """A run's metrics as pandas (step, name, value), in logging order.
+
+    Works on a live run (parts written so far) and on old runs with a single
+    ``metrics.parquet``.
+    """
+    return read_metrics_table(run_path).to_pandas()
+
+
+__all__ = ["METRICS_SCHEMA", "STATUSES", "Run", "find_run", "list_runs", "read_metrics", "start_run"]

@@ -2,7 +2,8 @@
 
 Metric names may contain ``/`` (``loss/policy``, ``eval/collision_rate``); each part
 becomes an entity-path level so the viewer groups them. Live logging uses
-:func:`log_training_scalars`; a finished ``metrics.parquet`` (step, name, value) is sent
+:func:`log_training_scalars`; a finished metrics table (step, name, value; e.g. from
+:func:`rad2cli.tracking.runs.read_metrics`) is sent
 in one columnar call per metric with :func:`log_metrics_table`.
 """
 

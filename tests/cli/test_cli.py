@@ -7,11 +7,11 @@ import subprocess
 import sys
 import time
 
-import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
 from rad2cli.cli.main import app
+from rad2cli.tracking.runs import read_metrics
 
 runner = CliRunner()
 
@@ -86,7 +86,7 @@ def test_sim_pretrain_eval_view(home, dataset):
     assert res.exit_code == 0, res.output
     pre = sorted((home / "runs").glob("*-pretrain-*"))[-1]
     assert (pre / "checkpoints" / "best.safetensors").is_file() and (pre / "checkpoints" / "last.safetensors").is_file()
-    m = pq.read_table(pre / "metrics.parquet").to_pandas()
+    m = read_metrics(pre)
     assert {"train/loss", "val/ade", "val/fde"} <= set(m["name"])
     assert json.loads((pre / "run.json").read_text())["status"] == "finished"
     from rad2cli.viz.inspect import is_truncated, summary
@@ -99,7 +99,7 @@ def test_sim_pretrain_eval_view(home, dataset):
     resumed = sorted((home / "runs").glob("*-pretrain-*"))[-1]
     info = json.loads((resumed / "run.json").read_text())
     assert info["parents"]["runs"] == [pre.name]
-    steps = pq.read_table(resumed / "metrics.parquet").to_pandas()["step"]
+    steps = read_metrics(resumed)["step"]
     assert steps.min() > 3  # continued from the checkpoint's step
     res = rad2("eval", pre.name, "--clips", 2, "-M", 4, "-K", 2, "--baseline", "constant_velocity", "--record", 1)
     assert res.exit_code == 0, res.output

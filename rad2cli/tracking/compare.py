@@ -1,0 +1,222 @@
+"""Runs side by side: the config keys that differ, the parents, the final values.
+
+Final values are each logged metric's last value plus the cells of the runs' summary
+result tables (:mod:`rad2cli.tracking.results`). Per metric the better value is
+marked when the direction is known: from ``directions`` (metric name →
+higher-is-better, e.g. built from :data:`rad2cli.sim.metrics.METRICS`) matched on the
+name's last ``/`` part (exactly, then ignoring case), else names containing ``loss``
+are lower-better; other metrics are listed unmarked. A metric present in fewer than
+two runs, or equal in all of them, has no best.
+"""
+
+from __future__ import annotations
+
+import csv
+import fnmatch
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from rad2cli.errors import Rad2InputError
+from rad2cli.tracking.flatten import flatten
+from rad2cli.tracking.results import final_values
+
+MISSING = "—"
+
+
+def direction(name: str, directions: Mapping[str, bool] | None = None) -> str | None:
+    """``"higher"``, ``"lower"`` or None (unknown) for a metric name such as ``eval/safety/CR``."""
+    directions = directions or {}
+    last = name.rsplit("/", 1)[-1]
+    hib = directions.get(last)
+    if hib is None:
+        folded = {k.lower(): v for k, v in directions.items()}
+        hib = folded.get(last.lower())
+    if hib is not None:
+        return "higher" if hib else "lower"
+    if "loss" in name.lower():
+        return "lower"
+    return None
+
+
+def _same(a: float, b: float) -> bool:
+    return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)  # floating-point noise is a tie
+
+
+def best_of(values: Mapping[str, float | None], better: str | None) -> list[str]:
+    """Run ids holding the best value (several on ties); [] when unknown or undecided."""
+    have = {k: v for k, v in values.items() if v is not None and not math.isnan(v)}
+    if better is None or len(have) < 2:
+        return []
+    target = max(have.values()) if better == "higher" else min(have.values())
+    best = [k for k, v in have.items() if _same(v, target)]
+    return [] if len(best) == len(have) else best
+
+
+@dataclass(frozen=True)
+class MetricRow:
+    name: str
+    values: dict[str, float | None]  # run id -> value (None: not in that run)
+    better: str | None               # "higher", "lower" or None
+    best: list[str]                  # run ids with the best value
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """``runs``: id, command, status, start per run (in the order asked);
+    ``config``: flattened key → run id → value, keys that differ only;
+    ``parents``: "datasets"/"runs" → run id → list of refs; ``metrics``: one row per name."""
+
+    runs: list[dict]
+    config: dict[str, dict[str, Any]] = field(default_factory=dict)
+    parents: dict[str, dict[str, list[str]]] = field(default_factory=dict)
+    metrics: list[MetricRow] = field(default_factory=list)
+
+    @property
+    def ids(self) -> list[str]:
+        return [r["id"] for r in self.runs]
+
+
+_ABSENT = object()
+
+
+def compare_runs(infos: list[dict], directions: Mapping[str, bool] | None = None,
+                 metrics: list[str] | None = None) -> Comparison:
+    """Compare runs given as infos (:func:`rad2cli.tracking.runs.find_run`), in that order.
+
+    ``metrics``: shell-style patterns (``*/CR``, ``results/closed_loop/*``); only final
+    values whose name matches one are kept.
+    """
+    if len(infos) < 2:
+        raise Rad2InputError("compare needs at least two runs", field="run")
+    ids = [i["id"] for i in infos]
+    if len(set(ids)) != len(ids):
+        raise Rad2InputError("the same run is named twice", field="run")
+    flat = {i["id"]: flatten(i.get("config") or {}) for i in infos}
+    keys = sorted(set().union(*flat.values()))
+    config = {}
+    for k in keys:
+        vals = {rid: flat[rid].get(k, _ABSENT) for rid in ids}
+        canon = {json.dumps(v, sort_keys=True, default=str) if v is not _ABSENT else None for v in vals.values()}
+        if len(canon) > 1:
+            config[k] = {rid: (None if v is _ABSENT else v) for rid, v in vals.items()}
+    parents = {kind: {i["id"]: list((i.get("parents") or {}).get(kind) or []) for i in infos}
+               for kind in ("datasets", "runs")}
+    finals = {i["id"]: final_values(Path(i["path"])) for i in infos}
+    names = sorted(set().union(*finals.values()))
+    if metrics:
+        names = [n for n in names if any(fnmatch.fnmatchcase(n, p) for p in metrics)]
+    rows = []
+    for n in names:
+        vals = {rid: finals[rid].get(n) for rid in ids}
+        better = direction(n, directions)
+        rows.append(MetricRow(n, vals, better, best_of(vals, better)))
+    runs = [{k: i.get(k) for k in ("id", "command", "status", "start")} for i in infos]
+    return Comparison(runs, config, parents, rows)
+
+
+# ---------------------------------------------------------------- rendering
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return MISSING
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, (list, dict)):
+        return json.dumps(v, default=str)
+    return str(v)
+
+
+def _arrow(better: str | None) -> str:
+    return {"higher": "↑", "lower": "↓"}.get(better or "", "")
+
+
+def sections(cmp: Comparison) -> list[tuple[str, list[str], list[list[str]]]]:
+    """(title, header, rows) per section, plain text cells, best values starred (``*``)."""
+    ids = cmp.ids
+    head = [r.get("command") or "?" for r in cmp.runs]
+    out = [("runs", ["", *ids], [["command", *head], ["status", *[str(r.get("status")) for r in cmp.runs]]])]
+    out.append(("config (differing keys)", ["key", *ids],
+                [[k, *(_cell(v[r]) for r in ids)] for k, v in cmp.config.items()]))
+    out.append(("parents", ["kind", *ids],
+                [[kind, *(", ".join(v[r]) or MISSING for r in ids)] for kind, v in cmp.parents.items()]))
+    mrows = []
+    for m in cmp.metrics:
+        cells = [_cell(m.values[r]) + ("*" if r in m.best else "") for r in ids]
+        mrows.append([f"{m.name} {_arrow(m.better)}".strip(), *cells])
+    out.append(("final metrics (* best)", ["metric", *ids], mrows))
+    return out
+
+
+def to_markdown(cmp: Comparison) -> str:
+    parts = []
+    for title, header, rows in sections(cmp):
+        if title.startswith("final"):
+            rows = [[r[0], *(f"**{c[:-1]}**" if c.endswith("*") else c for c in r[1:])] for r in rows]
+            title = "final metrics (**best**)"
+        lines = [f"### {title}", "", "| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+        lines += ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in rows]
+        parts.append("\n".join(lines))
+    return "\n\n".join(parts) + "\n"
+
+
+def to_csv(cmp: Comparison) -> str:
+    """Long CSV: section, key, one column per run, better, best (run ids joined by ';')."""
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["section", "key", *cmp.ids, "better", "best"])
+    w.writerow(["run", "command", *(r.get("command") for r in cmp.runs), "", ""])
+    w.writerow(["run", "status", *(r.get("status") for r in cmp.runs), "", ""])
+    for k, v in cmp.config.items():
+        w.writerow(["config", k, *(("" if v[r] is None else _plain(v[r])) for r in cmp.ids), "", ""])
+    for kind, v in cmp.parents.items():
+        w.writerow(["parents", kind, *(";".join(v[r]) for r in cmp.ids), "", ""])
+    for m in cmp.metrics:
+        w.writerow(["metric", m.name, *(("" if m.values[r] is None else repr(m.values[r])) for r in cmp.ids),
+                    m.better or "", ";".join(m.best)])
+    return buf.getvalue()
+
+
+def _plain(v: Any) -> str:
+    return v if isinstance(v, str) else json.dumps(v, default=str)
+
+
+def to_json(cmp: Comparison) -> str:
+    obj = {
+        "runs": cmp.runs,
+        "config": cmp.config,
+        "parents": cmp.parents,
+        "metrics": [{"name": m.name, "values": m.values, "better": m.better, "best": m.best} for m in cmp.metrics],
+    }
+    return json.dumps(_nan_to_none(obj), indent=2, default=str)
+
+
+def _nan_to_none(obj: Any) -> Any:
+    if isinstance(obj, float) and math.isnan(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _nan_to_none(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_nan_to_none(v) for v in obj]
+    return obj
+
+
+def print_rich(cmp: Comparison, console) -> None:
+    """Each section as a Rich table; best values bold green."""
+    from rich.table import Table
+    from rich.text import Text
+
+    for title, header, rows in sections(cmp):
+        if len(rows) == 0:
+            console.print(Text(f"{title}: none", style="dim"))
+            continue
+        console.print(Text(title, style="bold"))
+        t = Table(*header)
+        for r in rows:
+            t.add_row(Text(r[0]), *(Text(c[:-1] + " ★", style="bold green") if c.endswith("*") and title.startswith("final")
+                                    else Text(c) for c in r[1:]))
+        console.print(t)
