@@ -10,12 +10,14 @@ from rad2cli.data.store import Dataset, write_dataset
 from rad2cli.errors import Rad2InputError
 from rad2cli.tracking.runs import start_run
 
-REAL_SOURCES = ("av2", "womd", "scenarionet")
+REAL_SOURCES = ("av2", "av2-sensor", "womd", "scenarionet")
 
 
-def _reader(source: str) -> Callable[[Path], Iterator[Clip]]:
+def _reader(source: str) -> Callable[..., Iterator[Clip]]:
     if source == "av2":
         from rad2cli.data.sources.av2 import read
+    elif source == "av2-sensor":
+        from rad2cli.data.sources.av2_sensor import read
     elif source == "womd":
         from rad2cli.data.sources.womd import read
     elif source == "scenarionet":
@@ -53,15 +55,21 @@ def _generate_parallel(num_clips: int, seed: int, workers: int) -> Iterator[Clip
 
 
 def ingest_path(source: str, path: Path, name: str, *, root_runs=None, root_datasets=None,
-                on_clip=None) -> tuple[Dataset, str]:
-    """Read real logs from a file or folder and write them as dataset ``name``."""
+                on_clip=None, verify_crc: bool = True) -> tuple[Dataset, str]:
+    """Read real logs from a file or folder and write them as dataset ``name``.
+
+    ``verify_crc`` (womd only): check each TFRecord payload's CRC-32C.
+    """
     read = _reader(source)
     path = Path(path)
     if not path.exists():
         raise Rad2InputError("no such file or folder", file=path)
-    params = {"path": str(path.resolve())}
+    params: dict = {"path": str(path.resolve())}
+    kwargs: dict = {}
+    if source == "womd":
+        params["verify_crc"] = kwargs["verify_data_crc"] = bool(verify_crc)
     with start_run(f"ingest {source}", config=params, root=root_runs) as run:
-        ds = write_dataset(name, read(path), source=source, params=params, run_id=run.id,
+        ds = write_dataset(name, read(path, **kwargs), source=source, params=params, run_id=run.id,
                            root=root_datasets, on_clip=on_clip)
         run.update(outputs={"datasets": [ds.ref]})
         run.log_metrics(0, {"clips": len(ds)})

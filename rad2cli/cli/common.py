@@ -22,8 +22,19 @@ def _sigterm(signum, frame):
     raise KeyboardInterrupt
 
 
+COMMAND_ORDER = ("ingest", "datasets", "pretrain", "curate", "rl", "eval", "ablate", "sim", "view", "runs", "demo")
+"""Top-level commands in the order a user runs them (``rad2 --help`` lists them so)."""
+
+
 class Rad2Group(TyperGroup):
     """Top-level group: bad input -> one line on stderr, exit 2; Ctrl-C -> exit 130."""
+
+    def list_commands(self, ctx):
+        """Registered commands in :data:`COMMAND_ORDER`; names not in it follow, in
+        registration order (unregistered names in the order are skipped)."""
+        names = super().list_commands(ctx)
+        rank = {name: i for i, name in enumerate(COMMAND_ORDER)}
+        return sorted(names, key=lambda name: rank.get(name, len(rank)))
 
     def invoke(self, ctx):
         from rad2cli.errors import Rad2InputError

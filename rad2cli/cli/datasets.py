@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-app = typer.Typer(help="List and inspect clip datasets.", no_args_is_help=True)
+app = typer.Typer(help="List clip datasets and show one's contents and lineage.", no_args_is_help=True)
 
 
 @app.command("ls")

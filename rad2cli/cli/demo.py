@@ -17,7 +17,9 @@ def demo(
     name: str = typer.Option("demo", "--name", help="Dataset name."),
     seed: int = typer.Option(0, "--seed"),
 ):
-    """ingest synthetic → pretrain → eval; prints the open- and closed-loop tables."""
+    """Run the whole chain (ingest, pretrain, eval) on synthetic logs.
+
+    ingest synthetic → pretrain → eval; prints the open- and closed-loop tables."""
     import time
 
     from rad2cli.cli.common import console

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import typer
 
-app = typer.Typer(help="Turn driving logs into a versioned clip dataset (each ingest is a run).", no_args_is_help=True)
+app = typer.Typer(help="Turn driving logs into a versioned clip dataset (each ingest is a run).",
+                  short_help="Turn driving logs into a versioned clip dataset.", no_args_is_help=True)
 
 
 def _progress(total: int | None, label: str):
@@ -41,21 +42,43 @@ def synthetic(
     _done(ds, run_id)
 
 
-def _real(source: str):
-    def cmd(
-        path: Path = typer.Argument(..., help="A file or a folder of files."),
-        name: str = typer.Option(..., "--name", help="Dataset name."),
-    ):
-        from rad2cli.ingest import ingest_path
+def _ingest(source: str, path: Path, name: str, **kwargs) -> None:
+    from rad2cli.ingest import ingest_path
 
-        prog, task = _progress(None, f"reading {source}")
-        with prog:
-            ds, run_id = ingest_path(source, path, name, on_clip=lambda c: prog.advance(task))
-        _done(ds, run_id)
-
-    return cmd
+    prog, task = _progress(None, f"reading {source}")
+    with prog:
+        ds, run_id = ingest_path(source, path, name, on_clip=lambda c: prog.advance(task), **kwargs)
+    _done(ds, run_id)
 
 
-app.command("av2", help="Argoverse 2 motion-forecasting scenarios (parquet + map JSON); ego = track AV.")(_real("av2"))
-app.command("womd", help="Waymo Open Motion Scenario TFRecords (decoded without TensorFlow).")(_real("womd"))
-app.command("scenarionet", help="ScenarioNet pickles (nuScenes, nuPlan, Waymo, AV2 converters), restricted unpickler.")(_real("scenarionet"))
+_PATH = typer.Argument(..., help="A file or a folder of files (searched recursively).")
+_NAME = typer.Option(..., "--name", help="Dataset name.")
+
+
+@app.command("av2")
+def av2(path: Path = _PATH, name: str = _NAME):
+    """Argoverse 2 logs: forecasting scenarios and sensor logs, both found under PATH; ego = AV."""
+    _ingest("av2", path, name)
+
+
+@app.command("av2-sensor")
+def av2_sensor(path: Path = _PATH, name: str = _NAME):
+    """Argoverse 2 sensor logs only (15-20 s, cuboids moved into the city frame by the ego pose)."""
+    _ingest("av2-sensor", path, name)
+
+
+@app.command("womd")
+def womd(
+    path: Path = _PATH,
+    name: str = _NAME,
+    verify_crc: bool = typer.Option(True, "--verify-crc/--no-verify-crc",
+                                    help="Check each TFRecord payload's CRC-32C (the length CRC is always checked)."),
+):
+    """Waymo Open Motion Scenario TFRecords (decoded with protobuf, no TensorFlow)."""
+    _ingest("womd", path, name, verify_crc=verify_crc)
+
+
+@app.command("scenarionet")
+def scenarionet(path: Path = _PATH, name: str = _NAME):
+    """ScenarioNet pickles (nuScenes, nuPlan, Waymo, AV2 converters), read by a restricted unpickler."""
+    _ingest("scenarionet", path, name)

@@ -16,33 +16,35 @@ def pretrain(
     sample_every: Optional[int] = typer.Option(None, "--sample-every", help="Training samples every N steps of a clip (default 5)."),
     val_clips: Optional[int] = typer.Option(None, "--val-clips", help="Held-out clips (default 15 % of the dataset)."),
     model: List[str] = typer.Option([], "--model", help="Model size/diffusion setting KEY=VALUE (repeatable), e.g. d_model=192, dit_layers=6, sample_steps=5."),
-    seed: int = typer.Option(0, "--seed"),
-    resume: Optional[str] = typer.Option(None, "--resume", help="Continue a pretrain run from its last checkpoint."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Random seed (default 0; a resumed run keeps its own)."),
+    resume: Optional[str] = typer.Option(None, "--resume",
+                                         help="Continue a pretrain run from its last checkpoint, with its settings "
+                                              "(options given here override them)."),
 ):
-    """Train G_θ on expert futures with pose-perturbation augmentation; checkpoints best and last."""
+    """Imitation-learn the diffusion generator on expert driving.
+
+    Trains G_θ on expert futures with pose-perturbation augmentation; checkpoints best and last."""
     import sys
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from rad2cli.cli.common import console
     from rad2cli.errors import Rad2InputError
-    from rad2cli.pretrain import PretrainConfig, model_config, pretrain as run_pretrain, with_overrides
+    from rad2cli.pretrain import PretrainConfig, model_config, pretrain as run_pretrain, resume_config, with_overrides
 
     if dataset is None and resume is None:
         raise Rad2InputError("name a dataset with --dataset (or a run with --resume)", field="dataset")
     for name, v in (("epochs", epochs), ("batch_size", batch_size), ("max_steps", max_steps), ("sample_every", sample_every)):
         if v is not None and v < 1:
             raise Rad2InputError(f"--{name.replace('_', '-')} must be at least 1", field=name)
-    cfg = with_overrides(PretrainConfig(), epochs=epochs, batch_size=batch_size, lr=lr, max_steps=max_steps,
-                         sample_every=sample_every, val_clips=val_clips, model=model_config(model) if model else None)
+    given = {"epochs": epochs, "batch_size": batch_size, "lr": lr, "max_steps": max_steps,
+             "sample_every": sample_every, "val_clips": val_clips, "model": model_config(model) if model else None}
     if resume is not None:
         from rad2cli.tracking.runs import find_run
 
-        old = find_run(resume)["config"]
-        given = {"batch_size": batch_size, "lr": lr, "sample_every": sample_every, "val_clips": val_clips}
-        keep = {k: old[k] for k in ("batch_size", "lr", "sample_every", "val_clips", "val_fraction", "weight_decay")
-                if old.get(k) is not None and given.get(k) is None}  # the resumed run's settings, unless overridden
-        cfg = with_overrides(cfg, **keep)
+        cfg = resume_config(find_run(resume), given)  # the resumed run's settings, unless given here
+    else:
+        cfg = with_overrides(PretrainConfig(), **given)
     con = console(stderr=True)
     prog = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                     TimeElapsedColumn(), TimeRemainingColumn(), console=con)

@@ -16,7 +16,9 @@ def view(
     screenshot: Optional[Path] = typer.Option(None, "--screenshot", help="Write a PNG headless (needs Debian's mesa-vulkan-drivers) and exit."),
     at: Optional[float] = typer.Option(None, "--at", help="With --screenshot: sim_time (s) to show."),
 ):
-    """Open the Rerun viewer (bound to 127.0.0.1; no viewer process outlives this command)."""
+    """Show a run's recording or a dataset clip in the Rerun viewer.
+
+    The viewer is bound to 127.0.0.1; no viewer process outlives this command."""
     import tempfile
 
     from rad2cli.cli.common import console

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from rad2cli.data.clip import MAP_KINDS, TRACK_KINDS, Clip
-from rad2cli.data.sources import av2, common, scenarionet, womd
+from rad2cli.data.sources import av2, av2_sensor, common, scenarionet, womd
 from rad2cli.errors import Rad2InputError
 from rad2cli.safe_pickle import safe_load
 
@@ -28,15 +28,16 @@ def _shared_data() -> Path:
 
 
 DATA = _shared_data()
-READERS = {"av2": av2.read, "womd": womd.read, "scenarionet": scenarionet.read}
-EXPECTED_CLIPS = {"av2": 1, "womd": 1, "scenarionet": 6}
-DURATION_S = {"av2": (10.8, 11.0), "womd": (8.9, 9.1), "scenarionet": (18.5, 20.5)}
-EGO_TRAVEL_M = {"av2": (50.0, 60.0), "womd": (22.0, 30.0), "scenarionet": (25.0, 240.0)}
+READERS = {"av2": av2.read, "av2-sensor": av2_sensor.read, "womd": womd.read, "scenarionet": scenarionet.read}
+SAMPLE_DIR = {"av2": "av2/forecasting", "av2-sensor": "av2/sensor_logs", "womd": "womd", "scenarionet": "scenarionet"}
+EXPECTED_CLIPS = {"av2": 1, "av2-sensor": 1, "womd": 1, "scenarionet": 6}
+DURATION_S = {"av2": (10.8, 11.0), "av2-sensor": (15.3, 15.5), "womd": (8.9, 9.1), "scenarionet": (18.5, 20.5)}
+EGO_TRAVEL_M = {"av2": (50.0, 60.0), "av2-sensor": (65.0, 78.0), "womd": (22.0, 30.0), "scenarionet": (25.0, 240.0)}
 STOPPED_EGO = {"scene-0553"}  # README: this nuScenes scene has a stopped ego
 
 
 def _need(source: str) -> Path:
-    folder = DATA / source
+    folder = DATA / SAMPLE_DIR[source]
     if not folder.is_dir():
         pytest.skip(f"real {source} sample not found at {folder} (needs ../shared/data or $RAD2_SHARED_DATA)")
     return folder

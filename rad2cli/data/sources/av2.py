@@ -1,4 +1,4 @@
-"""Argoverse 2 motion-forecasting scenarios → Clips.
+"""Argoverse 2 motion-forecasting scenarios → Clips (sensor logs: see ``av2_sensor``).
 
 A scenario folder holds ``scenario_<id>.parquet`` (long format, one row per track ×
 timestep, 10 Hz) and ``log_map_archive_<id>.json`` (lane segments, drivable areas,
@@ -30,10 +30,17 @@ FIELD_COLUMNS = {"x": "position_x", "y": "position_y", "yaw": "heading", "vx": "
 
 
 def read(path: Path) -> Iterator[Clip]:
-    """Clips of every av2 scenario at ``path`` (a scenario parquet, or a folder searched
-    recursively for scenario_*.parquet with its log_map_archive_*.json beside it)."""
-    for parquet in common.find_files(Path(path), ["scenario_*.parquet"], SOURCE):
-        yield read_scenario(parquet, _map_file(parquet))
+    """Clips of every av2 log at ``path``: motion-forecasting scenarios (a scenario parquet,
+    or scenario_*.parquet found recursively, with its log_map_archive_*.json beside it)
+    and sensor-dataset logs (folders holding annotations.feather, read by
+    :mod:`rad2cli.data.sources.av2_sensor`), in path order."""
+    from rad2cli.data.sources import av2_sensor
+
+    for file in common.find_files(Path(path), ["scenario_*.parquet", av2_sensor.ANNOTATIONS], SOURCE):
+        if file.name == av2_sensor.ANNOTATIONS:
+            yield av2_sensor.read_log(file.parent)
+        else:
+            yield read_scenario(file, _map_file(file))
 
 
 def _map_file(parquet: Path) -> Path:

@@ -1,16 +1,17 @@
-"""Waymo Open Motion Dataset scenario TFRecords → Clips, without TensorFlow or protobuf.
+"""Waymo Open Motion Dataset scenario TFRecords → Clips, without TensorFlow.
 
 Two layers: the TFRecord framing (u64 length, masked CRC-32C of the length, payload,
-masked CRC-32C of the payload) and a minimal protobuf wire-format reader that decodes
-the few ``waymo.open_dataset.Scenario`` fields we use (numbers from scenario.proto /
-map.proto). WOMD has no drivable-area polygons, so none are emitted.
+masked CRC-32C of the payload; CRC-32C by ``google-crc32c``, a pure-Python fallback when
+the wheel is missing) and the ``waymo.open_dataset.Scenario`` message, decoded by the
+``protobuf`` library with classes built from the public schema
+(:mod:`rad2cli.data.sources.womd_proto`). WOMD has no drivable-area polygons, so none
+are emitted.
 """
 
 from __future__ import annotations
 
 import struct
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -37,12 +38,25 @@ def _crc32c_table() -> tuple[int, ...]:
 _CRC_TABLE = _crc32c_table()
 
 
-def crc32c(data: bytes) -> int:
-    """CRC-32C (Castagnoli) of ``data``; pure Python, ~0.1-0.3 s per MB."""
+def crc32c_python(data: bytes) -> int:
+    """CRC-32C (Castagnoli) of ``data`` in pure Python (~0.1 s per MB): the fallback."""
     crc, table = 0xFFFFFFFF, _CRC_TABLE
     for b in data:
         crc = table[(crc ^ b) & 0xFF] ^ (crc >> 8)
     return crc ^ 0xFFFFFFFF
+
+
+try:
+    import google_crc32c as _google_crc32c
+except ImportError:  # the wheel is missing: slow but correct
+    _google_crc32c = None
+
+
+def crc32c(data: bytes) -> int:
+    """CRC-32C (Castagnoli) of ``data``: ``google-crc32c`` (C, GB/s) when installed."""
+    if _google_crc32c is not None:
+        return int(_google_crc32c.value(bytes(data)))
+    return crc32c_python(data)
 
 
 def masked_crc(data: bytes) -> int:
@@ -55,7 +69,7 @@ def tfrecord_payloads(file: Path, *, verify_data_crc: bool = True) -> Iterator[b
     """The record payloads of a TFRecord file, in order.
 
     Always checks the length field's CRC and that every record is complete; the payload
-    CRC only when ``verify_data_crc`` (pure-Python CRC is slow on multi-GB shards).
+    CRC only when ``verify_data_crc`` (``rad2 ingest womd --no-verify-crc`` skips it).
     A bad record → Rad2InputError naming the file and the record index.
     """
     try:
@@ -88,126 +102,14 @@ def tfrecord_payloads(file: Path, *, verify_data_crc: bool = True) -> Iterator[b
         pos, index = end + 4, index + 1
 
 
-# --- protobuf wire format ----------------------------------------------------------
-
-
-class WireError(ValueError):
-    """Malformed protobuf bytes."""
-
-
-def _varint(buf: bytes, i: int) -> tuple[int, int]:
-    result = shift = 0
-    while True:
-        if i >= len(buf):
-            raise WireError("varint runs past the end")
-        b = buf[i]
-        i += 1
-        result |= (b & 0x7F) << shift
-        if b < 0x80:
-            return result, i
-        shift += 7
-        if shift > 63:
-            raise WireError("varint longer than 10 bytes")
-
-
-def fields(buf: bytes) -> Iterator[tuple[int, int, object]]:
-    """(field number, wire type, value) of a serialized message. Values: int for varint,
-    bytes (8 or 4 raw bytes) for fixed64/fixed32, bytes for length-delimited."""
-    i, n = 0, len(buf)
-    while i < n:
-        key, i = _varint(buf, i)
-        num, wt = key >> 3, key & 7
-        if num == 0:
-            raise WireError("field number 0")
-        if wt == 0:
-            val, i = _varint(buf, i)
-        elif wt == 1:
-            val, i = buf[i:i + 8], i + 8
-        elif wt == 5:
-            val, i = buf[i:i + 4], i + 4
-        elif wt == 2:
-            ln, i = _varint(buf, i)
-            val, i = buf[i:i + ln], i + ln
-        else:  # 3/4 are deprecated groups, 6/7 invalid: none occur in WOMD
-            raise WireError(f"unsupported wire type {wt}")
-        if i > n:
-            raise WireError(f"field {num} runs past the end")
-        yield num, wt, val
-
-
-@dataclass(frozen=True)
-class Message:
-    """A decoded message: field number → values in order (raw, see :func:`fields`)."""
-
-    raw: dict[int, list[tuple[int, object]]]
-
-    @staticmethod
-    def parse(buf: bytes) -> Message:
-        raw: dict[int, list[tuple[int, object]]] = {}
-        for num, wt, val in fields(buf):
-            raw.setdefault(num, []).append((wt, val))
-        return Message(raw)
-
-    def messages(self, num: int) -> list[Message]:
-        return [Message.parse(v) for wt, v in self.raw.get(num, []) if wt == 2]
-
-    def message(self, num: int) -> Message | None:
-        msgs = self.messages(num)
-        return msgs[-1] if msgs else None  # proto: last one wins (merge is not needed here)
-
-    def ints(self, num: int) -> list[int]:
-        """Repeated or single varint field, packed or not (two's complement for negatives)."""
-        out: list[int] = []
-        for wt, v in self.raw.get(num, []):
-            if wt == 0:
-                out.append(v)
-            elif wt == 2:  # packed
-                i = 0
-                while i < len(v):
-                    x, i = _varint(v, i)
-                    out.append(x)
-        return [x - (1 << 64) if x >= 1 << 63 else x for x in out]
-
-    def int(self, num: int, default: int = 0) -> int:
-        vals = self.ints(num)
-        return vals[-1] if vals else default
-
-    def floats(self, num: int, fmt: str) -> list[float]:
-        """Repeated/single fixed field: fmt 'd' (double, fixed64) or 'f' (float, fixed32)."""
-        size, wire = (8, 1) if fmt == "d" else (4, 5)
-        out: list[float] = []
-        for wt, v in self.raw.get(num, []):
-            if wt == wire and len(v) == size:
-                out.append(struct.unpack("<" + fmt, v)[0])
-            elif wt == 2:  # packed
-                if len(v) % size:
-                    raise WireError(f"packed field {num} length {len(v)} is not a multiple of {size}")
-                out.extend(struct.unpack(f"<{len(v) // size}{fmt}", v))
-            else:
-                raise WireError(f"field {num} has wire type {wt}, expected {wire}")
-        return out
-
-    def float(self, num: int, fmt: str, default: float = 0.0) -> float:
-        vals = self.floats(num, fmt)
-        return vals[-1] if vals else default
-
-    def string(self, num: int, default: str = "") -> str:
-        vals = [v for wt, v in self.raw.get(num, []) if wt == 2]
-        return vals[-1].decode("utf-8", "replace") if vals else default
-
-
 # --- Scenario → Clip ---------------------------------------------------------------
 
-# Scenario fields
-_TIMESTAMPS, _TRACKS, _SCENARIO_ID, _SDC_INDEX, _MAP_FEATURES = 1, 2, 5, 6, 8
-# Track fields
-_TRACK_ID, _OBJECT_TYPE, _STATES = 1, 2, 3
-# ObjectState fields: number → (our name, fixed format)
-_STATE_FIELDS = {2: ("x", "d"), 3: ("y", "d"), 5: ("length", "f"), 6: ("width", "f"), 8: ("yaw", "f"),
-                 9: ("vx", "f"), 10: ("vy", "f")}
-_STATE_VALID = 11
-# MapFeature: 1 id, then the kind's sub-message; polyline/polygon field inside it.
-_MAP_KINDS = {3: ("lane_center", 8), 4: ("lane_boundary", 2), 5: ("road_edge", 2), 8: ("crosswalk", 1)}
+# ObjectState fields → our names, in the order of the (F, T) arrays.
+_STATE_FIELDS = {"center_x": "x", "center_y": "y", "length": "length", "width": "width", "heading": "yaw",
+                 "velocity_x": "vx", "velocity_y": "vy"}
+# MapFeature oneof case → (our kind, the repeated MapPoint field inside it).
+_MAP_KINDS = {"lane": ("lane_center", "polyline"), "road_line": ("lane_boundary", "polyline"),
+              "road_edge": ("road_edge", "polyline"), "crosswalk": ("crosswalk", "polygon")}
 _FIELD_NAMES = {"x": "center_x", "y": "center_y", "yaw": "heading", "vx": "velocity_x", "vy": "velocity_y",
                 "length": "length", "width": "width", "time": "timestamps_seconds", "track_id": "sdc_track_index",
                 "valid": "valid"}
@@ -222,62 +124,61 @@ def read(path: Path, *, verify_data_crc: bool = True) -> Iterator[Clip]:
 
 def read_scenario(payload: bytes, *, file: object = None, record: int = 0) -> Clip:
     """One Clip from a serialized Scenario (record ``record`` of ``file``, for messages)."""
+    from google.protobuf.message import DecodeError
+
+    from rad2cli.data.sources.womd_proto import Scenario
+
+    sc = Scenario()
     try:
-        sc = Message.parse(payload)
-        clip_id = sc.string(_SCENARIO_ID) or f"record{record}"
-        times = np.asarray(sc.floats(_TIMESTAMPS, "d"), float)
-        tracks = sc.messages(_TRACKS)
-        sdc = sc.int(_SDC_INDEX, -1)
-        ids, kinds, rows, valid = [], [], [], []
-        for k, tr in enumerate(tracks):
-            kind, (dl, dw) = common.kind_and_size(common.WOMD_TYPES, tr.int(_OBJECT_TYPE))
-            states = tr.messages(_STATES)
-            arr = np.zeros((len(_STATE_FIELDS), len(states)))
-            ok = np.zeros(len(states), bool)
-            for t, st in enumerate(states):
-                for j, (num, (_, fmt)) in enumerate(_STATE_FIELDS.items()):
-                    arr[j, t] = st.float(num, fmt)
-                ok[t] = bool(st.int(_STATE_VALID))
-            ids.append(str(tr.int(_TRACK_ID)))
-            kinds.append(kind)
-            rows.append(arr)
-            valid.append(ok)
-        map_elements = _read_map(sc, file, clip_id)
-    except WireError as err:
-        raise Rad2InputError(f"womd: corrupt Scenario protobuf in record {record}: {err}", file=file,
+        sc.ParseFromString(payload)
+    except DecodeError as err:
+        raise Rad2InputError(f"womd: corrupt Scenario protobuf in record {record}: {_first_line(err)}", file=file,
                              field=f"record {record}") from None
+    clip_id = sc.scenario_id or f"record{record}"
+    times = np.asarray(sc.timestamps_seconds, float)
+    tracks = sc.tracks
     if not tracks:
         raise Rad2InputError("womd: scenario has no tracks", file=file, clip=clip_id, field="tracks")
+    sdc = sc.sdc_track_index if sc.HasField("sdc_track_index") else -1
     if not 0 <= sdc < len(tracks):
         raise Rad2InputError(f"womd: sdc_track_index {sdc} outside 0..{len(tracks) - 1}", file=file, clip=clip_id,
                              field="sdc_track_index")
-    lengths = {r.shape[1] for r in rows}
+    lengths = {len(tr.states) for tr in tracks}
     if lengths != {times.size}:
         raise Rad2InputError(f"womd: tracks have {sorted(lengths)} states for {times.size} timestamps", file=file,
                              clip=clip_id, field="states")
-    stack = np.stack(rows)  # (N, F, T)
-    flds = {name: stack[:, j] for j, (name, _) in enumerate(_STATE_FIELDS.values())}
+    ids = [str(tr.id) for tr in tracks]
+    kinds = [common.kind_and_size(common.WOMD_TYPES, tr.object_type)[0] for tr in tracks]
+    names = tuple(_STATE_FIELDS)
+    # (N, T, F) state values and (N, T) validity; unset proto2 fields read as 0 / False.
+    values = np.asarray([[[getattr(st, f) for f in names] for st in tr.states] for tr in tracks], float)
+    valid = np.asarray([[st.valid for st in tr.states] for tr in tracks], bool).reshape(len(tracks), times.size)
+    values = values.reshape(len(tracks), times.size, len(names))
+    flds = {ours: values[:, :, j] for j, ours in enumerate(_STATE_FIELDS.values())}
     return common.build_clip(
         file=file, clip_id=clip_id, source=SOURCE, ego_track_id=ids[sdc], track_ids=ids, kinds=kinds,
-        times=times, fields=flds, valid=np.stack(valid), map_elements=map_elements, field_names=_FIELD_NAMES,
+        times=times, fields=flds, valid=valid, map_elements=_read_map(sc), field_names=_FIELD_NAMES,
     )
 
 
-def _read_map(sc: Message, file: object, clip_id: str) -> list[MapElement]:
+def _read_map(sc) -> list[MapElement]:
     """Lanes (centre polylines), road lines, road edges and crosswalks (closed outlines)."""
     out: list[MapElement] = []
-    for feat in sc.messages(_MAP_FEATURES):
-        fid = feat.int(1)
-        for num, (kind, pts_field) in _MAP_KINDS.items():
-            sub = feat.message(num)
-            if sub is None:
-                continue
-            pts = sub.messages(pts_field)
-            if not pts:
-                continue
-            xs = np.asarray([p.float(1, "d") for p in pts])
-            ys = np.asarray([p.float(2, "d") for p in pts])
-            if kind == "crosswalk":
-                xs, ys = common.close_ring(xs, ys, repeat_first=True)
-            out.append(MapElement(f"{kind}_{fid}", kind, xs, ys))
+    for feat in sc.map_features:
+        case = feat.WhichOneof("feature_data")
+        if case not in _MAP_KINDS:
+            continue
+        kind, points_field = _MAP_KINDS[case]
+        pts = getattr(getattr(feat, case), points_field)
+        if not pts:
+            continue
+        xs = np.asarray([p.x for p in pts], float)
+        ys = np.asarray([p.y for p in pts], float)
+        if kind == "crosswalk":
+            xs, ys = common.close_ring(xs, ys, repeat_first=True)
+        out.append(MapElement(f"{kind}_{feat.id}", kind, xs, ys))
     return out
+
+
+def _first_line(err: BaseException) -> str:
+    return (str(err).strip().splitlines() or [type(err).__name__])[0]
