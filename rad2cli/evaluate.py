@@ -18,6 +18,7 @@ import pandas as pd
 import torch
 
 from rad2cli.errors import Rad2InputError
+from rad2cli.sim.defaults import AGENTS, H_REUSE
 
 
 @dataclass(frozen=True)
@@ -28,8 +29,12 @@ class EvalConfig:
     """M candidates per decision."""
     sample_steps: int | None = None
     """DDIM steps K (None: the model's default)."""
-    h_reuse: int = 4
+    h_reuse: int = H_REUSE
     """Latched execution steps in closed loop."""
+    agents: str = AGENTS
+    """Other road users: "log" or "idm"."""
+    replan_ttc_s: float | None = None
+    """Asynchronous termination threshold (s); None: off."""
     open_loop_every: int = 10
     """Open-loop samples every this many steps of a clip."""
     baselines: tuple[str, ...] = ("log_replay", "constant_velocity", "pdm")
@@ -128,28 +133,27 @@ def evaluate(run_id: str, dataset: str | None = None, *, clips: int | None = Non
     ckpt = _checkpoint(info)
     gen = load_generator(ckpt)
     gen.check_sampling_args(cfg.candidates, cfg.sample_steps)
-    if cfg.h_reuse < 1:
-        raise Rad2InputError("--h-reuse must be at least 1", field="h_reuse")
     baselines = [make_planner(b) for b in cfg.baselines]
     dataset = dataset or (info.get("config") or {}).get("dataset")
     if dataset is None:
         raise Rad2InputError("name the dataset to evaluate on with --dataset", field="dataset")
     ds = open_dataset(dataset)
+    env_cfg = EnvConfig(h_reuse=cfg.h_reuse, agents=cfg.agents, replan_ttc_s=cfg.replan_ttc_s, plan=gen.plan_cfg,
+                        obs=gen.obs_cfg, bev=gen.bev_cfg)
     ids = eval_clip_ids(info, ds, clips, seed)
     config = {"run": info["id"], "checkpoint": str(ckpt), "dataset": ds.ref, "clips": len(ids), **asdict(cfg)}
-    with start_run("eval", config=config, seed=seed, parents={"datasets": [ds.ref], "runs": [info["id"]]},
+    with start_run("eval", config=config, seed=seed, parents={"datasets": [ds.version_ref], "runs": [info["id"]]},
                    argv=argv) as run:
         (run.path / "clips.json").write_text(json.dumps(ids))
         clips_all = ds.clips(ids)
         if on_status:
             on_status(f"open loop on {len(ids)} clips")
         ol = open_loop(gen, clips_all, cfg, seed)
-        env_cfg = EnvConfig(h_reuse=cfg.h_reuse, plan=gen.plan_cfg, obs=gen.obs_cfg, bev=gen.bev_cfg)
         planner = GeneratorPlanner(gen, cfg.candidates, cfg.sample_steps, seed=seed)
         if on_status:
             on_status(f"closed loop: {', '.join([planner.name] + [b.name for b in baselines])}")
-        rollouts, traces = closed_loop(clips_all, [(planner, "random", True)] + [(b, "argmax", False) for b in baselines],
-                                       env_cfg, seed=seed, record=cfg.record, batch=cfg.batch)
+        rollouts, traces, _ = closed_loop(clips_all, [(planner, "uniform", True)] + [(b, "argmax", False) for b in baselines],
+                                          env_cfg, seed=seed, record=cfg.record, batch=cfg.batch, groups=ds.objectives())
         cl = metrics_table(rollouts)
         write_tables(run.path / "results", {"open_loop": ol, "closed_loop": cl, "rollouts": rollouts})
         for r in ol.itertuples(index=False):

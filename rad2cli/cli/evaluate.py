@@ -6,6 +6,8 @@ from typing import List, Optional
 
 import typer
 
+from rad2cli.sim import defaults
+
 
 def eval_cmd(
     run: str = typer.Argument(..., help="A pretrain run id (or unique prefix)."),
@@ -13,12 +15,18 @@ def eval_cmd(
     clips: Optional[int] = typer.Option(None, "--clips", help="Evaluate a seeded sample of this many clips."),
     candidates: int = typer.Option(32, "--candidates", "-M", help="Candidates per decision (M)."),
     steps: Optional[int] = typer.Option(None, "--steps", "-K", help="DDIM denoising steps (K; default the model's)."),
-    h_reuse: int = typer.Option(4, "--h-reuse", help="Latched execution steps."),
+    h_reuse: int = typer.Option(defaults.H_REUSE, "--h-reuse", help="Latched execution steps."),
+    agents: str = typer.Option(defaults.AGENTS, "--agents", help="Other road users: log (replay) or idm (reactive vehicles)."),
+    replan_ttc: Optional[float] = typer.Option(None, "--replan-ttc", metavar="SECONDS",
+                                               help="Replan early when the committed plan's TTC falls under this (off by default)."),
+    batch: int = typer.Option(64, "--batch", help="Environments simulated at once (results do not depend on it)."),
     baseline: List[str] = typer.Option(["log_replay", "constant_velocity", "pdm"], "--baseline", help="Baseline planners (repeatable)."),
     record: int = typer.Option(8, "--record", help="Generator rollouts recorded for the viewer."),
     seed: int = typer.Option(0, "--seed"),
 ):
-    """Tables on screen and in the eval run (Parquet + Markdown)."""
+    """Score a generator closed- and open-loop against baselines.
+
+    Tables on screen and in the eval run (Parquet + Markdown)."""
     import sys
 
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
@@ -27,7 +35,8 @@ def eval_cmd(
     from rad2cli.evaluate import EvalConfig, evaluate
     from rad2cli.sim.results import print_table
 
-    cfg = EvalConfig(candidates=candidates, sample_steps=steps, h_reuse=h_reuse, baselines=tuple(baseline), record=record)
+    cfg = EvalConfig(candidates=candidates, sample_steps=steps, h_reuse=h_reuse, agents=agents, replan_ttc_s=replan_ttc,
+                     baselines=tuple(baseline), record=record, batch=batch)
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
                   console=console(stderr=True), transient=True) as prog:
         task = prog.add_task("evaluating", total=None)

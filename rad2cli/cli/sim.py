@@ -6,7 +6,9 @@ from typing import List, Optional
 
 import typer
 
-app = typer.Typer(help="Closed-loop simulation in BEV-Warp.", no_args_is_help=True)
+from rad2cli.sim import defaults
+
+app = typer.Typer(help="Drive a dataset's clips closed-loop with baseline planners.", no_args_is_help=True)
 
 
 @app.command("run")
@@ -15,7 +17,10 @@ def run(
     planner: List[str] = typer.Option(["pdm"], "--planner", help="log_replay, constant_velocity or pdm (repeatable)."),
     clips: Optional[int] = typer.Option(None, "--clips", help="Simulate a seeded sample of this many clips (default all)."),
     scenario: Optional[str] = typer.Option(None, "--scenario", help="Only clips of this scenario family."),
-    h_reuse: int = typer.Option(4, "--h-reuse", help="Steps a chosen trajectory is executed before replanning."),
+    h_reuse: int = typer.Option(defaults.H_REUSE, "--h-reuse", help="Steps a chosen trajectory is executed before replanning."),
+    agents: str = typer.Option(defaults.AGENTS, "--agents", help="Other road users: log (replay) or idm (reactive vehicles)."),
+    replan_ttc: Optional[float] = typer.Option(None, "--replan-ttc", metavar="SECONDS",
+                                               help="Replan early when the committed plan's TTC falls under this (off by default)."),
     seed: int = typer.Option(0, "--seed"),
     record: int = typer.Option(8, "--record", help="Rollouts recorded for the viewer (0: none)."),
     batch: int = typer.Option(64, "--batch", help="Environments simulated at once."),
@@ -23,15 +28,19 @@ def run(
     """Drive the dataset's clips with baseline planners; metrics table on screen and in the run."""
     from rich.progress import Progress
 
-    from rad2cli.cli.common import console
-    from rad2cli.sim.results import print_table
-    from rad2cli.simulate import simulate
+    import sys
 
+    from rad2cli.cli.common import console
+    from rad2cli.sim.env import EnvConfig
+    from rad2cli.sim.results import print_table
+    from rad2cli.simulate import SimConfig, simulate
+
+    cfg = SimConfig(planners=tuple(planner), clips=clips, scenario=scenario, record=record, batch=batch,
+                    env=EnvConfig(h_reuse=h_reuse, agents=agents, replan_ttc_s=replan_ttc))
     with Progress(console=console(stderr=True), transient=True) as prog:
         task = prog.add_task("simulating", total=None)
-        run_id, metrics, _ = simulate(dataset, list(planner), clips=clips, h_reuse=h_reuse, seed=seed, record=record,
-                                      batch=batch, scenario=scenario, on_progress=lambda n: prog.advance(task, n))
-    print_table(metrics, title=f"closed loop — run {run_id}")
+        run_id, metrics, _ = simulate(dataset, cfg, seed=seed, argv=sys.argv, on_progress=lambda n: prog.advance(task, n))
+    print_table(metrics, title=f"closed loop — run {run_id}", console=console())
 
 
 def register(root: typer.Typer) -> None:

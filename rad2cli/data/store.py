@@ -27,10 +27,20 @@ from rad2cli import __version__
 from rad2cli.data.clip import Clip
 from rad2cli.data.schema import SCHEMA_VERSION, SCHEMAS, check_table_schema, clips_to_tables, tables_to_clips, validate_clip
 from rad2cli.errors import Rad2InputError
-from rad2cli.paths import check_name, datasets_dir
+from rad2cli.paths import check_inside, check_name, datasets_dir, disk_full_error, is_disk_full, is_inside
 
 TABLES = ("clips", "tracks", "map")
 MANIFEST = "manifest.json"
+SUBSETS = "subsets.json"
+_SUBSET_PART = __import__("re").compile(r"^[a-z][a-z0-9_-]{0,31}$")
+
+
+def check_subset_name(name: str) -> str:
+    """Subset names are one or two lowercase parts: ``safety``, ``safety/eval``."""
+    parts = name.split("/")
+    if not 1 <= len(parts) <= 2 or not all(_SUBSET_PART.fullmatch(p) for p in parts):
+        raise Rad2InputError(f"invalid subset name {name!r}: use lowercase parts like 'safety/eval'", field="subset")
+    return name
 DEFAULT_CHUNK_CLIPS = 8
 
 
@@ -52,19 +62,37 @@ def write_dataset(
     root: Path | None = None,
     chunk_clips: int = DEFAULT_CHUNK_CLIPS,
     on_clip=None,
+    subsets: dict[str, list[str]] | None = None,
+    extra: dict | None = None,
+    extra_tables: dict[str, pa.Table] | None = None,
 ) -> "Dataset":
     """Validate and write ``clips`` as a new version of dataset ``name``; return it opened.
 
     An identical version that already exists is returned as it is (nothing is
     overwritten). ``on_clip`` is called after each clip (progress bars).
+    subsets: named clip-id lists (e.g. ``"safety/eval"``), addressable as
+    ``NAME@VERSION:SUBSET``; they are part of the version hash. extra: more manifest
+    fields (e.g. curation parameters); extra_tables: more Parquet files beside the
+    clip tables (e.g. per-clip statistics), also hashed.
     """
     check_name(name, "dataset")
     root = Path(root) if root is not None else datasets_dir()
+    if (root / name).exists() or (root / name).is_symlink():
+        check_inside(root / name, root, "dataset")
     staging_root = root / ".staging"
-    staging_root.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f"{name}-", dir=staging_root))
     try:
-        writers = {t: pq.ParquetWriter(tmp / f"{t}.parquet", SCHEMAS[t], compression="zstd") for t in TABLES}
+        staging_root.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f"{name}-", dir=staging_root))
+    except OSError as err:
+        if is_disk_full(err):
+            raise disk_full_error(err, staging_root, f"dataset {name}") from None
+        raise
+    writing = tmp
+    writers: dict[str, pq.ParquetWriter] = {}
+    try:
+        for t in TABLES:
+            writing = tmp / f"{t}.parquet"
+            writers[t] = pq.ParquetWriter(writing, SCHEMAS[t], compression="zstd")
         hashes = {t: hashlib.sha256() for t in TABLES}
         counts = {t: 0 for t in TABLES}
         seen: set[str] = set()
@@ -72,8 +100,10 @@ def write_dataset(
         chunk: list[Clip] = []
 
         def flush():
+            nonlocal writing
             tabs = clips_to_tables(chunk)
             for t in TABLES:
+                writing = tmp / f"{t}.parquet"
                 # One row group per chunk in every table keeps clip -> row group trivial.
                 writers[t].write_table(tabs[t], row_group_size=max(tabs[t].num_rows, 1))
                 _hash_table(hashes[t], tabs[t])
@@ -93,13 +123,31 @@ def write_dataset(
                 on_clip(clip)
         if chunk:
             flush()
-        for w in writers.values():
+        for t, w in writers.items():
+            writing = tmp / f"{t}.parquet"
             w.close()
         if not seen:
             raise Rad2InputError("no clips to write", field="clips")
         top = hashlib.sha256()
         for t in TABLES:
             top.update(hashes[t].digest())
+        subsets = {k: list(v) for k, v in sorted((subsets or {}).items())}
+        for k, v in subsets.items():
+            check_subset_name(k)
+            missing = [c for c in v if c not in seen]
+            if missing:
+                raise Rad2InputError(f"subset {k!r} names clips that are not in the dataset", clip=missing[0],
+                                     field="subsets")
+        if subsets:
+            top.update(json.dumps(subsets, sort_keys=True).encode())
+        for tname, table in sorted((extra_tables or {}).items()):
+            check_name(tname, "table")
+            if tname in TABLES:
+                raise Rad2InputError(f"extra table {tname!r} would replace a clip table", field="extra_tables")
+            pq.write_table(table, tmp / f"{tname}.parquet")
+            h = hashlib.sha256()
+            _hash_table(h, table)
+            top.update(h.digest())
         version = top.hexdigest()[:12]
         manifest = {
             "name": name,
@@ -114,7 +162,13 @@ def write_dataset(
             "chunk_clips": chunk_clips,
             "table_hashes": {t: hashes[t].hexdigest() for t in TABLES},
             "rad2_version": __version__,
+            **({"subsets": {k: len(v) for k, v in subsets.items()}} if subsets else {}),
+            **({"extra_tables": sorted(extra_tables)} if extra_tables else {}),
+            **(extra or {}),
         }
+        if subsets:
+            (tmp / SUBSETS).write_text(json.dumps(subsets, indent=1))
+        writing = tmp / MANIFEST
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2))
         final = root / name / version
         if final.exists():
@@ -123,32 +177,56 @@ def write_dataset(
             final.parent.mkdir(parents=True, exist_ok=True)
             os.rename(tmp, final)
         return Dataset(final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+    except OSError as err:
+        _abandon(writers, tmp)
+        if is_disk_full(err):
+            raise disk_full_error(err, writing, f"dataset {name}") from None
         raise
+    except BaseException:
+        _abandon(writers, tmp)
+        raise
+
+
+def _abandon(writers: dict, tmp: Path) -> None:
+    """Close what is still open (a full disk fails the close too) and remove the staging folder."""
+    for w in writers.values():
+        try:
+            w.close()
+        except Exception:  # noqa: BLE001 - the write already failed; the folder goes next
+            w.is_open = False  # or its __del__ retries the close and prints the error again
+    shutil.rmtree(tmp, ignore_errors=True)
 
 
 @dataclass
 class DatasetRef:
     name: str
     version: str | None
+    subset: str | None = None
 
 
 def parse_ref(ref: str) -> DatasetRef:
+    """``NAME[@VERSION][:SUBSET]``."""
+    ref, _, subset = ref.partition(":")
     name, _, version = ref.partition("@")
     check_name(name, "dataset")
     if version:
         check_name(version, "dataset version")
-    return DatasetRef(name, version or None)
+    if subset:
+        check_subset_name(subset)
+    return DatasetRef(name, version or None, subset or None)
 
 
 def list_versions(name: str, root: Path | None = None) -> list[Path]:
     """Versions of a dataset, oldest first (by manifest creation time)."""
     root = Path(root) if root is not None else datasets_dir()
     d = root / name
+    if d.is_symlink() or d.exists():
+        check_inside(d, root, "dataset")
     if not d.is_dir():
         return []
     vs = [p for p in d.iterdir() if (p / MANIFEST).is_file()]
+    for p in vs:
+        check_inside(p, root, "dataset version")
     return sorted(vs, key=lambda p: ((p / MANIFEST).stat().st_mtime, p.name))
 
 
@@ -158,34 +236,71 @@ def list_datasets(root: Path | None = None) -> list["Dataset"]:
         return []
     out = []
     for d in sorted(root.iterdir()):
-        if d.name.startswith(".") or not d.is_dir():
-            continue
+        if d.name.startswith(".") or not d.is_dir() or not is_inside(d, root):
+            continue  # links out of the datasets folder are not listed (and refused by open_dataset)
         out.extend(Dataset(v) for v in list_versions(d.name, root))
     return out
 
 
 def open_dataset(ref: str, root: Path | None = None) -> "Dataset":
-    """Open ``NAME`` (newest version) or ``NAME@VERSION`` (a version or a unique prefix)."""
+    """Open ``NAME`` (newest version) or ``NAME@VERSION`` (a version or a unique prefix),
+    optionally restricted to a subset: ``NAME[@VERSION]:SUBSET`` where SUBSET is a stored
+    subset (``safety/eval``), a first part (``safety``: all ``safety/*``) or a second
+    part (``eval``: all ``*/eval``)."""
     r = parse_ref(ref)
     versions = list_versions(r.name, root)
     if not versions:
         raise Rad2InputError(f"unknown dataset {r.name!r}", field="dataset")
     if r.version is None:
-        return Dataset(versions[-1])
+        return Dataset(versions[-1], subset=r.subset)
     hits = [v for v in versions if v.name.startswith(r.version)]
     if len(hits) != 1:
         raise Rad2InputError(
             f"dataset {r.name!r} has {'no' if not hits else 'several'} version(s) matching {r.version!r}",
             field="version",
         )
-    return Dataset(hits[0])
+    return Dataset(hits[0], subset=r.subset)
+
+
+def _check_manifest(m: object, path: Path) -> None:
+    """Fields readers and ``rad2 datasets`` rely on, with their types."""
+    if not isinstance(m, dict):
+        raise Rad2InputError("manifest is not a JSON object", file=path)
+
+    def need(key: str, ok: bool, what: str):
+        if not ok:
+            raise Rad2InputError(f"manifest {key!r} is missing or not {what}", file=path, field=key)
+
+    def is_int(v) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    for k in ("name", "version"):
+        need(k, isinstance(m.get(k), str) and bool(m.get(k)), "a non-empty string")
+    need("schema_version", is_int(m.get("schema_version")), "an integer")
+    rc = m.get("row_counts")
+    need("row_counts", isinstance(rc, dict) and all(is_int(rc.get(t)) and rc[t] >= 0 for t in TABLES),
+         "an object of non-negative clips/tracks/map counts")
+    if "chunk_clips" in m:
+        need("chunk_clips", is_int(m["chunk_clips"]) and m["chunk_clips"] >= 1, "a positive integer")
+    src = m.get("source")
+    need("source", isinstance(src, dict) and isinstance(src.get("name"), str)
+         and isinstance(src.get("params", {}), dict), "an object with a name")
+    need("created", isinstance(m.get("created"), str), "a string")
+    if m.get("run_id") is not None:
+        need("run_id", isinstance(m["run_id"], str), "a string")
+    if m.get("parents") is not None:
+        need("parents", isinstance(m["parents"], list) and all(isinstance(p, str) for p in m["parents"]),
+             "a list of dataset refs")
+    if m.get("scenarios") is not None:
+        need("scenarios", isinstance(m["scenarios"], dict), "an object")
 
 
 class Dataset:
     """A dataset version opened for reading. Iterate clips or fetch one by id."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, subset: str | None = None):
         self.path = Path(path)
+        self.subset = subset
         mpath = self.path / MANIFEST
         try:
             self.manifest = json.loads(mpath.read_text())
@@ -193,9 +308,11 @@ class Dataset:
             raise Rad2InputError("dataset has no manifest", file=mpath) from None
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise Rad2InputError(f"corrupt manifest: {e}", file=mpath) from None
-        for k in ("name", "version", "schema_version", "row_counts"):
-            if k not in self.manifest:
-                raise Rad2InputError(f"manifest lacks {k!r}", file=mpath, field=k)
+        except RecursionError:
+            raise Rad2InputError("corrupt manifest: nested too deeply", file=mpath) from None
+        except OSError as e:
+            raise Rad2InputError(f"cannot read manifest: {e.strerror or e}", file=mpath) from None
+        _check_manifest(self.manifest, mpath)
         if self.manifest["schema_version"] != SCHEMA_VERSION:
             raise Rad2InputError(
                 f"schema version {self.manifest['schema_version']} is not supported (expected {SCHEMA_VERSION})",
@@ -204,6 +321,50 @@ class Dataset:
         self._files: dict[str, pq.ParquetFile] = {}
         self._clips_df: pd.DataFrame | None = None
         self._pos: dict[str, int] | None = None
+        self._subset_ids: list[str] | None = None
+        if subset is not None:
+            self._subset_ids = self.subset_ids(subset)
+
+    @property
+    def subsets(self) -> dict[str, list[str]]:
+        """Stored subsets (name → clip ids); empty for a dataset without them."""
+        p = self.path / SUBSETS
+        if not p.is_file():
+            return {}
+        try:
+            data = json.loads(p.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise Rad2InputError(f"corrupt subsets file: {e}", file=p) from None
+        if not isinstance(data, dict) or not all(isinstance(v, list) for v in data.values()):
+            raise Rad2InputError("subsets file is not an object of clip-id lists", file=p, field="subsets")
+        return data
+
+    def subset_ids(self, subset: str) -> list[str]:
+        """Clip ids of a subset name, a first part (all ``first/*``) or a second part (all ``*/second``)."""
+        check_subset_name(subset)
+        subs = self.subsets
+        if subset in subs:
+            return list(subs[subset])
+        parts = [k for k in subs if k.split("/")[0] == subset or k.split("/")[-1] == subset]
+        if not parts:
+            have = ", ".join(sorted(subs)) or "none"
+            raise Rad2InputError(f"dataset {self.name}@{self.version} has no subset {subset!r} (subsets: {have})",
+                                 field="subset")
+        seen, out = set(), []
+        for k in sorted(parts):
+            for c in subs[k]:
+                if c not in seen:
+                    seen.add(c)
+                    out.append(c)
+        return out
+
+    def objectives(self) -> dict[str, str]:
+        """Clip id → objective (a subset's first part, e.g. "safety"), for curated datasets."""
+        out = {}
+        for k, ids in self.subsets.items():
+            for c in ids:
+                out.setdefault(c, k.split("/")[0])
+        return out
 
     @property
     def name(self) -> str:
@@ -215,6 +376,12 @@ class Dataset:
 
     @property
     def ref(self) -> str:
+        """``NAME@VERSION`` (with ``:SUBSET`` when opened on a subset)."""
+        return f"{self.name}@{self.version}" + (f":{self.subset}" if self.subset else "")
+
+    @property
+    def version_ref(self) -> str:
+        """``NAME@VERSION`` of the whole version (lineage names versions, not subsets)."""
         return f"{self.name}@{self.version}"
 
     def _file(self, table: str) -> pq.ParquetFile:
@@ -225,9 +392,13 @@ class Dataset:
                 f = pq.ParquetFile(p)
             except FileNotFoundError:
                 raise Rad2InputError(f"missing {table} table", file=p) from None
-            except (pa.ArrowInvalid, OSError) as e:
+            except (pa.ArrowException, OSError) as e:
                 raise Rad2InputError(f"corrupt Parquet: {e}".splitlines()[0], file=p) from None
             check_table_schema(f.schema_arrow.empty_table(), table, p)
+            want = self.manifest["row_counts"][table]
+            if f.metadata.num_rows != want:
+                raise Rad2InputError(f"{table} table has {f.metadata.num_rows} rows, the manifest says {want}",
+                                     file=p, field="row_counts")
             self._files[table] = f
         return f
 
@@ -235,7 +406,7 @@ class Dataset:
         p = self.path / f"{table}.parquet"
         try:
             return self._file(table).read_row_group(i)
-        except (pa.ArrowInvalid, OSError) as e:
+        except (pa.ArrowException, OSError) as e:
             raise Rad2InputError(f"corrupt Parquet: {e}".splitlines()[0], file=p) from None
 
     @property
@@ -246,9 +417,17 @@ class Dataset:
             f = self._file("clips")
             try:
                 self._clips_df = f.read().to_pandas()
-            except (pa.ArrowInvalid, OSError) as e:
+            except (pa.ArrowException, OSError) as e:
                 raise Rad2InputError(f"corrupt Parquet: {e}".splitlines()[0], file=p) from None
             self._pos = {cid: i for i, cid in enumerate(self._clips_df["clip_id"])}
+            self._all_df = self._clips_df
+            if self._subset_ids is not None:
+                unknown = [c for c in self._subset_ids if c not in self._pos]
+                if unknown:
+                    raise Rad2InputError("subset names a clip that is not in the dataset", file=self.path / SUBSETS,
+                                         clip=unknown[0], field="subsets")
+                keep = set(self._subset_ids)
+                self._clips_df = self._clips_df[self._clips_df["clip_id"].isin(keep)].reset_index(drop=True)
         return self._clips_df
 
     @property
@@ -268,7 +447,8 @@ class Dataset:
         return int(self.manifest.get("chunk_clips", DEFAULT_CHUNK_CLIPS))
 
     def _group_clips(self, g: int, ids: list[str] | None = None) -> list[Clip]:
-        df = self.clips_table
+        self.clips_table  # noqa: B018  (loads the full table too)
+        df = self._all_df
         k = self._chunk()
         rows = df.iloc[g * k:(g + 1) * k]
         tracks, mp = self._read_group("tracks", g), self._read_group("map", g)
@@ -287,6 +467,9 @@ class Dataset:
         return self._group_clips(pos // self._chunk(), [clip_id])[0]
 
     def __iter__(self) -> Iterator[Clip]:
+        if self._subset_ids is not None:
+            yield from self.clips(self.clip_ids)
+            return
         n = len(self)
         k = self._chunk()
         for g in range((n + k - 1) // k):

@@ -23,7 +23,6 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from rad2cli.errors import Rad2InputError
 from rad2cli.models.encoders import (
     NUM_FOURIER,
     POS_SCALE_M,
@@ -127,8 +126,8 @@ class Discriminator(nn.Module):
     def logits_from_scene(self, scene: DiscriminatorScene, obs: Observation, traj: torch.Tensor) -> torch.Tensor:
         """Pre-sigmoid scores (B, M) for an already encoded scene."""
         if traj.ndim != 4 or traj.shape[0] != obs.batch_size or traj.shape[2:] != (self.num_waypoints, 2):
-            raise Rad2InputError(
-                f"trajectory shape {tuple(traj.shape)} is not (B, M, {self.num_waypoints}, 2)", field="traj"
+            raise ValueError(
+                f"traj: trajectory shape {tuple(traj.shape)} is not (B, M, {self.num_waypoints}, 2)"
             )
         q = self.encode_trajectories(traj, obs.ego)
         outs = [self.psi[k](q, scene.sets[k][1], keys=scene.sets[k][0]) for k in SCENE_SETS]

@@ -396,7 +396,8 @@ class SceneEncoder(nn.Module):
 
 
 def check_observation(obs: Observation, obs_cfg: ObsConfig, bev_cfg: BEVConfig) -> None:
-    """Raise Rad2InputError naming the field whose shape disagrees with the configs."""
+    """Raise ValueError naming the field whose shape disagrees with the configs (a programming
+    error, not user input: it must not delete the run it happens in)."""
     B = obs.batch_size
     expected = {
         "bev": (B, len(bev_cfg.channels), bev_cfg.height_px, bev_cfg.width_px),
@@ -413,4 +414,4 @@ def check_observation(obs: Observation, obs_cfg: ObsConfig, bev_cfg: BEVConfig) 
     for name, shape in expected.items():
         got = tuple(getattr(obs, name).shape)
         if got != shape:
-            raise Rad2InputError(f"observation shape {got} does not match the model's {shape}", field=name)
+            raise ValueError(f"observation field {name}: shape {got} does not match the model's {shape}")

@@ -173,7 +173,7 @@ class Generator(nn.Module):
         """
         B, tp = target.shape[0], self.num_waypoints
         if target.shape != (B, tp, 2):
-            raise Rad2InputError(f"target shape {tuple(target.shape)} is not (B, {tp}, 2)", field="target")
+            raise ValueError(f"target shape {tuple(target.shape)} is not (B, {tp}, 2)")
         if target_mask is None:
             target_mask = torch.ones(B, tp, dtype=torch.bool, device=target.device)
         n = self.cfg.il_draws_per_scene
@@ -255,7 +255,7 @@ class Generator(nn.Module):
         if noise is None:
             noise = self.initial_noise(B, num_candidates or self.cfg.num_candidates, generator)
         elif noise.shape[0] != B or noise.shape[2:] != (self.num_waypoints, 2):
-            raise Rad2InputError(f"noise shape {tuple(noise.shape)} is not (B, M, {self.num_waypoints}, 2)", field="noise")
+            raise ValueError(f"noise shape {tuple(noise.shape)} is not (B, M, {self.num_waypoints}, 2)")
         z = noise.to(ctx.tokens.dtype)
         steps = ddim_timesteps(self.cfg.train_steps, k)
         clip = self.cfg.x0_clip

@@ -24,9 +24,17 @@ class GeneratorPlanner:
         self.g = torch.Generator().manual_seed(seed)
         self.name = name or ("generator+discriminator" if discriminator is not None else "generator")
 
+    def noise(self, rngs, batch: int) -> torch.Tensor | None:
+        """Initial noise (K, M, Tp, 2) from each environment's own generator (None: draw from
+        the planner's seed, which makes results depend on batching)."""
+        if rngs is None:
+            return None
+        tp = self.gen.num_waypoints
+        return torch.from_numpy(np.stack([r.standard_normal((self.M, tp, 2)) for r in rngs]).astype(np.float32))
+
     @torch.inference_mode()
-    def plan(self, obs, env, idx):
-        cand = self.gen.sample(obs, self.M, self.K, generator=self.g)
+    def plan(self, obs, env, idx, rngs=None):
+        cand = self.gen.sample(obs, self.M, self.K, generator=self.g, noise=self.noise(rngs, len(idx)))
         if self.disc is not None:
             scores = self.disc(obs, cand).numpy()
         else:

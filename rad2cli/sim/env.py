@@ -4,12 +4,16 @@ Per simulation step (0.1 s) and for all B environments at once (numpy, no per-en
 the ego state advances under the kinematic bicycle with the latched iLQR controls; the
 logged agents replay; then collision (with at-fault attribution), off-road, TTC and
 route progress are evaluated. The planner is asked only where the latched controls are
-used up (``needs_plan``): every ``h_reuse`` steps. Observations there are the reference
-BEV warped by ``P_t⁻¹ · P_ref_t`` plus exactly transformed vector inputs.
+used up: every ``h_reuse`` steps, or earlier when asynchronous termination is on
+(``replan_ttc_s``) and the committed plan's own TTC falls under the threshold.
+Observations there are the reference BEV warped by ``P_t⁻¹ · P_ref_t`` plus exactly
+transformed vector inputs (:func:`observe_at`: a decision is re-observed from its
+clip, step, pose and motion alone, so observations are never stored). The other agents
+replay the log or react (``agents="idm"``, see :mod:`rad2cli.sim.agents`).
 
 Driving loop::
 
-    env = BEVWarpEnv(scene, scene_idx, EnvConfig(h_reuse=4))
+    env = BEVWarpEnv(scene, scene_idx, EnvConfig(h_reuse=8))
     while not env.done.all():
         idx = env.plan_indices()
         if len(idx):
@@ -28,7 +32,9 @@ import numpy as np
 import torch
 
 from rad2cli.geometry import to_world, wrap_angle
-from rad2cli.sim import dynamics, ilqr
+from rad2cli.errors import Rad2InputError
+from rad2cli.sim import defaults, dynamics, ilqr
+from rad2cli.sim.agents import AGENT_MODES, IDMConfig, make_agents
 from rad2cli.sim.bev import BEVProvider, RasterProvider
 from rad2cli.sim.collision import at_fault, boxes_overlap, time_to_collision
 from rad2cli.sim.observation import build_observation, logged_future
@@ -37,14 +43,24 @@ from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig
 from rad2cli.sim.warp import relative_transform, warp
 
 
+DEFAULT_H_REUSE = defaults.H_REUSE
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """Closed-loop simulation settings."""
 
-    h_reuse: int = 4
+    h_reuse: int = DEFAULT_H_REUSE
     """Steps (0.1 s each) a chosen trajectory's iLQR controls are executed before replanning."""
     t_max_s: float = 3.0
-    """TTC horizon T_max (s); TTC is capped there."""
+    """TTC horizon T_max (s); TTC is capped there. The reward's T_max too."""
+    replan_ttc_s: float | None = None
+    """Asynchronous termination: replan before the latched interval ends when the TTC of
+    the committed plan (its remaining iLQR rollout against the agents' future) falls under
+    this (s). None: off."""
+    agents: str = defaults.AGENTS
+    """Other road users: "log" (replay) or "idm" (reactive vehicles, see sim.agents)."""
+    idm: IDMConfig = field(default_factory=IDMConfig)
     max_steps: int | None = None
     """Stop rollouts after this many steps (None: at the clip's end)."""
     terminate_on_collision: bool = True
@@ -57,14 +73,35 @@ class EnvConfig:
     obs: ObsConfig = field(default_factory=ObsConfig)
     bev: BEVConfig = field(default_factory=BEVConfig)
 
+    def __post_init__(self):
+        if not isinstance(self.h_reuse, int) or not 1 <= self.h_reuse <= self.tracker.horizon_steps:
+            raise Rad2InputError(f"h_reuse (--h-reuse) must be in 1..{self.tracker.horizon_steps} (the tracker's horizon), "
+                                 f"got {self.h_reuse}", field="h_reuse")
+        if not self.t_max_s > 0:
+            raise Rad2InputError("t_max_s must be positive", field="t_max_s")
+        if self.replan_ttc_s is not None and not 0 < self.replan_ttc_s <= self.t_max_s:
+            raise Rad2InputError(f"replan_ttc_s (--replan-ttc) must be in (0, {self.t_max_s}] s, got {self.replan_ttc_s}",
+                                 field="replan_ttc")
+        if self.agents not in AGENT_MODES:
+            raise Rad2InputError(f"agents (--agents) must be one of {', '.join(AGENT_MODES)}, not {self.agents!r}", field="agents")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise Rad2InputError("max_steps must be at least 1", field="max_steps")
+
 
 @dataclass
 class RolloutResult:
-    """Per-environment outcome of a finished rollout (all arrays (B,) unless noted).
+    """The rollout record: per-environment outcome and per-step events.
 
-    ttc: (B, T) per-step TTC (s), NaN after the rollout ended; min_ttc counts a
-    collision as 0. progress / expert_progress: metres along the route over the steps
-    simulated. rho = ego progress ratio (see ``metrics.progress_ratio``).
+    B environments, T = the longest clip's steps (absolute clip steps; NaN / False
+    outside each rollout). Per environment (B,): scene_idx, start step, steps simulated,
+    collided, at_fault, collision_step (−1: none), off_road, min_ttc (over steps after the
+    start, 0 when collided), progress / expert_progress (m along the route over the
+    steps simulated), decisions (all) and replans (those taken early by asynchronous
+    termination). Per step (B, T): ttc (s, capped at t_max_s; includes the start step),
+    step_mask (True for the steps the policy drove: start < t ≤ last), step_collided,
+    step_off_road, step_progress / step_expert_progress (m since the start).
+    ``decision_log`` (:class:`rad2cli.sim.decisions.DecisionLog`) is filled by the
+    rollout driver.
     """
 
     scene_idx: np.ndarray
@@ -78,6 +115,44 @@ class RolloutResult:
     progress: np.ndarray
     expert_progress: np.ndarray
     decisions: np.ndarray
+    start: np.ndarray | None = None
+    replans: np.ndarray | None = None
+    t_max_s: float = 3.0
+    step_mask: np.ndarray | None = None
+    step_collided: np.ndarray | None = None
+    step_off_road: np.ndarray | None = None
+    step_progress: np.ndarray | None = None
+    step_expert_progress: np.ndarray | None = None
+    decision_log: object | None = None
+
+    @property
+    def num_envs(self) -> int:
+        return len(self.scene_idx)
+
+
+def observe_at(scene: SceneBatch, provider: BEVProvider, scene_idx, step, pose, motion, obs_cfg: ObsConfig,
+               agents=None, agent_rows=None, bev: np.ndarray | None = None) -> Observation:
+    """Observation (B environments) at clip steps ``step`` from simulated poses (B, 3) and
+    motions (B, 3): the reference BEV warped by ``P⁻¹ · P_ref`` plus the vector inputs.
+    A pure function of its arguments, so a recorded decision re-observes bit for bit."""
+    scene_idx = np.asarray(scene_idx, np.int64)
+    step = np.asarray(step, np.int64)
+    pose = np.asarray(pose, np.float64)
+    if bev is None:
+        ref = provider.reference(scene, scene_idx, step)
+        M = relative_transform(pose, scene.ego_log[scene_idx, step])
+        bev = warp(ref, M, provider.config, border=provider.border_for(ref.dtype))
+    feats = torch.from_numpy(np.ascontiguousarray(provider.decode(bev), dtype=np.float32))
+    return build_observation(scene, scene_idx, step, pose, motion, feats, obs_cfg, agents, agent_rows)
+
+
+def _first_overlap_s(ego_boxes: np.ndarray, agent_boxes: np.ndarray, valid: np.ndarray, dt_s: float,
+                     t_max_s: float) -> np.ndarray:
+    """First k·dt (B,) at which ego boxes (B, K, 5) meet valid agent boxes (B, N, K, 5); t_max when never."""
+    K = ego_boxes.shape[1]
+    hit = (boxes_overlap(ego_boxes[:, None], agent_boxes[:, :, :K]) & valid[:, :, :K]).any(1)
+    first = np.where(hit.any(1), np.argmax(hit, 1), K)
+    return np.minimum(np.round(first * dt_s, 9), t_max_s)
 
 
 class BEVWarpEnv:
@@ -89,6 +164,8 @@ class BEVWarpEnv:
         self.cfg = cfg
         self.provider = provider if provider is not None else RasterProvider(cfg.bev)
         self.idx = np.asarray(scene_idx, dtype=np.int64)
+        if len(self.idx) == 0:
+            raise ValueError("no environments to simulate")
         B = len(self.idx)
         self.B = B
         self.start = np.broadcast_to(np.asarray(start_step, np.int64), (B,)).copy()
@@ -106,10 +183,18 @@ class BEVWarpEnv:
         self.accel = motion[:, 1].copy()
         self.yaw_rate = motion[:, 2].copy()
         self.controls = np.zeros((B, cfg.tracker.horizon_steps, 2))
+        self.plan_states = np.zeros((B, cfg.tracker.horizon_steps + 1, 4))  # committed plan's rollout
         self.k = np.full(B, cfg.h_reuse, dtype=np.int64)  # index into latched controls
         self.done = np.zeros(B, bool)
         Tm = int(scene.num_steps.max())
+        self.agents = make_agents(cfg.agents, scene, self.idx, self.start, cfg.idm)
         self.ttc = np.full((B, Tm), np.nan)
+        self.step_collided = np.zeros((B, Tm), bool)
+        self.step_off_road = np.zeros((B, Tm), bool)
+        self.step_progress = np.full((B, Tm), np.nan)
+        self.step_expert_progress = np.full((B, Tm), np.nan)
+        self.replans = np.zeros(B, np.int64)
+        self.cut_short = np.zeros(B, bool)  # latched interval ended early (asynchronous termination)
         self.collided = np.zeros(B, bool)
         self.fault = np.zeros(B, bool)
         self.collision_step = np.full(B, -1, np.int64)
@@ -141,13 +226,11 @@ class BEVWarpEnv:
         return warp(ref, M, self.provider.config, border=border)
 
     def observe(self, idx, bev: np.ndarray | None = None) -> Observation:
-        """Observation of environments ``idx`` at their current step."""
+        """Observation of environments ``idx`` at their current step (``bev``: already warped features)."""
         idx = np.asarray(idx, np.int64)
-        if bev is None:
-            bev = self.warped_bev(idx)
-        feats = torch.from_numpy(np.ascontiguousarray(self.provider.decode(bev), dtype=np.float32))
-        return build_observation(self.scene, self.idx[idx], self.t[idx], self.state[idx, :3],
-                                 self.ego_motion(idx), feats, self.cfg.obs)
+        tracks, rows = self.agents.tracks() if self.agents.reactive else (None, None)
+        return observe_at(self.scene, self.provider, self.idx[idx], self.t[idx], self.state[idx, :3],
+                          self.ego_motion(idx), self.cfg.obs, tracks, None if rows is None else rows[idx], bev=bev)
 
     def logged_future(self, idx) -> tuple[np.ndarray, np.ndarray]:
         """(K, Tp, 2) logged ego waypoints in the current simulated ego frame, and mask."""
@@ -171,7 +254,11 @@ class BEVWarpEnv:
                                             self.cfg.vehicle.dt_s, self.cfg.tracker.horizon_steps)
         self.controls[idx] = ilqr.track(self.state[idx], ref, self.cfg.vehicle, self.cfg.tracker,
                                         prev_control=self.prev_control[idx])
+        if self.cfg.replan_ttc_s is not None:
+            self.plan_states[idx] = dynamics.rollout(self.state[idx], self.controls[idx], self.cfg.vehicle,
+                                                     prev_steer=self.prev_control[idx, 1])
         self.k[idx] = 0
+        self.cut_short[idx] = False
         self.decisions[idx] += 1
 
     # -- stepping --------------------------------------------------------------------
@@ -181,6 +268,8 @@ class BEVWarpEnv:
         if np.any(act & (self.k >= self.cfg.h_reuse)):
             raise RuntimeError("some environments need a trajectory (plan_indices) before advancing")
         a = np.flatnonzero(act)
+        self.agents.step(a, self.t[a], self.state[a], self.scene.ego_log[self.idx[a], self.t[a]],
+                         self.scene.ego_size[self.idx[a]], self.scene.ego_speed_log[self.idx[a], self.t[a]])
         u = self.controls[a, self.k[a]]
         new = dynamics.step(self.state[a], u, self.cfg.vehicle)
         dt = self.cfg.vehicle.dt_s
@@ -191,7 +280,32 @@ class BEVWarpEnv:
         self.k[a] += 1
         self.t[a] += 1
         self._events(a)
+        if self.cfg.replan_ttc_s is not None:
+            self._asynchronous_termination(a)
         return act
+
+    def _asynchronous_termination(self, a: np.ndarray) -> None:
+        """Cut the latched interval short where the committed plan's TTC is under the threshold."""
+        a = a[~self.done[a] & (self.k[a] < self.cfg.h_reuse)]
+        if len(a) == 0:
+            return
+        dt = self.scene.dt
+        K = int(round(self.cfg.t_max_s / dt)) + 1
+        H = self.plan_states.shape[1]
+        jj = self.k[a][:, None] + np.arange(K)[None]  # plan states from now on
+        st = self.plan_states[a[:, None], np.minimum(jj, H - 1)].copy()  # (A, K, 4)
+        # past the plan's end the vehicle does not stop: it goes on at the last speed and heading
+        over = np.maximum(jj - (H - 1), 0) * dt * st[..., 3]
+        st[..., 0] += over * np.cos(st[..., 2])
+        st[..., 1] += over * np.sin(st[..., 2])
+        size = self.scene.ego_size[self.idx[a]]
+        ego = np.concatenate([st[..., :3], np.broadcast_to(size[:, None], st.shape[:2] + (2,))], -1)
+        fbox, fvalid = self.agents.future(a, self.t[a], K)
+        ttc = _first_overlap_s(ego, fbox, fvalid, dt, self.cfg.t_max_s)
+        cut = a[ttc < self.cfg.replan_ttc_s]
+        self.k[cut] = self.cfg.h_reuse
+        self.cut_short[cut] = True
+        self.replans[cut] += 1
 
     def _route_s(self, xy: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
         idx = np.arange(self.B) if idx is None else idx
@@ -206,37 +320,31 @@ class BEVWarpEnv:
         ego = self.state[a]
         size = sc.ego_size[s]
         ego_box = np.concatenate([ego[:, :3], size], 1)  # (K, 5)
-        ag_pose = sc.agent_pose[s, :, t]  # (K, N, 3)
+        ag_pose, ag_vel, ag_valid = self.agents.now(a, t)  # (K, N, ·)
         ag_box = np.concatenate([ag_pose, sc.agent_size[s]], -1)  # (K, N, 5)
-        ag_valid = sc.agent_valid[s, :, t]
         hit = boxes_overlap(ego_box[:, None], ag_box) & ag_valid  # (K, N)
         any_hit = hit.any(1)
         if any_hit.any():
-            ag_vel = sc.agent_vel[s, :, t]
             fault = at_fault(ego, ag_box, ag_vel, hit, stopped_speed_mps=self.cfg.stopped_speed_mps).any(1)
             new = any_hit & ~self.collided[a]
             self.collision_step[a[new]] = t[new]
             self.fault[a] |= fault
             self.collided[a] |= any_hit
-        # TTC against the logged agents over the next T_max seconds
+        self.step_collided[a, t] = any_hit
+        # TTC against the agents over the next T_max seconds
         dt = sc.dt
         K = int(round(self.cfg.t_max_s / dt)) + 1
-        fut = t[:, None] + np.arange(K)[None]  # (K_env, K)
-        Tm = sc.agent_pose.shape[2]
-        in_clip = fut <= (sc.num_steps[s] - 1)[:, None]
-        futc = np.minimum(fut, Tm - 1)
-        fpose = sc.agent_pose[s[:, None], :, futc]  # (K_env, K, N, 3)
-        fpose = np.swapaxes(fpose, 1, 2)  # (K_env, N, K, 3)
-        fsize = np.broadcast_to(sc.agent_size[s][:, :, None, :], fpose.shape[:3] + (2,))
-        fbox = np.concatenate([fpose, fsize], -1)
-        fvalid = np.swapaxes(sc.agent_valid[s[:, None], :, futc], 1, 2) & in_clip[:, None, :]
+        fbox, fvalid = self.agents.future(a, t, K)
         ttc = time_to_collision(ego, self.yaw_rate[a], size, fbox, fvalid, dt_s=dt, t_max_s=self.cfg.t_max_s)
         ttc = np.where(any_hit, 0.0, ttc)
         self.ttc[a, t] = ttc
         on = sc.on_drivable(s, ego[:, :2])
         self.off_road[a] |= ~on
+        self.step_off_road[a, t] = ~on
         self.s_now[a] = self._route_s(ego[:, :2], a)
         self.s_ref[a] = self._route_s(sc.ego_log[s, t, :2], a)
+        self.step_progress[a, t] = self.s_now[a] - self.s0[a]
+        self.step_expert_progress[a, t] = self.s_ref[a] - self.s_ref0[a]
         finished = t >= self.end[a]
         if self.cfg.terminate_on_collision:
             finished |= self.collided[a]
@@ -252,11 +360,17 @@ class BEVWarpEnv:
         return self.s_ref - self.s_ref0
 
     def result(self) -> RolloutResult:
-        min_ttc = np.nanmin(np.where(np.isnan(self.ttc), np.inf, self.ttc), 1)
+        Tm = self.ttc.shape[1]
+        steps = np.arange(Tm)[None]
+        mask = (steps > self.start[:, None]) & (steps <= self.t[:, None])
+        min_ttc = np.where(mask & ~np.isnan(self.ttc), self.ttc, np.inf).min(1)
         min_ttc = np.where(self.collided, 0.0, np.minimum(min_ttc, self.cfg.t_max_s))
         return RolloutResult(
             scene_idx=self.idx.copy(), steps=self.t - self.start, collided=self.collided.copy(),
             at_fault=self.fault.copy(), collision_step=self.collision_step.copy(), off_road=self.off_road.copy(),
             min_ttc=min_ttc, ttc=self.ttc.copy(), progress=self.progress.copy(),
             expert_progress=self.expert_progress.copy(), decisions=self.decisions.copy(),
+            start=self.start.copy(), replans=self.replans.copy(), t_max_s=self.cfg.t_max_s, step_mask=mask,
+            step_collided=self.step_collided.copy(), step_off_road=self.step_off_road.copy(),
+            step_progress=self.step_progress.copy(), step_expert_progress=self.step_expert_progress.copy(),
         )

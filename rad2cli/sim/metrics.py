@@ -7,18 +7,21 @@ Closed loop (paper Sec. 4, "Metrics"), per clip then aggregated over clips:
   simulation step: a reported k·dt means the boxes first meet within ((k−1)·dt, k·dt],
   so a reported 1.0 s is not "above 1 s".
 - EP (ego progress ratio ρ): ego progress along the route / expert (logged) progress
-  along the route over the same duration. When the expert barely moves
-  (< ``min_expert_m``): ρ = 1 if the ego also moved less than ``min_expert_m``,
-  otherwise ego / ``min_expert_m``. EP-Mean is the mean of ρ clipped to [0, 1]
-  (the paper's EP-Mean never exceeds 1); EP@1.0 / EP@0.9: fraction of clips with
-  ρ ≥ 1.0 / 0.9 (unclipped ρ).
+  along the route over the same duration. When the expert (nearly) waits (progress
+  under ``min_expert_m``), a ratio would explode, so ρ = 1 + (ego − expert) /
+  ``min_expert_m``: 1 when the ego matches the expert, 2 when it moves ``min_expert_m``
+  more. The two rules meet at expert = ``min_expert_m`` (both give ego / min_expert_m),
+  so ρ is continuous. EP-Mean is the plain mean of ρ (per-clip ρ may exceed 1, as in
+  the paper); ``EP-Mean-clip`` clips ρ to [0, 1] first; EP@1.0 / EP@0.9: fraction of
+  clips with ρ ≥ 1.0 / 0.9.
 Open loop (Senna-2 metrics) on predicted trajectories against the log:
 - ADE / FDE: mean / final (last valid step) L2 error (m), averaged over samples.
 - CR: the predicted ego box (heading from the path direction) overlaps any valid
   logged agent box at the same future time. DCR: the overlap is with a dynamic agent,
   SCR: with a static one; an agent is static when its kind is "static" or its logged
-  speed stays below ``static_speed_mps`` over the window, dynamic otherwise. Each agent
-  is exactly one of the two, so CR = DCR ∨ SCR and DCR + SCR ≥ CR.
+  speed stays below ``static_speed_mps`` over the window, dynamic otherwise. A sample
+  counts once, by its first collision (earliest waypoint with an overlap; dynamic when
+  any agent it overlaps there is dynamic), so CR = DCR + SCR (paper Tab. 3).
 """
 
 from __future__ import annotations
@@ -46,7 +49,8 @@ CLOSED_LOOP_METRICS: tuple[MetricInfo, ...] = (
     MetricInfo("AF-CR", False, "fraction of clips with an at-fault collision"),
     MetricInfo("Safety@1", True, "fraction of clips with min TTC > 1 s"),
     MetricInfo("Safety@2", True, "fraction of clips with min TTC > 2 s"),
-    MetricInfo("EP-Mean", True, "mean ego progress ratio, clipped to [0, 1]"),
+    MetricInfo("EP-Mean", True, "mean ego progress ratio (per clip may exceed 1)"),
+    MetricInfo("EP-Mean-clip", True, "mean ego progress ratio, each clipped to [0, 1]"),
     MetricInfo("EP@1.0", True, "fraction of clips with progress ratio >= 1.0"),
     MetricInfo("EP@0.9", True, "fraction of clips with progress ratio >= 0.9"),
     MetricInfo("OR", False, "fraction of clips that leave the drivable area"),
@@ -55,8 +59,8 @@ OPEN_LOOP_METRICS: tuple[MetricInfo, ...] = (
     MetricInfo("ADE", False, "average displacement error (m)"),
     MetricInfo("FDE", False, "final displacement error (m)"),
     MetricInfo("CR", False, "fraction of predictions colliding with a logged agent"),
-    MetricInfo("DCR", False, "fraction colliding with a dynamic agent"),
-    MetricInfo("SCR", False, "fraction colliding with a static object"),
+    MetricInfo("DCR", False, "fraction whose first collision is with a dynamic agent"),
+    MetricInfo("SCR", False, "fraction whose first collision is with a static object"),
 )
 METRICS: dict[str, MetricInfo] = {m.name: m for m in CLOSED_LOOP_METRICS + OPEN_LOOP_METRICS}
 """All metrics by name (CR has the same meaning and direction in both tables)."""
@@ -78,13 +82,20 @@ def project_to_route(points: np.ndarray, route: np.ndarray) -> tuple[np.ndarray,
     return arc, np.abs(lat)
 
 
-def progress_ratio(ego_progress_m: np.ndarray, expert_progress_m: np.ndarray, min_expert_m: float = 1.0) -> np.ndarray:
-    """Ego progress ratio ρ (B,) (see module docstring for the near-zero expert rule)."""
+MIN_EXPERT_M = 2.0
+"""Below this expert progress (m) the expert counts as waiting (see ``progress_ratio``)."""
+
+
+def progress_ratio(ego_progress_m: np.ndarray, expert_progress_m: np.ndarray,
+                   min_expert_m: float = MIN_EXPERT_M) -> np.ndarray:
+    """Ego progress ratio ρ (B,): ego / expert, or 1 + (ego − expert) / ``min_expert_m``
+    when the expert moved less than ``min_expert_m`` (see the module docstring)."""
     ego = np.asarray(ego_progress_m, dtype=np.float64)
     exp = np.asarray(expert_progress_m, dtype=np.float64)
-    tiny = exp < min_expert_m
-    ratio = ego / np.where(tiny, min_expert_m, exp)
-    return np.where(tiny & (ego < min_expert_m), 1.0, ratio)
+    waiting = exp < min_expert_m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = ego / np.where(waiting, 1.0, exp)
+    return np.where(waiting, 1.0 + (ego - exp) / min_expert_m, ratio)
 
 
 # ---------------------------------------------------------------- closed loop
@@ -130,7 +141,8 @@ def closed_loop_metrics(outcomes: dict[str, np.ndarray]) -> dict[str, float]:
         "AF-CR": float(np.mean(outcomes["at_fault"])),
         "Safety@1": float(np.mean(min_ttc > 1.0)),
         "Safety@2": float(np.mean(min_ttc > 2.0)),
-        "EP-Mean": float(np.mean(np.clip(rho, 0.0, 1.0))),
+        "EP-Mean": float(np.mean(rho)),
+        "EP-Mean-clip": float(np.mean(np.clip(rho, 0.0, 1.0))),
         "EP@1.0": float(np.mean(rho >= 1.0)),
         "EP@0.9": float(np.mean(rho >= 0.9)),
         "OR": float(np.mean(outcomes["off_road"])),
@@ -201,9 +213,14 @@ def open_loop_collisions(
     size = np.asarray(ego_size, dtype=np.float64)
     Tp = pred.shape[1]
     ego = np.concatenate([pred, head[..., None], np.broadcast_to(size[:, None, :], (len(size), Tp, 2))], -1)
-    hit = (boxes_overlap(ego[:, None], agent_boxes) & np.asarray(agent_valid, bool)).any(-1)  # (B, N)
+    hit = boxes_overlap(ego[:, None], agent_boxes) & np.asarray(agent_valid, bool)  # (B, N, Tp)
     st = np.asarray(agent_static, bool)
-    return {"CR": hit.any(-1), "DCR": (hit & ~st).any(-1), "SCR": (hit & st).any(-1)}
+    any_t = hit.any(1)  # (B, Tp)
+    cr = any_t.any(-1)
+    first = np.argmax(any_t, -1)  # earliest waypoint with an overlap (0 when none)
+    at_first = np.take_along_axis(hit, np.broadcast_to(first[:, None, None], hit.shape[:2] + (1,)), 2)[..., 0]
+    dyn = cr & (at_first & ~st).any(-1)
+    return {"CR": cr, "DCR": dyn, "SCR": cr & ~dyn}
 
 
 def open_loop_metrics(ade: np.ndarray, fde: np.ndarray, collisions: dict[str, np.ndarray]) -> dict[str, float]:

@@ -67,18 +67,26 @@ def map_features(scene: SceneBatch, scene_idx: np.ndarray, ego_pose: np.ndarray,
 
 
 def agent_features(scene: SceneBatch, scene_idx: np.ndarray, step: np.ndarray, ego_pose: np.ndarray,
-                   cfg: ObsConfig):
+                   cfg: ObsConfig, tracks=None, rows: np.ndarray | None = None):
     """Nearest ``num_agents`` agents valid at ``step`` within ``agent_range_m``, with history.
 
     Returns feats (B, Na, Th, 8) per AGENT_FEATURES (x, y, cos/sin of yaw relative to the
     ego, ego-frame vx, vy, length, width), kind (B, Na) int64, mask (B, Na, Th) bool (True
     where observed; False before the clip start and for padding). Last history index = now.
+    ``tracks`` (an ``agents.AgentTracks``) with ``rows`` (B,) replaces the logged agents of
+    ``scene`` (reactive agents); by default the log is read at rows ``scene_idx``.
     """
+    if tracks is None:
+        a_pose, a_vel, a_valid, a_size, a_kind, rows = (scene.agent_pose, scene.agent_vel, scene.agent_valid,
+                                                        scene.agent_size, scene.agent_kind, scene_idx)
+    else:
+        a_pose, a_vel, a_valid, a_size, a_kind = tracks.pose, tracks.vel, tracks.valid, tracks.size, tracks.kind
+        rows = np.asarray(rows, np.int64)
     B = len(scene_idx)
-    N, T = scene.agent_pose.shape[1], scene.agent_pose.shape[2]
-    s2 = scene_idx[:, None]
-    now = scene.agent_pose[s2, np.arange(N)[None], step[:, None]]  # (B, N, 3)
-    valid_now = scene.agent_valid[s2, np.arange(N)[None], step[:, None]]
+    N, T = a_pose.shape[1], a_pose.shape[2]
+    s2 = rows[:, None]
+    now = a_pose[s2, np.arange(N)[None], step[:, None]]  # (B, N, 3)
+    valid_now = a_valid[s2, np.arange(N)[None], step[:, None]]
     dist = np.hypot(now[..., 0] - ego_pose[:, None, 0], now[..., 1] - ego_pose[:, None, 1])
     dist[~valid_now | (dist > cfg.agent_range_m)] = np.inf
     idx, present = _nearest(dist, cfg.num_agents)  # (B, Na)
@@ -86,10 +94,10 @@ def agent_features(scene: SceneBatch, scene_idx: np.ndarray, step: np.ndarray, e
     Th = cfg.history_steps
     hs = step[:, None] + np.arange(1 - Th, 1)[None]  # (B, Th)
     hs_c = np.clip(hs, 0, T - 1)
-    g = (scene_idx[:, None, None], idx[:, :, None], hs_c[:, None, :])  # -> (B, Na, Th)
-    pose = scene.agent_pose[g]
-    vel = scene.agent_vel[g]
-    mask = scene.agent_valid[g] & (hs >= 0)[:, None, :] & present[:, :, None]
+    g = (rows[:, None, None], idx[:, :, None], hs_c[:, None, :])  # -> (B, Na, Th)
+    pose = a_pose[g]
+    vel = a_vel[g]
+    mask = a_valid[g] & (hs >= 0)[:, None, :] & present[:, :, None]
 
     Na = idx.shape[1]
     xy = to_local(pose[..., :2].reshape(B, Na * Th, 2), ego_pose).reshape(B, Na, Th, 2)
@@ -97,11 +105,11 @@ def agent_features(scene: SceneBatch, scene_idx: np.ndarray, step: np.ndarray, e
     c, s = np.cos(ego_pose[:, 2])[:, None, None], np.sin(ego_pose[:, 2])[:, None, None]
     vx = c * vel[..., 0] + s * vel[..., 1]
     vy = -s * vel[..., 0] + c * vel[..., 1]
-    size = np.take_along_axis(scene.agent_size[scene_idx], idx[:, :, None], 1)  # (B, Na, 2)
+    size = np.take_along_axis(a_size[rows], idx[:, :, None], 1)  # (B, Na, 2)
     size = np.broadcast_to(size[:, :, None, :], (B, Na, Th, 2))
     feats = np.concatenate([xy, np.cos(dyaw)[..., None], np.sin(dyaw)[..., None], vx[..., None],
                             vy[..., None], size], -1) * mask[..., None]
-    kind = np.take_along_axis(scene.agent_kind[scene_idx], idx, 1) * present
+    kind = np.take_along_axis(a_kind[rows], idx, 1) * present
     return feats, kind, mask
 
 
@@ -152,19 +160,21 @@ def route_features(scene: SceneBatch, scene_idx: np.ndarray, ego_pose: np.ndarra
 
 
 def build_observation(scene: SceneBatch, scene_idx, step, ego_pose, ego_motion, bev,
-                      cfg: ObsConfig = ObsConfig()) -> Observation:
+                      cfg: ObsConfig = ObsConfig(), agents=None, agent_rows=None) -> Observation:
     """Observation of B environments (see :class:`~rad2cli.sim.types.Observation`).
 
     scene_idx (B,) int, step (B,) int (clip step whose logged agents are shown), ego_pose
     (B, 3) world simulated pose, ego_motion (B, 3) speed (m/s), acceleration (m/s²), yaw
     rate (rad/s), bev (B, C, H, W) decoded float32 features (numpy or torch).
+    agents / agent_rows: simulated agent tracks and each environment's row in them
+    (reactive agents); None: the logged agents.
     """
     scene_idx = np.asarray(scene_idx, np.int64).reshape(-1)
     step = np.asarray(step, np.int64).reshape(-1)
     ego_pose = np.asarray(ego_pose, np.float64).reshape(-1, 3)
     step = np.clip(step, 0, scene.num_steps[scene_idx] - 1)
     m_pts, m_kind, m_mask = map_features(scene, scene_idx, ego_pose, cfg)
-    a_feat, a_kind, a_mask = agent_features(scene, scene_idx, step, ego_pose, cfg)
+    a_feat, a_kind, a_mask = agent_features(scene, scene_idx, step, ego_pose, cfg, agents, agent_rows)
     r_pts, r_mask = route_features(scene, scene_idx, ego_pose, cfg)
 
     f32 = lambda x: torch.from_numpy(np.ascontiguousarray(x, np.float32))  # noqa: E731

@@ -3,7 +3,9 @@
 A planner's ``plan(obs, env, idx)`` returns candidates ``(K, M, Tp, 2)`` in each ego's
 frame and scores ``(K, M)`` (higher is better) for environments ``idx`` of ``env``.
 ``obs`` may be None for planners with ``needs_observation = False`` (they read the
-simulator's state directly), which spares the warp.
+simulator's state directly), which spares the warp. ``rngs`` (one numpy Generator per
+environment) is where a sampling planner draws its noise, so results do not depend on
+batching.
 
 - ``log_replay``: the logged future of the ego, re-expressed in the simulated frame.
 - ``constant_velocity``: straight ahead at the current speed.
@@ -29,8 +31,9 @@ class Planner(Protocol):
     name: str
     needs_observation: bool
 
-    def plan(self, obs, env, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Candidates (K, M, Tp, 2) ego frame and scores (K, M) for env indices idx (K,)."""
+    def plan(self, obs, env, idx: np.ndarray, rngs=None) -> tuple[np.ndarray, np.ndarray]:
+        """Candidates (K, M, Tp, 2) ego frame and scores (K, M) for env indices idx (K,);
+        rngs: one numpy Generator per environment of idx, for planners that sample."""
         ...
 
 
@@ -62,7 +65,7 @@ class LogReplayPlanner:
     name = "log_replay"
     needs_observation = False
 
-    def plan(self, obs, env, idx):
+    def plan(self, obs, env, idx, rngs=None):
         traj, mask = env.logged_future(idx)
         traj = extrapolate_invalid(traj, mask)
         return traj[:, None], np.ones((len(idx), 1))
@@ -74,7 +77,7 @@ class ConstantVelocityPlanner:
     name = "constant_velocity"
     needs_observation = False
 
-    def plan(self, obs, env, idx):
+    def plan(self, obs, env, idx, rngs=None):
         v = env.state[idx, 3]
         t = _times(env)
         traj = np.zeros((len(idx), len(t), 2))
@@ -118,7 +121,7 @@ class PDMClosedPlanner:
     def __init__(self, cfg: PDMConfig = PDMConfig()):
         self.cfg = cfg
 
-    def plan(self, obs, env, idx):
+    def plan(self, obs, env, idx, rngs=None):
         c = self.cfg
         sc = env.scene
         idx = np.asarray(idx, np.int64)
@@ -141,9 +144,7 @@ class PDMClosedPlanner:
 
         # agents now, in route coordinates
         N = sc.agent_pose.shape[1]
-        ap = sc.agent_pose[s_idx, :, t_now]  # (K, N, 3)
-        av = sc.agent_vel[s_idx, :, t_now]  # (K, N, 2)
-        avalid = sc.agent_valid[s_idx, :, t_now]
+        ap, av, avalid = env.agents.now(idx, t_now)  # (K, N, 3), (K, N, 2), (K, N): logged or reactive
         asize = sc.agent_size[s_idx]  # (K, N, 2)
         a_s, a_lat = sc.route_projection(np.repeat(s_idx, N), ap.reshape(-1, 3)[:, :2])
         a_s, a_lat = a_s.reshape(K, N), a_lat.reshape(K, N)

@@ -1,4 +1,8 @@
-"""Closed-loop results: per-rollout table, metrics table by scenario group, and their files."""
+"""Closed-loop results: per-rollout table, metrics table by objective group, and their files.
+
+A rollout's ``group`` is its clip's objective: given by the caller (a curated subset
+says it) or hinted by the scenario family (:mod:`rad2cli.data.objectives`).
+"""
 
 from __future__ import annotations
 
@@ -7,37 +11,36 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from rad2cli.data.objectives import scenario_objective
 from rad2cli.sim.env import RolloutResult
-from rad2cli.sim.metrics import CLOSED_LOOP_METRICS, closed_loop_metrics, progress_ratio
+from rad2cli.sim.metrics import CLOSED_LOOP_METRICS, METRICS, closed_loop_metrics
 from rad2cli.sim.rewards import RewardConfig, rollout_rewards
 from rad2cli.sim.scene import SceneBatch
 
-SAFETY_SCENARIOS = ("lead_brake", "cut_in", "ped_crossing", "merge")
-EFFICIENCY_SCENARIOS = ("slow_lead", "stop_and_go", "start_from_stop", "curve")
-
-
-def scenario_group(scenario: str) -> str:
-    if scenario in SAFETY_SCENARIOS:
-        return "safety"
-    if scenario in EFFICIENCY_SCENARIOS:
-        return "efficiency"
-    return "other"
+GROUPS = ("safety", "efficiency", "other")
 
 
 def rollout_table(scene: SceneBatch, res: RolloutResult, rewards: RewardConfig = RewardConfig(),
-                  planner: str | None = None) -> pd.DataFrame:
-    """One row per rollout: clip, outcome, progress ratio and the paper's rewards."""
-    rho = progress_ratio(res.progress, res.expert_progress)
-    mask = ~np.isnan(res.ttc)
-    rw = rollout_rewards(np.nan_to_num(res.ttc, nan=rewards.t_max_s), rho, rewards, mask=mask)
+                  planner: str | None = None, groups: dict[str, str] | None = None,
+                  rollout_idx: np.ndarray | None = None) -> pd.DataFrame:
+    """One row per rollout: clip, outcome, progress ratio and the paper's rewards.
+
+    groups: clip id → objective ("safety"/"efficiency"), e.g. from a curated subset;
+    clips not in it get their scenario family's hint.
+    """
+    rw = rollout_rewards(res, rewards)
+    rho = rw["rho"]
     clips = [scene.clips[i] for i in res.scene_idx]
+    groups = groups or {}
     df = pd.DataFrame({
         "clip_id": [c.clip_id for c in clips],
         "scenario": [c.scenario for c in clips],
-        "group": [scenario_group(c.scenario) for c in clips],
+        "group": [groups.get(c.clip_id) or scenario_objective(c.scenario) for c in clips],
+        "rollout": np.zeros(len(clips), np.int64) if rollout_idx is None else np.asarray(rollout_idx),
         "env": np.arange(len(res.scene_idx)),
         "steps": res.steps,
         "decisions": res.decisions,
+        "replans": res.replans if res.replans is not None else np.zeros(len(clips), np.int64),
         "collided": res.collided,
         "at_fault": res.at_fault,
         "collision_step": res.collision_step,
@@ -62,7 +65,7 @@ def metrics_table(rollouts: pd.DataFrame, by: tuple[str, ...] = ("planner",)) ->
     groups = rollouts.groupby(keys, sort=False) if keys else [((), rollouts)]
     for key, df in groups:
         key = key if isinstance(key, tuple) else (key,)
-        for part, sub in [("all", df)] + [(g, df[df.group == g]) for g in ("safety", "efficiency", "other")]:
+        for part, sub in [("all", df)] + [(g, df[df.group == g]) for g in GROUPS]:
             if len(sub) == 0 or (part != "all" and len(sub) == len(df)):
                 continue
             out = {
@@ -98,14 +101,10 @@ def to_markdown(df: pd.DataFrame) -> str:
 
 def print_table(df: pd.DataFrame, title: str | None = None, console=None) -> None:
     """A metrics table on screen (Rich), arrows marking the better direction."""
+    from rich.console import Console
     from rich.table import Table
 
-    from rad2cli.sim.metrics import METRICS
-
-    if console is None:
-        from rad2cli.cli.common import console as _c
-
-        console = _c()
+    console = console or Console()
     t = Table(title=title)
     for c in df.columns:
         info = METRICS.get(c)

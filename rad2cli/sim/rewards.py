@@ -1,11 +1,19 @@
 """Rollout rewards of the paper (Sec. 3.3.2), numpy, batched over B rollouts.
 
 - Safety: ``r_coll = min_{1≤t≤L} (T_t − T_max)`` ∈ [−T_max, 0], with T_t the per-step
-  time-to-collision capped at T_max and T_t = 0 on a collision step.
+  time-to-collision capped at T_max and T_t = 0 on a collision step. t = 0 (the logged
+  initial state, shared by every rollout of a clip) is excluded: it says nothing about
+  the policy and would give a whole group the same floor.
 - Efficiency: ``r_eff = min(ρ − ρ_low, 0) + min(ρ_high − ρ, 0) + 1`` with ρ the ego
   progress ratio (``metrics.progress_ratio``): 1 inside [ρ_low, ρ_high], falling
-  linearly (slope 1) on both sides.
+  linearly (slope 1) on both sides. ρ is clipped to [0, ``rho_cap``] first, so r_eff ∈
+  [−ρ_low + 1, 1] = [−0.05, 1] at the defaults: an ego that races far ahead of a
+  waiting expert is penalised (r_eff 0.1 at ρ = 2) but on the same scale as a sluggish
+  one, never below r_coll's range.
 - Total: ``w_coll · r_coll + w_eff · r_eff``.
+
+T_max is the simulator's (``EnvConfig.t_max_s``, carried by the rollout result): one
+value for the TTC the simulator measures and the reward built from it.
 """
 
 from __future__ import annotations
@@ -19,20 +27,24 @@ import numpy as np
 class RewardConfig:
     """Reward constants (paper defaults)."""
 
-    t_max_s: float = 3.0
-    """TTC safety horizon T_max (s)."""
     rho_low: float = 1.05
     """Lower edge of the target progress window (ratio to the expert)."""
     rho_high: float = 1.10
     """Upper edge of the target progress window."""
+    rho_cap: float = 2.0
+    """ρ is clipped to [0, rho_cap] inside r_eff (keeps r_eff bounded)."""
     w_coll: float = 1.0
     """Weight of r_coll in the total."""
     w_eff: float = 1.0
     """Weight of r_eff in the total."""
 
+    def __post_init__(self):
+        if not 0 < self.rho_low <= self.rho_high < self.rho_cap:
+            raise ValueError("need 0 < rho_low <= rho_high < rho_cap")
+
 
 def r_coll(ttc: np.ndarray, mask: np.ndarray | None = None, t_max_s: float = 3.0, collided: np.ndarray | None = None) -> np.ndarray:
-    """Safety reward (B,) from per-step TTC (B, L) in seconds.
+    """Safety reward (B,) from per-step TTC (B, L) in seconds over steps t = 1..L.
 
     mask (B, L): True for real steps; collided (B, L): steps in collision (count as
     T_t = 0). TTC is capped at ``t_max_s``; a rollout with no real step gets 0.
@@ -47,20 +59,28 @@ def r_coll(ttc: np.ndarray, mask: np.ndarray | None = None, t_max_s: float = 3.0
     return t.min(-1) - t_max_s
 
 
-def r_eff(rho: np.ndarray, rho_low: float = 1.05, rho_high: float = 1.10) -> np.ndarray:
-    """Efficiency reward of the progress ratio ρ (B,): ≤ 1, equal to 1 on [ρ_low, ρ_high]."""
-    rho = np.asarray(rho, dtype=np.float64)
+def r_eff(rho: np.ndarray, rho_low: float = 1.05, rho_high: float = 1.10, rho_cap: float = 2.0) -> np.ndarray:
+    """Efficiency reward of the progress ratio ρ (B,): in [1 − ρ_low, 1], equal to 1 on [ρ_low, ρ_high]."""
+    rho = np.clip(np.asarray(rho, dtype=np.float64), 0.0, rho_cap)
     return np.minimum(rho - rho_low, 0.0) + np.minimum(rho_high - rho, 0.0) + 1.0
 
 
-def rollout_rewards(
-    ttc: np.ndarray,
-    rho: np.ndarray,
-    cfg: RewardConfig = RewardConfig(),
-    mask: np.ndarray | None = None,
-    collided: np.ndarray | None = None,
-) -> dict[str, np.ndarray]:
-    """{"r_coll", "r_eff", "total"} (B,) for rollouts with per-step TTC (B, L) and ρ (B,)."""
-    rc = r_coll(ttc, mask, cfg.t_max_s, collided)
-    re = r_eff(rho, cfg.rho_low, cfg.rho_high)
+def combine(rc: np.ndarray, re: np.ndarray, cfg: RewardConfig = RewardConfig()) -> dict[str, np.ndarray]:
     return {"r_coll": rc, "r_eff": re, "total": cfg.w_coll * rc + cfg.w_eff * re}
+
+
+def rollout_rewards(result, cfg: RewardConfig = RewardConfig()) -> dict[str, np.ndarray]:
+    """{"r_coll", "r_eff", "total", "rho"} (B,) of a finished rollout (``env.RolloutResult``).
+
+    The one place rewards are computed from a rollout: TTC over the simulated steps
+    after the start (``result.step_mask``), T_max from the simulator, ρ from
+    ``metrics.progress_ratio``.
+    """
+    from rad2cli.sim.metrics import progress_ratio
+
+    rho = progress_ratio(result.progress, result.expert_progress)
+    ttc = np.nan_to_num(result.ttc, nan=result.t_max_s)
+    rc = r_coll(ttc, result.step_mask, result.t_max_s)
+    out = combine(rc, r_eff(rho, cfg.rho_low, cfg.rho_high, cfg.rho_cap), cfg)
+    out["rho"] = rho
+    return out

@@ -1,18 +1,27 @@
 """Closed-loop rollouts: a planner drives B environments until their clips end.
 
-The planner proposes M candidates at each decision point; one is chosen (highest score,
-or uniformly at random: the imitation baseline of the paper's tables) and latched for
-``h_reuse`` steps. A sample of environments is traced for the viewer.
+The loop reads top to bottom: at each step the environments whose latched controls are
+used up (or cut short by asynchronous termination) get an observation, the planner
+proposes M candidates with scores, a :class:`~rad2cli.sim.selection.Selector` picks one
+per environment (recording its probability), the environment latches it; then every
+running environment advances 0.1 s. The result is the rollout record
+(:class:`~rad2cli.sim.env.RolloutResult` with its
+:class:`~rad2cli.sim.decisions.DecisionLog`). Observers (``on_reset``, ``on_decision``,
+``on_step``, ``on_end``) see the loop without changing it: the viewer's traces are
+built by one (:class:`~rad2cli.sim.trace.TraceRecorder`).
+
+Randomness is per environment (seed, clip, rollout index), so a clip's outcome does not
+depend on the batch it was simulated in.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from rad2cli.geometry import to_world
+from rad2cli.sim.decisions import DecisionRecorder, env_rngs
 from rad2cli.sim.env import BEVWarpEnv, EnvConfig, RolloutResult
 from rad2cli.sim.scene import SceneBatch
-from rad2cli.sim.trace import RolloutTrace
+from rad2cli.sim.selection import as_selector
 
 
 def _validate_plan(cand: np.ndarray, scores: np.ndarray, K: int, Tp: int, name: str) -> None:
@@ -28,121 +37,56 @@ def run_closed_loop(
     cfg: EnvConfig = EnvConfig(),
     *,
     scene_idx: np.ndarray | None = None,
-    select: str = "argmax",
+    rollout_idx: np.ndarray | None = None,
+    select="argmax",
     seed: int = 0,
     trace_envs: np.ndarray | list[int] = (),
     provider=None,
-    on_step=None,
+    observers=(),
+    record_candidates: bool = True,
     bev_every: int | None = None,
-) -> tuple[RolloutResult, list[RolloutTrace]]:
+) -> tuple[RolloutResult, list]:
     """Roll ``planner`` out on environments ``scene_idx`` (default: one per clip).
 
-    select: "argmax" (the planner's best) or "random" (uniform over candidates).
-    trace_envs: environment indices to record as :class:`RolloutTrace` (with BEVs).
-    bev_every: traced BEVs every this many steps (default ``cfg.h_reuse``: what the
-    planner saw at its decisions), the rest of a trace at every step.
+    rollout_idx (B,): each environment's rollout number within its clip's group (default
+    0; with the seed and the clip id it seeds the environment's random stream).
+    select: a Selector or rule name ("argmax", "uniform"/"random", "softmax").
+    trace_envs: environment indices recorded as viewer traces (with BEVs every
+    ``bev_every`` steps, default ``cfg.h_reuse``); observers: extra loop observers.
+    Returns (result with ``decision_log``, traces).
     """
-    if select not in ("argmax", "random"):
-        raise ValueError(f"select must be argmax or random, not {select!r}")
-    scene_idx = np.arange(scene.num_clips) if scene_idx is None else np.asarray(scene_idx)
+    from rad2cli.sim.trace import TraceRecorder
+
+    selector = as_selector(select)
+    scene_idx = np.arange(scene.num_clips) if scene_idx is None else np.asarray(scene_idx, np.int64)
+    rollout_idx = np.zeros(len(scene_idx), np.int64) if rollout_idx is None else np.asarray(rollout_idx, np.int64)
     env = BEVWarpEnv(scene, scene_idx, cfg, provider=provider)
-    rng = np.random.default_rng(seed)
+    rngs = env_rngs(seed, [scene.clips[i].clip_id for i in scene_idx], rollout_idx)
     Tp = cfg.plan.num_waypoints
-    trace_envs = np.asarray(sorted(set(int(i) for i in trace_envs)), np.int64)
-    Tm = int(scene.num_steps.max())
-    tr: dict[str, np.ndarray] = {}
-    if len(trace_envs):
-        E = len(trace_envs)
-        tr["pose"] = np.full((E, Tm, 3), np.nan)
-        tr["cand"] = None
-    events: dict[int, list[tuple[int, str]]] = {int(e): [] for e in trace_envs}
-    bev_every = max(int(bev_every or cfg.h_reuse), 1)
-    bev_steps: list[list[tuple[int, np.ndarray, np.ndarray]]] = [[] for _ in trace_envs]
-
-    def record_step(stepped: np.ndarray):
-        """Trace the environments that just moved (stepped: (B,) bool)."""
-        if not len(trace_envs):
-            return
-        live = trace_envs[stepped[trace_envs]]
-        for e in live:  # E is small (default 8)
-            tr["pose"][np.searchsorted(trace_envs, e), env.t[e]] = env.state[e, :3]
-        live = live[(env.t[live] - env.start[live]) % bev_every == 0]
-        if len(live):
-            to_chw = getattr(env.provider, "to_chw", np.asarray)  # traces are (K, C, H, W)
-            ref, warped = to_chw(env.reference_bev(live)), to_chw(env.warped_bev(live))
-            rows = np.searchsorted(trace_envs, live)
-            for j, r in enumerate(rows):  # compact: only the recorded steps are kept
-                bev_steps[r].append((int(env.t[live[j]]), ref[j], warped[j]))
-
-    record_step(np.ones(env.B, bool))
+    decisions = DecisionRecorder(rollout_idx, candidates=record_candidates)
+    tracer = TraceRecorder(trace_envs, bev_every or cfg.h_reuse, getattr(planner, "name", "")) if len(trace_envs) else None
+    observers = ([tracer] if tracer else []) + list(observers)
+    for ob in observers:
+        ob.on_reset(env)
     while not env.done.all():
         idx = env.plan_indices()
         if len(idx):
+            early = env.cut_short[idx].copy()
             obs = env.observe(idx) if planner.needs_observation else None
-            cand, scores = planner.plan(obs, env, idx)
+            cand, scores = planner.plan(obs, env, idx, rngs=[rngs[i] for i in idx])
             cand, scores = np.asarray(cand, np.float64), np.asarray(scores, np.float64)
             _validate_plan(cand, scores, len(idx), Tp, getattr(planner, "name", "?"))
-            if select == "argmax":
-                chosen = np.argmax(scores, 1)
-            else:
-                chosen = rng.integers(0, cand.shape[1], size=len(idx))
+            u = np.array([rngs[i].random() for i in idx])
+            chosen, prob = selector(scores, u)
             env.commit(idx, cand[np.arange(len(idx)), chosen])
-            if len(trace_envs):
-                M = cand.shape[1]
-                if tr["cand"] is None:
-                    tr["cand"] = np.full((len(trace_envs), Tm, M, Tp, 2), np.nan)
-                    tr["scores"] = np.full((len(trace_envs), Tm, M), np.nan)
-                    tr["chosen"] = np.full((len(trace_envs), Tm), -1, np.int64)
-                sel = np.isin(idx, trace_envs)
-                for j in np.flatnonzero(sel):
-                    e = idx[j]
-                    r = np.searchsorted(trace_envs, e)
-                    t = env.t[e]
-                    tr["cand"][r, t, : cand.shape[1]] = to_world(cand[j], env.state[e, :3])
-                    tr["scores"][r, t, : cand.shape[1]] = scores[j]
-                    tr["chosen"][r, t] = chosen[j]
-        before_coll = env.collided.copy()
-        before_off = env.off_road.copy()
+            decisions.add(env, idx, cand, scores, chosen, prob, early)
+            for ob in observers:
+                ob.on_decision(env, idx, cand, scores, chosen)
         stepped = env.advance()
-        for e in trace_envs:
-            if env.collided[e] and not before_coll[e]:
-                events[int(e)].append((int(env.t[e]), "collision" + (" (at fault)" if env.fault[e] else " (not at fault)")))
-            if env.off_road[e] and not before_off[e]:
-                events[int(e)].append((int(env.t[e]), "off-road"))
-        record_step(stepped)
-        if on_step is not None:
-            on_step(env)
+        for ob in observers:
+            ob.on_step(env, stepped)
     res = env.result()
-    traces = []
-    for r, e in enumerate(trace_envs):
-        s = int(env.idx[e])
-        clip = scene.clips[s]
-        T = int(env.t[e]) + 1
-        events[int(e)].append((int(env.t[e]), "end of rollout"))
-        prog = env.progress[e]
-        traces.append(RolloutTrace(
-            clip_id=clip.clip_id, scenario=clip.scenario, dt=scene.dt, rollout=int(e),
-            ego_pose=tr["pose"][r, :T], ego_log=scene.ego_log[s, :T], ego_size=scene.ego_size[s],
-            agent_pose=scene.agent_pose[s, :, :T], agent_size=scene.agent_size[s],
-            agent_valid=scene.agent_valid[s, :, :T],
-            agent_kind=np.array([("vehicle", "pedestrian", "cyclist", "static")[k] for k in scene.agent_kind[s]], dtype=object),
-            map=clip.map,
-            candidates=tr["cand"][r, :T] if tr.get("cand") is not None else np.full((T, 1, Tp, 2), np.nan),
-            scores=tr["scores"][r, :T] if tr.get("cand") is not None else np.full((T, 1), np.nan),
-            chosen=tr["chosen"][r, :T] if tr.get("cand") is not None else np.full(T, -1),
-            ttc=res.ttc[e, :T], progress=_progress_series(env, e, tr["pose"][r, :T], prog),
-            bev_ref=np.stack([b[1] for b in bev_steps[r]]) if bev_steps[r] else None,
-            bev_warped=np.stack([b[2] for b in bev_steps[r]]) if bev_steps[r] else None,
-            bev_config=env.provider.config, events=events[int(e)],
-            bev_mask=np.isin(np.arange(T), [b[0] for b in bev_steps[r]]),
-        ))
-    return res, traces
-
-
-def _progress_series(env: BEVWarpEnv, e: int, poses: np.ndarray, final: float) -> np.ndarray:
-    ok = np.isfinite(poses[:, 0])
-    out = np.full(len(poses), np.nan)
-    if ok.any():
-        s, _ = env.scene.route_projection(np.full(ok.sum(), env.idx[e]), poses[ok, :2])
-        out[ok] = s - env.s0[e]
-    return out
+    res.decision_log = decisions.log()
+    for ob in observers:
+        ob.on_end(env, res)
+    return res, (tracer.traces if tracer else [])

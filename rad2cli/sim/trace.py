@@ -56,3 +56,98 @@ class RolloutTrace:
     bev_config: BEVConfig = field(default_factory=BEVConfig)
     events: list[tuple[int, str]] = field(default_factory=list)
     bev_mask: np.ndarray | None = None
+    planner: str = ""
+    """Name of the planner that drove the rollout ("" when unnamed)."""
+
+
+class TraceRecorder:
+    """Rollout observer that records :class:`RolloutTrace` s of a few environments.
+
+    Poses every step, candidates/scores/chosen at decisions (world frame), BEVs (reference
+    and warped) every ``bev_every`` steps; events and TTC/progress series come from the
+    rollout record at the end. ``traces`` holds the result.
+    """
+
+    def __init__(self, envs, bev_every: int, planner: str = ""):
+        self.planner = planner
+        self.envs = np.asarray(sorted(set(int(i) for i in envs)), np.int64)
+        self.bev_every = max(int(bev_every), 1)
+        self.traces: list[RolloutTrace] = []
+
+    def _row(self, e: int) -> int:
+        return int(np.searchsorted(self.envs, e))
+
+    def on_reset(self, env) -> None:
+        E, Tm = len(self.envs), int(env.scene.num_steps.max())
+        self.pose = np.full((E, Tm, 3), np.nan)
+        self.cand = self.scores = self.chosen = None
+        self.bev: list[list[tuple[int, np.ndarray, np.ndarray]]] = [[] for _ in self.envs]
+        self._record(env, np.ones(env.B, bool))
+
+    def on_decision(self, env, idx, cand, scores, chosen) -> None:
+        from rad2cli.geometry import to_world
+
+        sel = np.flatnonzero(np.isin(idx, self.envs))
+        if not len(sel):
+            return
+        E, Tm = len(self.envs), self.pose.shape[1]
+        M, Tp = cand.shape[1], cand.shape[2]
+        if self.cand is None:
+            self.cand = np.full((E, Tm, M, Tp, 2), np.nan)
+            self.scores = np.full((E, Tm, M), np.nan)
+            self.chosen = np.full((E, Tm), -1, np.int64)
+        for j in sel:  # E is small (default 8)
+            e = idx[j]
+            r, t = self._row(e), env.t[e]
+            self.cand[r, t, :M] = to_world(cand[j], env.state[e, :3])
+            self.scores[r, t, :M] = scores[j]
+            self.chosen[r, t] = chosen[j]
+
+    def on_step(self, env, stepped) -> None:
+        self._record(env, stepped)
+
+    def _record(self, env, stepped) -> None:
+        live = self.envs[stepped[self.envs]]
+        for e in live:
+            self.pose[self._row(e), env.t[e]] = env.state[e, :3]
+        live = live[(env.t[live] - env.start[live]) % self.bev_every == 0]
+        if len(live):
+            to_chw = getattr(env.provider, "to_chw", np.asarray)  # traces are (K, C, H, W)
+            ref, warped = to_chw(env.reference_bev(live)), to_chw(env.warped_bev(live))
+            for j, e in enumerate(live):  # compact: only the recorded steps are kept
+                self.bev[self._row(e)].append((int(env.t[e]), ref[j], warped[j]))
+
+    def on_end(self, env, res) -> None:
+        sc = env.scene
+        kinds = np.array(("vehicle", "pedestrian", "cyclist", "static"), dtype=object)
+        tracks, rows = env.agents.tracks()
+        for r, e in enumerate(self.envs):
+            s = int(env.idx[e])
+            clip = sc.clips[s]
+            T = int(env.t[e]) + 1
+            events = []
+            if res.collision_step[e] >= 0:
+                events.append((int(res.collision_step[e]),
+                               "collision" + (" (at fault)" if res.at_fault[e] else " (not at fault)")))
+            off = np.flatnonzero(res.step_off_road[e, :T])
+            if len(off):
+                events.append((int(off[0]), "off-road"))
+            events.sort()
+            events.append((int(env.t[e]), "end of rollout"))
+            Tp = env.cfg.plan.num_waypoints
+            have = self.cand is not None
+            steps = [b[0] for b in self.bev[r]]
+            self.traces.append(RolloutTrace(
+                clip_id=clip.clip_id, scenario=clip.scenario, dt=sc.dt, rollout=int(e),
+                ego_pose=self.pose[r, :T], ego_log=sc.ego_log[s, :T], ego_size=sc.ego_size[s],
+                agent_pose=tracks.pose[rows[e], :, :T], planner=self.planner,
+                agent_size=sc.agent_size[s], agent_valid=sc.agent_valid[s, :, :T],
+                agent_kind=kinds[sc.agent_kind[s]], map=clip.map,
+                candidates=self.cand[r, :T] if have else np.full((T, 1, Tp, 2), np.nan),
+                scores=self.scores[r, :T] if have else np.full((T, 1), np.nan),
+                chosen=self.chosen[r, :T] if have else np.full(T, -1),
+                ttc=res.ttc[e, :T], progress=res.step_progress[e, :T],
+                bev_ref=np.stack([b[1] for b in self.bev[r]]) if steps else None,
+                bev_warped=np.stack([b[2] for b in self.bev[r]]) if steps else None,
+                bev_config=env.provider.config, events=events, bev_mask=np.isin(np.arange(T), steps),
+            ))

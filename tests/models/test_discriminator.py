@@ -20,7 +20,7 @@ def test_scores_shape_range_and_logits(disc, make_obs):
         lg = disc.logits(obs, traj)
     assert s.shape == (3, 7) and ((s >= 0) & (s <= 1)).all()
     torch.testing.assert_close(s, torch.sigmoid(lg))
-    with pytest.raises(Rad2InputError, match="traj"):
+    with pytest.raises(ValueError, match="traj"):
         disc(obs, traj[:, :, :-1])
 
 

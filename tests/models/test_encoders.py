@@ -73,5 +73,5 @@ def test_observation_shape_is_checked(tiny, make_obs):
     gen = Generator(*tiny)
     obs = make_obs(2)
     obs.map_pts = obs.map_pts[:, :-1]
-    with pytest.raises(Rad2InputError, match="map_pts"):
+    with pytest.raises(ValueError, match="map_pts"):
         gen.encode_scene(obs)

@@ -115,4 +115,4 @@ def test_results_tables(scene):
     assert tr.clip_id == "stopped" and tr.bev_warped is not None and tr.bev_warped.shape[1:] == (8, 128, 128)
     assert tr.events[0][1].startswith("collision (at fault)")
     # BEV frames every h_reuse steps up to and including the collision step, none repeated
-    assert tr.bev_mask.sum() == len(tr.bev_warped) == len(range(0, res.steps[1] + 1, 4))
+    assert tr.bev_mask.sum() == len(tr.bev_warped) == len(range(0, res.steps[1] + 1, EnvConfig().h_reuse))

@@ -28,7 +28,27 @@ def test_project_to_route_with_padding():
 
 def test_progress_ratio_rules():
     rho = progress_ratio(np.array([30.0, 15.0, 0.5, 3.0, -2.0]), np.array([30.0, 30.0, 0.2, 0.2, 10.0]))
-    np.testing.assert_allclose(rho, [1.0, 0.5, 1.0, 3.0, -0.2])
+    # a waiting expert (< 2 m): rho = 1 + (ego - expert) / 2 m
+    np.testing.assert_allclose(rho, [1.0, 0.5, 1.15, 2.4, -0.2])
+
+
+def test_progress_ratio_is_continuous_at_the_waiting_threshold():
+    ego = np.array([0.0, 1.0, 2.0, 7.0])
+    below = progress_ratio(ego, np.full(4, 2.0 - 1e-9))
+    at = progress_ratio(ego, np.full(4, 2.0))
+    np.testing.assert_allclose(below, at, atol=1e-8)
+    np.testing.assert_allclose(at, ego / 2.0)
+
+
+def test_stationary_expert_keeps_r_eff_bounded():
+    from rad2cli.sim.rewards import r_eff
+
+    # the expert waits (0.5 m) and the ego moves 10 m: old rule rho = 10 -> r_eff = -7.9
+    rho = progress_ratio(np.array([10.0, 0.5, 0.0]), np.array([0.5, 0.5, 0.5]))
+    np.testing.assert_allclose(rho, [5.75, 1.0, 0.75])
+    re = r_eff(rho)
+    np.testing.assert_allclose(re, [0.1, 0.95, 0.7])
+    assert re.min() >= -0.05 and re.max() <= 1.0
 
 
 def test_closed_loop_aggregation():
@@ -46,7 +66,8 @@ def test_closed_loop_aggregation():
     assert m["CR"] == 0.25 and m["AF-CR"] == 0.0 and m["OR"] == 0.25
     assert m["Safety@1"] == 0.75
     assert m["Safety@2"] == 0.5  # a min TTC of exactly 2.0 s is not above 2 s
-    assert m["EP-Mean"] == pytest.approx((1.0 + 0.3 + 0.95 + 1.0) / 4)
+    assert m["EP-Mean"] == pytest.approx((1.2 + 0.3 + 0.95 + 1.0) / 4)  # unclipped: rho may exceed 1
+    assert m["EP-Mean-clip"] == pytest.approx((1.0 + 0.3 + 0.95 + 1.0) / 4)
     assert m["EP@1.0"] == 0.5 and m["EP@0.9"] == 0.75
 
 
@@ -93,12 +114,14 @@ def test_open_loop_collisions_dynamic_and_static():
     static = np.array([[False, True], [True, True], [False, True]])
     col = open_loop_collisions(pred, np.array([[4.5, 2.0]] * 3), boxes, valid, static)
     np.testing.assert_array_equal(col["CR"], [True, True, True])
+    # sample 2 meets the oncoming car and the parked one at the same (last) waypoint: one
+    # collision, counted as dynamic
     np.testing.assert_array_equal(col["DCR"], [True, False, True])
-    np.testing.assert_array_equal(col["SCR"], [False, True, True])
+    np.testing.assert_array_equal(col["SCR"], [False, True, False])
     m = open_loop_metrics(np.array([1.0, 2.0, np.nan]), np.array([2.0, 4.0, 6.0]), col)
     assert set(m) == {x.name for x in OPEN_LOOP_METRICS}
     assert m["ADE"] == 1.5 and m["FDE"] == 4.0 and m["CR"] == 1.0
-    assert m["DCR"] + m["SCR"] >= m["CR"]
+    assert m["DCR"] + m["SCR"] == m["CR"]
     # an invalid agent never collides
     col = open_loop_collisions(pred, np.array([[4.5, 2.0]] * 3), boxes, np.zeros_like(valid), static)
     assert not col["CR"].any()
@@ -127,3 +150,21 @@ def test_windowed_projection_matches_exact():
     # left of the direction of travel is positive
     arc, lat = project_to_polylines(np.array([[[5.0, 1.0], [5.0, -2.0]]]), np.array([[[0.0, 0.0], [10.0, 0.0]]]))
     np.testing.assert_allclose(arc, [[5.0, 5.0]]) and np.testing.assert_allclose(lat, [[1.0, -2.0]])
+
+
+def test_open_loop_counts_each_sample_once_by_its_first_collision():
+    Tp = 4
+    pred = np.zeros((2, Tp, 2))
+    pred[..., 0] = 5.0 * np.arange(1, Tp + 1)
+    box = lambda x, y=0.0: np.stack([np.full(Tp, x), np.full(Tp, y), np.zeros(Tp), np.full(Tp, 4.5), np.full(Tp, 2.0)], -1)  # noqa: E731
+    # sample 0: a static box at x=10 (met at waypoint 2), a dynamic one at x=20 (waypoint 4)
+    # sample 1: the reverse order; both samples collide with both agents
+    boxes = np.stack([np.stack([box(10.0), box(20.0)]), np.stack([box(20.0), box(10.0)])])
+    valid = np.ones((2, 2, Tp), bool)
+    static = np.array([[True, False], [True, False]])
+    col = open_loop_collisions(pred, np.array([[4.5, 2.0]] * 2), boxes, valid, static)
+    np.testing.assert_array_equal(col["CR"], [True, True])
+    np.testing.assert_array_equal(col["SCR"], [True, False])  # first hit static in sample 0
+    np.testing.assert_array_equal(col["DCR"], [False, True])
+    m = open_loop_metrics(np.zeros(2), np.zeros(2), col)
+    assert m["CR"] == m["DCR"] + m["SCR"] == 1.0

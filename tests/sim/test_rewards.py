@@ -1,6 +1,8 @@
 import numpy as np
 
-from rad2cli.sim.rewards import RewardConfig, r_coll, r_eff, rollout_rewards
+import pytest
+
+from rad2cli.sim.rewards import RewardConfig, combine, r_coll, r_eff
 
 
 def test_r_coll_hand_computed():
@@ -21,9 +23,15 @@ def test_r_eff_window():
     np.testing.assert_allclose(r_eff(rho), [1.0, 1.0, 1.0, 0.95, 0.9, -0.05])
 
 
-def test_rollout_rewards_weights():
+def test_r_eff_is_bounded_by_the_cap():
+    np.testing.assert_allclose(r_eff(np.array([2.0, 9.0, -3.0])), [0.1, 0.1, -0.05])
+    with pytest.raises(ValueError):
+        RewardConfig(rho_low=1.2, rho_high=1.1)
+
+
+def test_combined_rewards_weights():
     cfg = RewardConfig(w_coll=2.0, w_eff=0.5)
-    out = rollout_rewards(np.array([[3.0, 1.0]]), np.array([1.0]), cfg)
+    out = combine(r_coll(np.array([[3.0, 1.0]])), r_eff(np.array([1.0])), cfg)
     np.testing.assert_allclose(out["r_coll"], [-2.0])
     np.testing.assert_allclose(out["r_eff"], [0.95])
     np.testing.assert_allclose(out["total"], [2.0 * -2.0 + 0.5 * 0.95])

@@ -1,0 +1,74 @@
+"""Candidate selection: which of a planner's M candidates an environment executes.
+
+A selector maps scores (K, M) and one uniform draw per environment (K,) to the chosen
+index (K,) and the probability (K,) with which the selection rule picks it (the
+behaviour probability RL needs). Drawing exactly one uniform number per decision per
+environment, whatever the rule, keeps each environment's random stream independent of
+the others and of the batching.
+
+- ``argmax``: the highest score (probability 1; ties: the first).
+- ``uniform``: any candidate with probability 1/M (the paper's imitation baseline:
+  the generator with a randomly chosen candidate).
+- ``softmax``: p_m ∝ exp((s_m − max s) / τ) — exploration around the scorer's
+  preference; τ → 0 is argmax, τ → ∞ uniform. For discriminator scores in [0, 1], τ =
+  0.1 makes a 0.1 score gap an e-fold preference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+SELECTORS = ("argmax", "uniform", "softmax")
+
+
+def _sample(p: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Inverse-CDF draw (K,) from row distributions p (K, M) with uniforms u (K,)."""
+    c = np.cumsum(p, 1)
+    return np.minimum((c < (u * c[:, -1])[:, None]).sum(1), p.shape[1] - 1)
+
+
+@dataclass(frozen=True)
+class Selector:
+    """A selection rule (see the module docstring)."""
+
+    rule: str = "argmax"
+    """argmax, uniform or softmax."""
+    temperature: float = 0.1
+    """τ of the softmax rule (score units)."""
+
+    def __post_init__(self):
+        if self.rule not in SELECTORS:
+            raise ValueError(f"selection rule must be one of {SELECTORS}, not {self.rule!r}")
+        if not self.temperature > 0:
+            raise ValueError("softmax temperature must be positive")
+
+    def probabilities(self, scores: np.ndarray) -> np.ndarray:
+        """Selection distribution (K, M) over candidates."""
+        scores = np.asarray(scores, np.float64)
+        K, M = scores.shape
+        if self.rule == "uniform":
+            return np.full((K, M), 1.0 / M)
+        if self.rule == "argmax":
+            p = np.zeros((K, M))
+            p[np.arange(K), np.argmax(scores, 1)] = 1.0
+            return p
+        z = np.exp((scores - scores.max(1, keepdims=True)) / self.temperature)
+        return z / z.sum(1, keepdims=True)
+
+    def __call__(self, scores: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(chosen (K,), probability of the chosen (K,)) for scores (K, M) and uniforms u (K,)."""
+        p = self.probabilities(scores)
+        chosen = np.argmax(p, 1) if self.rule == "argmax" else _sample(p, np.asarray(u, np.float64))
+        return chosen, p[np.arange(len(chosen)), chosen]
+
+
+ARGMAX, UNIFORM = Selector("argmax"), Selector("uniform")
+
+
+def as_selector(select) -> Selector:
+    """A Selector from a Selector or a rule name ("random" is accepted for "uniform")."""
+    if isinstance(select, Selector):
+        return select
+    return Selector("uniform" if select == "random" else select)
