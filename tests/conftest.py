@@ -69,3 +69,21 @@ def shared_data():
     if p is None:
         pytest.skip("real driving-log samples (../shared/data) are not present on this machine")
     return p
+
+
+@pytest.fixture(scope="session")
+def tiny_chain(tmp_path_factory):
+    """A RAD2_HOME with a 24-clip synthetic dataset ``tiny`` and a tiny pretrain run on it
+    (``runs`` id in the returned dict): the start of curate / rl / ablate tests."""
+    import subprocess
+    import sys
+
+    home = tmp_path_factory.mktemp("chain")
+    env = {**os.environ, "RAD2_HOME": str(home)}
+    run = lambda *a: subprocess.run([sys.executable, "-m", "rad2cli.cli.main", *map(str, a)], env=env,  # noqa: E731
+                                    capture_output=True, text=True, check=True)
+    run("ingest", "synthetic", "--clips", 24, "--seed", 3, "--name", "tiny", "--workers", 1)
+    run("pretrain", "--dataset", "tiny", "--epochs", 1, "--max-steps", 8, "--batch-size", 8, "--val-clips", 4,
+        "--model", "d_model=32", "--model", "dit_layers=1", "--model", "fusion_layers=1")
+    pre = sorted(p.name for p in (home / "runs").iterdir() if "-pretrain-" in p.name)[-1]
+    return {"home": home, "dataset": "tiny", "pretrain": pre}

@@ -24,7 +24,7 @@ def ls():
 
 @app.command("show")
 def show(
-    ref: str = typer.Argument(..., help="NAME or NAME@VERSION."),
+    ref: str = typer.Argument(..., help="NAME, NAME@VERSION or NAME@VERSION:SUBSET."),
     clips: bool = typer.Option(False, "--clips", help="Also print one row per clip."),
 ):
     """Counts, scenario mix, durations and lineage of a dataset version."""
@@ -50,6 +50,12 @@ def show(
     for sc, n in counts.items():
         mix.add_row(str(sc), str(n), f"{n / len(df):.1%}")
     con.print(mix)
+    subs = ds.subsets
+    if subs:
+        st = Table("subset", "clips", "address")
+        for k, v in subs.items():
+            st.add_row(k, str(len(v)), f"{ds.version_ref}:{k}")
+        con.print(st)
     if clips:
         t = Table("clip_id", "scenario", "duration s", "tracks", "map elements", "ego distance m", "ego max speed m/s")
         for s in clip_summaries(ds):

@@ -1,0 +1,59 @@
+"""``rad2 curate``: reward-variance screening into safety / efficiency × train / eval."""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import typer
+
+from rad2cli.sim import defaults
+
+
+def curate_cmd(
+    dataset: str = typer.Option(..., "--dataset", help="Source dataset NAME[@VERSION]."),
+    generator: str = typer.Option(..., "--generator", help="Pretrain run whose generator drives the rollouts."),
+    rollouts: int = typer.Option(8, "--rollouts", help="Rollouts per clip (the screened group)."),
+    h_reuse: int = typer.Option(defaults.H_REUSE, "--h-reuse", help="Latched execution steps."),
+    candidates: int = typer.Option(32, "--candidates", "-M", help="Candidates per decision (one drawn at random)."),
+    steps: Optional[int] = typer.Option(None, "--steps", "-K", help="DDIM denoising steps (default the model's)."),
+    agents: str = typer.Option(defaults.AGENTS, "--agents", help="Other road users: log or idm."),
+    std_threshold: float = typer.Option(0.05, "--std-threshold", help="Drop clips whose reward std is under this."),
+    ttc_margin: float = typer.Option(1.0, "--ttc-margin", help="Safety: a rollout collides or gets under this TTC (s)."),
+    rho_min: float = typer.Option(0.95, "--rho-min", help="Efficiency: mean progress ratio under this (lagging)."),
+    rho_max: float = typer.Option(1.10, "--rho-max", help="Efficiency: mean progress ratio over this (rushing)."),
+    eval_clips: int = typer.Option(128, "--eval-clips", help="Eval clips per objective."),
+    clips: Optional[int] = typer.Option(None, "--clips", help="Screen a seeded sample of this many clips."),
+    name: Optional[str] = typer.Option(None, "--name", help="Curated dataset name (default DATASET-curated)."),
+    batch: int = typer.Option(64, "--batch", help="Environments simulated at once (results do not depend on it)."),
+    record: int = typer.Option(4, "--record", help="Rollouts recorded for the viewer."),
+    seed: int = typer.Option(0, "--seed"),
+):
+    """Keep clips where the pretrained policy's outcome is uncertain.
+
+    Rolls the generator out --rollouts times per clip with a random candidate per decision,
+    drops clips whose reward std is under --std-threshold, labels the rest safety or
+    efficiency and splits each into train/eval subsets (NAME@VERSION:safety/eval)."""
+    import sys
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from rad2cli.cli.common import console
+    from rad2cli.curate import CurateConfig, ScreenConfig, curate
+    from rad2cli.sim.results import print_table
+
+    cfg = CurateConfig(rollouts=rollouts, h_reuse=h_reuse, candidates=candidates, sample_steps=steps, agents=agents,
+                       eval_clips=eval_clips, batch=batch, clips=clips, record=record,
+                       screen=ScreenConfig(std_threshold=std_threshold, ttc_margin_s=ttc_margin, rho_min=rho_min,
+                                           rho_max=rho_max))
+    with Progress(TextColumn("curate"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console(stderr=True), transient=True) as prog:
+        task = prog.add_task("curate", total=None)
+        run_id, ds, table, rep = curate(dataset, generator, cfg, name=name, seed=seed, argv=sys.argv,
+                                        on_progress=lambda n: prog.advance(task, n))
+    con = console()
+    print_table(rep, title=f"curation — run {run_id} → dataset {ds.ref}", console=con)
+    con.print(f"subsets: {', '.join(f'{ds.ref}:{k}' for k in ds.subsets)}")
+
+
+def register(root: typer.Typer) -> None:
+    root.command("curate")(curate_cmd)
