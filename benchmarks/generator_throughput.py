@@ -6,9 +6,18 @@
   disc_score_ms               discriminator scoring of B × M candidates (ms)
   il_train_samples_per_s      IL loss forward + backward + AdamW step, scenes per second
 
+Also: the model FLOPs of one decision batch (torch's FlopCounterMode), this CPU's matmul
+throughput (GFLOP/s of a 1024³ and of a DiT-shaped 2048×128×256 float32 matmul at the
+same thread count) and the ratio of achieved model FLOP/s to it; the load average.
+
 Medians over ``--repeats`` timed runs after one warm-up. For stable CPU timings run with
 MALLOC_MMAP_THRESHOLD_=1073741824 MALLOC_TRIM_THRESHOLD_=1073741824 (glibc otherwise
 returns big buffers to the OS between calls, and timings jump).
+
+Threads on a shared machine: with 2 intra-op threads and the other core busy, OpenMP's
+spin-waiting makes every op wait for a descheduled peer (measured 5x slower than one
+thread under load). ``--wait-policy passive`` sets OMP_WAIT_POLICY=PASSIVE before torch
+starts (it is read once, at import), which removes most of that penalty.
 """
 
 from __future__ import annotations
@@ -21,7 +30,11 @@ import sys
 import time
 from pathlib import Path
 
-import torch
+if "--wait-policy" in sys.argv:  # must be in the environment before OpenMP starts (torch import)
+    os.environ["OMP_WAIT_POLICY"] = sys.argv[sys.argv.index("--wait-policy") + 1].upper()
+
+import torch  # noqa: E402
+from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -73,6 +86,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--wait-policy", choices=["active", "passive"], default=None,
+                    help="OMP_WAIT_POLICY for this process (default: the environment's)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -91,6 +106,17 @@ def main() -> None:
         traj = gen.sample(obs, m, k, generator=seed)
         t_disc = timed(lambda: disc(obs, traj), args.repeats, dev)
         t_dec = timed(lambda: disc(obs, gen.sample(obs, m, k, generator=seed)).argmax(1), args.repeats, dev)
+
+        with FlopCounterMode(display=False) as fc:
+            gen.sample(obs, m, k, generator=seed)
+        gen_flops = fc.get_total_flops()
+        with FlopCounterMode(display=False) as fc:
+            disc(obs, traj)
+        disc_flops = fc.get_total_flops()
+        mm = {}
+        for name, (a, b, c) in (("1024x1024x1024", (1024, 1024, 1024)), ("2048x128x256", (2048, 128, 256))):
+            x, w = torch.randn(a, b, device=dev), torch.randn(b, c, device=dev)
+            mm[name] = round(2 * a * b * c / timed(lambda: x @ w, max(args.repeats, 20), dev) / 1e9, 1)
 
     gen.train()
     opt = torch.optim.AdamW(gen.parameters(), lr=1e-4)
@@ -119,6 +145,13 @@ def main() -> None:
         "decisions_with_scoring_per_s": round(args.batch / t_dec, 1),
         "il_train_samples_per_s": round(args.batch / t_train, 1),
         "il_draws_per_scene": cfg.il_draws_per_scene,
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+        "generator_gflop_per_batch": round(gen_flops / 1e9, 2),
+        "discriminator_gflop_per_batch": round(disc_flops / 1e9, 2),
+        "matmul_gflop_per_s": mm,
+        "achieved_gflop_per_s_with_scoring": round((gen_flops + disc_flops) / t_dec / 1e9, 1),
+        "achieved_over_matmul_1024": round((gen_flops + disc_flops) / t_dec / 1e9 / mm["1024x1024x1024"], 3),
         "torch": torch.__version__,
     }, indent=1))
 

@@ -6,22 +6,35 @@ pose, target bending back to the logged path), so the generator learns to recove
 drift. A held-out share of clips gives validation ADE/FDE (first sample and best of M)
 after each epoch. Checkpoints are safetensors (best by validation ADE, and last) plus a
 ``weights_only`` training state for ``--resume``.
+
+Samples stream (:class:`~rad2cli.samples.SampleSource`): clips are read ``chunk_clips``
+at a time, each epoch in a new shuffled chunk order, and every batch's rasters are drawn
+when it is used, so memory does not grow with the dataset.
+
+The recipe (:class:`PretrainRecipe`, torchtune-style, no inheritance): ``setup`` (model,
+optimiser, sample streams), ``resume`` (weights, optimiser, random states and counters
+of a run's last checkpoint), ``train_epoch``, ``validate``, ``save_checkpoint``,
+``cleanup``; :func:`pretrain` wires it to a run. A resumed run continues bit-identically
+on CPU: it keeps every setting of the run it resumes (:func:`resume_config`) and restores
+the numpy and torch random states with the optimiser.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from rad2cli.errors import Rad2InputError
 from rad2cli.models.encoders import ModelConfig
-from rad2cli.samples import AugmentConfig, SampleSet, build_samples, draw
+from rad2cli.samples import AugmentConfig, SampleSet, SampleSource, chunked_order, draw, fixed_chunks
 from rad2cli.sim.metrics import displacement_errors
 
 
@@ -48,6 +61,8 @@ class PretrainConfig:
     """M for the best-of-M validation ADE/FDE."""
     max_steps: int | None = None
     """Stop after this many optimiser steps in total (None: run all epochs)."""
+    chunk_clips: int = 64
+    """Clips read at a time when streaming samples (two chunks are held at once)."""
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
 
@@ -76,13 +91,17 @@ def _lr(step: int, total: int, peak: float) -> float:
 
 
 @torch.inference_mode()
-def validate(gen, vs: SampleSet, idx: np.ndarray, candidates: int, seed: int, batch: int = 128) -> dict[str, float]:
-    """ADE/FDE of the first sample and of the best of ``candidates`` on samples idx."""
+def validate(gen, vs: SampleSet | SampleSource, idx: np.ndarray, candidates: int, seed: int,
+             batch: int = 128) -> dict[str, float]:
+    """ADE/FDE of the first sample and of the best of ``candidates`` on samples idx (of a
+    SampleSet, or of a SampleSource read in clip order)."""
     gen.eval()
     ade1, fde1, adem, fdem = [], [], [], []
     g = torch.Generator().manual_seed(seed)
+    chunks = fixed_chunks(vs.num_clips, vs.chunk_clips) if isinstance(vs, SampleSource) else None
     for lo in range(0, len(idx), batch):
-        obs, target, mask, _ = draw(vs, idx[lo:lo + batch])
+        part = idx[lo:lo + batch]
+        obs, target, mask, _ = draw(vs, part) if chunks is None else vs.draw(part, chunks)
         pred = gen.sample(obs, candidates, generator=g).numpy()
         tgt, m = target.numpy(), mask.numpy()
         B, M = pred.shape[:2]
@@ -97,120 +116,249 @@ def validate(gen, vs: SampleSet, idx: np.ndarray, candidates: int, seed: int, ba
             f"val/minfde@{candidates}": cat(fdem)}
 
 
-def _save_state(path: Path, opt, epoch: int, step: int, best: float, rng: np.random.Generator) -> None:
-    state = {"optimizer": opt.state_dict(), "epoch": epoch, "step": step, "best_val_ade": best,
-             "rng": json.dumps(rng.bit_generator.state)}
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
+def config_from_dict(d: dict[str, Any]) -> PretrainConfig:
+    """A PretrainConfig from a run's stored config (``asdict`` of one; unknown keys such as
+    ``dataset`` ignored, missing ones default, nested augment/model rebuilt)."""
+    def build(cls, data):
+        if not isinstance(data, dict):
+            return cls()
+        kw = {}
+        for f in dataclasses.fields(cls):
+            if f.name not in data:
+                continue
+            v = data[f.name]
+            if f.name == "augment":
+                v = build(AugmentConfig, v)
+            elif f.name == "model":
+                v = build(ModelConfig, v)
+            elif isinstance(v, list):
+                v = tuple(v)
+            kw[f.name] = v
+        try:
+            return cls(**kw)
+        except (TypeError, ValueError) as err:
+            raise Rad2InputError(f"stored config is invalid: {err}", field=cls.__name__) from None
+
+    return build(PretrainConfig, d)
 
 
-def pretrain(dataset: str, cfg: PretrainConfig = PretrainConfig(), *, seed: int = 0, resume: str | None = None,
-             on_event=None, argv: list[str] | None = None) -> str:
-    """Train the generator on ``dataset``; returns the run id. ``on_event(kind, info)`` reports progress."""
+def resume_config(run: dict, overrides: dict[str, Any] | None = None) -> PretrainConfig:
+    """The config of a resumed run: every setting of ``run`` (its run.json info), with the
+    non-None ``overrides`` (the options given on the command line) replacing top-level
+    fields. The model cannot change (the checkpoint fixes it)."""
+    if run.get("command") != "pretrain":
+        raise Rad2InputError(f"run {run['id']} is a {run.get('command')!r} run, not pretrain", field="resume")
+    old = config_from_dict(run.get("config") or {})
+    given = {k: v for k, v in (overrides or {}).items() if v is not None}
+    if "model" in given and given["model"] != old.model:
+        raise Rad2InputError(f"--model cannot change when resuming run {run['id']} (its checkpoint fixes the model)",
+                             field="model")
+    unknown = sorted(set(given) - {f.name for f in dataclasses.fields(PretrainConfig)})
+    if unknown:
+        raise Rad2InputError(f"unknown pretrain setting {unknown[0]!r}", field=unknown[0])
+    return replace(old, **given)
+
+
+class PretrainRecipe:
+    """Imitation pretraining of one generator, phase by phase.
+
+    ``setup(train, val)`` builds the model, optimiser and the two sample streams;
+    ``resume(ckpt_dir)`` restores a checkpoint; ``train_epoch(epoch)`` runs one epoch's
+    optimiser steps (stopping at ``total`` steps); ``validate()`` returns the validation
+    metrics; ``save_checkpoint(epoch, val)`` writes last (and best) weights and the training
+    state; ``cleanup()`` closes the live recording. ``run`` is the tracking run (metrics,
+    checkpoints folder); ``on_event(kind, info)`` reports progress.
+    """
+
+    STATE_FILE = "training_state.pt"
+
+    def __init__(self, cfg: PretrainConfig, run, *, seed: int, on_event=None):
+        self.cfg, self.run, self.seed, self.on_event = cfg, run, int(seed), on_event
+        self.epoch = 0  # next epoch to train
+        self.step = 0
+        self.best = float("inf")
+        self.seen = 0
+        self.t0 = time.perf_counter()
+        self.live = None
+
+    def _emit(self, kind: str, info) -> None:
+        if self.on_event:
+            self.on_event(kind, info)
+
+    # ------------------------------------------------------------------ setup
+
+    def setup(self, train: SampleSource, val: SampleSource, gen=None) -> None:
+        """Model (``gen`` or a fresh Generator), AdamW, random streams, validation subset."""
+        from rad2cli.models.generator import Generator
+
+        cfg = self.cfg
+        self.train_src, self.val_src = train, val
+        self.gen = gen if gen is not None else Generator(cfg.model)
+        self.opt = torch.optim.AdamW(self.gen.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.rng = np.random.default_rng([self.seed, 3])  # epoch orders and augmentation
+        self.tg = torch.Generator().manual_seed(self.seed)  # diffusion times and noise of the loss
+        vrng = np.random.default_rng([self.seed, 11])
+        self.vidx = np.sort(vrng.choice(len(val), size=min(cfg.val_samples, len(val)), replace=False))
+        self.steps_per_epoch = max(len(train) // cfg.batch_size, 1)
+        full = self.steps_per_epoch * cfg.epochs
+        self.total = full if cfg.max_steps is None else min(cfg.max_steps, full)
+        self.live = _LiveRecording(self.run)
+
+    def resume(self, ckpt_dir: Path) -> None:
+        """Weights, optimiser, numpy/torch random states, epoch, step and best validation
+        ADE of a run's last checkpoint (a training state without the torch generator, from
+        an older version, re-seeds it)."""
+        from rad2cli.models.checkpoint import load_generator, load_training_state
+
+        self.gen.load_state_dict(load_generator(ckpt_dir / "last.safetensors", expect=self.cfg.model).state_dict())
+        state_p = ckpt_dir / self.STATE_FILE
+        epoch, self.step, self.best = load_training_state(state_p, self.opt, self.rng)
+        self.epoch = epoch + 1
+        st = torch.load(state_p, weights_only=True, map_location="cpu")
+        tg = st.get("torch_rng")
+        if isinstance(tg, torch.Tensor) and tg.dtype == torch.uint8 and tg.shape == self.tg.get_state().shape:
+            self.tg.set_state(tg)
+
+    # ------------------------------------------------------------------ phases
+
+    def train_epoch(self, epoch: int) -> None:
+        """One epoch of IL steps (chunked shuffled order, augmented draws), up to ``total``."""
+        cfg, gen, opt, run = self.cfg, self.gen, self.opt, self.run
+        order, chunks = chunked_order(self.train_src.clip, self.train_src.num_clips, cfg.chunk_clips, self.rng)
+        gen.train()
+        for b in range(self.steps_per_epoch):
+            if self.step >= self.total:
+                break
+            idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
+            obs, target, mask, _ = self.train_src.draw(idx, chunks, self.rng, cfg.augment)
+            for g in opt.param_groups:
+                g["lr"] = _lr(self.step, self.total, cfg.lr)
+            loss, logs = gen.loss(obs, target, mask, generator=self.tg)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            gn = torch.nn.utils.clip_grad_norm_(gen.parameters(), 1.0)
+            opt.step()
+            self.step += 1
+            self.seen += len(idx)
+            values = {"train/loss": logs["loss"], "train/mse_m2": logs["mse_m2"], "train/grad_norm": float(gn),
+                      "train/lr": opt.param_groups[0]["lr"],
+                      "train/samples_per_s": self.seen / (time.perf_counter() - self.t0)}
+            run.log_metrics(self.step, values)
+            self.live.log(self.step, values)
+            self._emit("step", {"step": self.step, "loss": logs["loss"], "epoch": epoch})
+
+    def validate(self) -> dict[str, float]:
+        return validate(self.gen, self.val_src, self.vidx, self.cfg.val_candidates, self.seed)
+
+    def save_checkpoint(self, epoch: int, val: dict[str, float]) -> None:
+        """last.safetensors (and best.safetensors when validation ADE improved) plus the
+        weights-only training state (optimiser, epoch, step, best, both random states)."""
+        from rad2cli.models.checkpoint import save_checkpoint, save_training_state
+
+        ck = self.run.checkpoints_dir
+        extra = {"run": self.run.id, "epoch": epoch, "step": self.step, **val}
+        save_checkpoint(self.gen, ck / "last.safetensors", extra)
+        if val["val/ade"] < self.best:
+            self.best = val["val/ade"]
+            save_checkpoint(self.gen, ck / "best.safetensors", extra)
+        state = {"optimizer": self.opt.state_dict(), "epoch": epoch, "step": self.step, "best_val_ade": self.best,
+                 "rng": json.dumps(self.rng.bit_generator.state), "torch_rng": self.tg.get_state()}
+        save_training_state(ck / self.STATE_FILE, state)  # atomic; a full disk is a one-line error
+
+    def train(self) -> None:
+        """Epochs from the current one: train, validate, log, checkpoint."""
+        self._emit("start", {"total": self.total, "done": self.step, "train_samples": len(self.train_src),
+                             "val_samples": len(self.val_src)})
+        for epoch in range(self.epoch, self.cfg.epochs):
+            if self.step >= self.total:
+                break
+            self.train_epoch(epoch)
+            val = self.validate()
+            self.run.log_metrics(self.step, {**val, "epoch": epoch})
+            self.live.log(self.step, val)
+            self.save_checkpoint(epoch, val)
+            self.epoch = epoch + 1
+            self._emit("epoch", {"epoch": epoch, **val})
+        self.run.update(results={"best_val_ade": self.best, "steps": self.step,
+                                 "train_samples_per_s": self.seen / max(time.perf_counter() - self.t0, 1e-9)})
+
+    def cleanup(self) -> None:
+        if self.live is not None:
+            self.live.close()
+            self.live = None
+
+
+def pretrain(dataset: str | None, cfg: PretrainConfig | None = None, *, seed: int | None = 0,
+             resume: str | None = None, on_event=None, argv: list[str] | None = None) -> str:
+    """Train the generator on ``dataset``; returns the run id. ``on_event(kind, info)`` reports progress.
+
+    ``resume``: continue that pretrain run from its last checkpoint, on its dataset, split
+    and seed; ``cfg`` None then means the resumed run's config (:func:`resume_config`
+    gives it with command-line overrides). ``dataset``/``seed``, when given with
+    ``resume``, must match the resumed run's.
+    """
     from rad2cli.data.store import open_dataset
-    from rad2cli.models.checkpoint import load_generator
-    from rad2cli.models.generator import Generator
     from rad2cli.tracking.runs import find_run, start_run
 
-    torch.manual_seed(seed)
-    start_epoch, step, best = 0, 0, float("inf")
     parent = None
     if resume is not None:
         parent = find_run(resume)
-        if parent.get("command") != "pretrain":
-            raise Rad2InputError(f"run {parent['id']} is a {parent.get('command')!r} run, not pretrain", field="resume")
-        last = Path(parent["path"]) / "checkpoints" / "last.safetensors"
-        state_p = Path(parent["path"]) / "checkpoints" / "training_state.pt"
-        if not last.is_file() or not state_p.is_file():
-            raise Rad2InputError("run has no checkpoint to resume from", file=last, field="resume")
-        old = parent["config"]
-        dataset = old["dataset"]
-        seed = parent.get("seed", seed)
+        if cfg is None:
+            cfg = resume_config(parent)
+        else:
+            resume_config(parent, {"model": cfg.model})  # checks the command and the model
+        ck = Path(parent["path"]) / "checkpoints"
+        for f in ("last.safetensors", PretrainRecipe.STATE_FILE):
+            if not (ck / f).is_file():
+                raise Rad2InputError("run has no checkpoint to resume from", file=ck / f, field="resume")
+        old_ds, old_seed = parent["config"].get("dataset"), parent.get("seed")
+        if dataset is not None and old_ds is not None and open_dataset(dataset).ref != old_ds:
+            raise Rad2InputError(f"--dataset {dataset} differs from the resumed run's {old_ds}", field="dataset")
+        if seed is not None and old_seed is not None and seed != old_seed:
+            raise Rad2InputError(f"--seed {seed} differs from the resumed run's {old_seed}", field="seed")
+        dataset = old_ds if old_ds is not None else dataset
+        seed = old_seed if old_seed is not None else (seed or 0)
+    if dataset is None:
+        raise Rad2InputError("name a dataset (or a run to resume)", field="dataset")
+    cfg = cfg if cfg is not None else PretrainConfig()
+    seed = 0 if seed is None else int(seed)
+    torch.manual_seed(seed)
     ds = open_dataset(dataset)
     train_ids, val_ids = split_clips(ds.clip_ids, cfg, seed)
     config = {"dataset": ds.ref, **asdict(cfg)}
     parents = {"datasets": [ds.ref], "runs": [parent["id"]] if parent else []}
     with start_run("pretrain", config=config, seed=seed, parents=parents, argv=argv) as run:
         (run.path / "split.json").write_text(json.dumps({"train": train_ids, "val": val_ids}))
-        if on_event:
-            on_event("status", f"rasterising samples of {len(train_ids)} training and {len(val_ids)} validation clips")
-        ts = build_samples(ds.clips(train_ids), cfg.sample_every, bev_cfg=Generator().bev_cfg)
-        vs = build_samples(ds.clips(val_ids), cfg.sample_every, bev_cfg=ts.bev_cfg)
-        vrng = np.random.default_rng([seed, 11])
-        vidx = np.sort(vrng.choice(len(vs), size=min(cfg.val_samples, len(vs)), replace=False))
-        if resume is not None:
-            gen = load_generator(last)
-        else:
-            gen = Generator(cfg.model)
-        opt = torch.optim.AdamW(gen.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        rng = np.random.default_rng([seed, 3])
-        if resume is not None:
-            st = torch.load(state_p, weights_only=True)
-            opt.load_state_dict(st["optimizer"])
-            start_epoch, step, best = int(st["epoch"]) + 1, int(st["step"]), float(st["best_val_ade"])
-            rng.bit_generator.state = json.loads(st["rng"])
-        steps_per_epoch = max(len(ts) // cfg.batch_size, 1)
-        total = steps_per_epoch * cfg.epochs if cfg.max_steps is None else min(cfg.max_steps, steps_per_epoch * cfg.epochs)
-        run.update(samples={"train": len(ts), "val": len(vs), "val_evaluated": len(vidx)},
-                   parameters=sum(p.numel() for p in gen.parameters()))
-        if on_event:
-            on_event("start", {"total": total, "done": step, "train_samples": len(ts), "val_samples": len(vs)})
-        ck = run.checkpoints_dir
-        live = _LiveRecording(run)
+        recipe = PretrainRecipe(cfg, run, seed=seed, on_event=on_event)
+        train, val = _sources(ds, train_ids, val_ids, cfg, recipe._emit)
+        run.update(samples={"train": len(train), "val": len(val),
+                            "val_evaluated": min(cfg.val_samples, len(val))})
         try:
-            _train_loop(gen, opt, ts, vs, vidx, cfg, run, live, ck, rng, seed, start_epoch, step, best, total, on_event)
+            recipe.setup(train, val)
+            if parent is not None:
+                recipe.resume(Path(parent["path"]) / "checkpoints")
+            run.update(parameters=sum(p.numel() for p in recipe.gen.parameters()))
+            recipe.train()
         finally:
-            live.close()
+            recipe.cleanup()
         return run.id
 
 
-def _train_loop(gen, opt, ts, vs, vidx, cfg, run, live, ck, rng, seed, start_epoch, step, best, total, on_event):
-    """Epochs of IL steps with validation, checkpoints and metrics after each epoch."""
-    from rad2cli.models.checkpoint import save_checkpoint
+def _sources(ds, train_ids, val_ids, cfg: PretrainConfig, emit) -> tuple[SampleSource, SampleSource]:
+    """Training and validation sample streams (indexing reads every clip once), with the
+    generator's default raster geometry."""
+    from rad2cli.sim.types import BEVConfig
 
-    steps_per_epoch = max(len(ts) // cfg.batch_size, 1)
-    tg = torch.Generator().manual_seed(seed)
-    t0 = time.perf_counter()
-    seen = 0
-    gen.train()
-    for epoch in range(start_epoch, cfg.epochs):
-        if step >= total:
-            break
-        order = rng.permutation(len(ts))
-        for b in range(steps_per_epoch):
-            if step >= total:
-                break
-            idx = order[b * cfg.batch_size:(b + 1) * cfg.batch_size]
-            obs, target, mask, _ = draw(ts, idx, rng, cfg.augment)
-            for g in opt.param_groups:
-                g["lr"] = _lr(step, total, cfg.lr)
-            loss, logs = gen.loss(obs, target, mask, generator=tg)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            gn = torch.nn.utils.clip_grad_norm_(gen.parameters(), 1.0)
-            opt.step()
-            step += 1
-            seen += len(idx)
-            values = {"train/loss": logs["loss"], "train/mse_m2": logs["mse_m2"], "train/grad_norm": float(gn),
-                      "train/lr": opt.param_groups[0]["lr"], "train/samples_per_s": seen / (time.perf_counter() - t0)}
-            run.log_metrics(step, values)
-            live.log(step, values)
-            if on_event:
-                on_event("step", {"step": step, "loss": logs["loss"], "epoch": epoch})
-        val = validate(gen, vs, vidx, cfg.val_candidates, seed)
-        run.log_metrics(step, {**val, "epoch": epoch})
-        live.log(step, val)
-        extra = {"run": run.id, "epoch": epoch, "step": step, **val}
-        save_checkpoint(gen, ck / "last.safetensors", extra)
-        if val["val/ade"] < best:
-            best = val["val/ade"]
-            save_checkpoint(gen, ck / "best.safetensors", extra)
-        _save_state(ck / "training_state.pt", opt, epoch, step, best, rng)
-        if on_event:
-            on_event("epoch", {"epoch": epoch, **val})
-    run.update(results={"best_val_ade": best, "steps": step,
-                        "train_samples_per_s": seen / max(time.perf_counter() - t0, 1e-9)})
+    bev_cfg = BEVConfig()
+
+    def progress(what):
+        return lambda done, n: emit("status", f"indexing {what} samples: {done}/{n} clips")
+
+    train = SampleSource(ds.clips, train_ids, cfg.sample_every, bev_cfg=bev_cfg, chunk_clips=cfg.chunk_clips,
+                         on_progress=progress("training"))
+    val = SampleSource(ds.clips, val_ids, cfg.sample_every, bev_cfg=bev_cfg, chunk_clips=cfg.chunk_clips,
+                       on_progress=progress("validation"))
+    return train, val
 
 
 class _LiveRecording:
@@ -239,23 +387,9 @@ class _LiveRecording:
 
 def model_config(pairs: list[str]) -> ModelConfig:
     """A ModelConfig from ``KEY=VALUE`` strings (e.g. ``d_model=192``, ``dit_layers=6``)."""
-    import dataclasses
+    from rad2cli.overrides import apply_overrides
 
-    fields = {f.name: f for f in dataclasses.fields(ModelConfig)}
-    kw = {}
-    for p in pairs:
-        key, sep, val = p.partition("=")
-        if not sep or key not in fields:
-            raise Rad2InputError(f"--model takes KEY=VALUE with KEY one of {', '.join(fields)}; got {p!r}", field="model")
-        default = getattr(ModelConfig(), key)
-        try:
-            if isinstance(default, tuple):
-                kw[key] = tuple(type(default[0])(v) for v in val.split(","))
-            else:
-                kw[key] = type(default)(val)
-        except ValueError:
-            raise Rad2InputError(f"--model {key}: {val!r} is not a {type(default).__name__}", field=key) from None
-    return ModelConfig(**kw)
+    return apply_overrides(ModelConfig(), pairs, option="--model")
 
 
 def with_overrides(cfg: PretrainConfig, **kw) -> PretrainConfig:

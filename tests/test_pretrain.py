@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from rad2cli.errors import Rad2InputError
@@ -35,3 +36,82 @@ def test_model_overrides():
         model_config(["d_model=big"])
     with pytest.raises(Rad2InputError, match="divisible"):
         model_config(["d_model=66"])
+
+
+def _run_info(cfg: PretrainConfig, run_id: str = "r1") -> dict:
+    from dataclasses import asdict
+
+    return {"id": run_id, "command": "pretrain", "seed": 0, "config": {"dataset": "d@v", **asdict(cfg)}}
+
+
+def test_resume_keeps_the_parent_settings_unless_overridden():
+    from rad2cli.models.encoders import ModelConfig
+    from rad2cli.pretrain import resume_config
+    from rad2cli.samples import AugmentConfig
+
+    parent = PretrainConfig(epochs=2, batch_size=16, lr=3e-4, sample_every=7, augment=AugmentConfig(prob=0.2),
+                            model=ModelConfig(d_model=64, bev_stem_channels=(16, 32)))
+    info = _run_info(parent)
+    # what the CLI passes when only --resume is given: every option None
+    kept = resume_config(info, {"epochs": None, "batch_size": None, "lr": None, "max_steps": None, "model": None})
+    assert kept == parent  # not the defaults (8 epochs, batch 64, lr 1e-3)
+    over = resume_config(info, {"epochs": 5, "lr": 1e-4})
+    assert (over.epochs, over.lr, over.batch_size, over.sample_every) == (5, 1e-4, 16, 7)
+    assert over.augment.prob == 0.2 and over.model == parent.model
+    assert resume_config(info, {"model": parent.model}) == parent  # the same model may be given
+    with pytest.raises(Rad2InputError, match="--model cannot change"):
+        resume_config(info, {"model": ModelConfig(d_model=32)})
+    with pytest.raises(Rad2InputError, match="not pretrain"):
+        resume_config({**info, "command": "eval"})
+
+
+class _Killed(Exception):
+    """Stands in for SIGKILL right after a checkpoint."""
+
+
+def _tiny_cfg(**kw) -> PretrainConfig:
+    from rad2cli.models.encoders import ModelConfig
+
+    model = ModelConfig(d_model=32, num_heads=2, dit_layers=1, bev_stem_channels=(8, 16), il_draws_per_scene=2)
+    return PretrainConfig(epochs=2, batch_size=4, sample_every=25, val_samples=6, val_candidates=2, chunk_clips=2,
+                          val_clips=1, model=model, **kw)
+
+
+def test_resumed_run_matches_an_uninterrupted_one(rad2_home):
+    """Killed after epoch 1 of 2, then resumed with only the run id: the same final weights
+    and the same epoch-2 losses as a run that was never interrupted (bit-exact on CPU)."""
+    from safetensors.numpy import load_file
+
+    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.pretrain import pretrain
+    from rad2cli.tracking.runs import find_run, list_runs, read_metrics
+
+    ds, _ = ingest_synthetic("tiny", 4, 1, workers=1)
+    cfg = _tiny_cfg()
+    whole = pretrain(ds.ref, cfg, seed=3)
+
+    def kill_after_first_epoch(kind, info):
+        if kind == "epoch":
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        pretrain(ds.ref, cfg, seed=3, on_event=kill_after_first_epoch)
+    killed = [r for r in list_runs(command="pretrain") if r["id"] != whole][0]
+    assert killed["status"] == "failed"
+    resumed = pretrain(None, resume=killed["id"], seed=None)
+    info = find_run(resumed)
+    assert info["config"]["epochs"] == 2 and info["config"]["batch_size"] == 4  # the parent's, not the defaults
+    assert info["seed"] == 3 and info["parents"]["runs"] == [killed["id"]]
+    a = load_file(str(rad2_home / "runs" / whole / "checkpoints" / "last.safetensors"))
+    b = load_file(str(rad2_home / "runs" / resumed / "checkpoints" / "last.safetensors"))
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    ma, mb = read_metrics(rad2_home / "runs" / whole), read_metrics(rad2_home / "runs" / resumed)
+    la = ma[ma["name"] == "train/loss"].set_index("step")["value"]
+    lb = mb[mb["name"] == "train/loss"].set_index("step")["value"]
+    assert len(lb) > 0 and lb.index.min() > 1
+    np.testing.assert_array_equal(la.loc[lb.index].to_numpy(), lb.to_numpy())
+    va = ma[ma["name"] == "val/ade"]["value"].to_numpy()
+    vb = mb[mb["name"] == "val/ade"]["value"].to_numpy()
+    assert vb[-1] == va[-1]

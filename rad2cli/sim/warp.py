@@ -38,21 +38,16 @@ code (|yaw| below ~0.2°).
 
 from __future__ import annotations
 
-import threading
-from concurrent.futures import ThreadPoolExecutor
-
 import cv2
 import numpy as np
 
 from rad2cli.geometry import relative_pose, se2_matrix
-from rad2cli.sim.bev import PLANE, VELOCITY_CHANNELS, num_planes, storage_zero
+from rad2cli.sim.bev_codec import PLANE, VELOCITY_CHANNELS, num_planes, storage_zero
+from rad2cli.sim.parallel import parallel_range
 from rad2cli.sim.types import BEVConfig
 
 _FLAGS = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
 _BORDER = cv2.BORDER_CONSTANT
-_POOL: ThreadPoolExecutor | None = None
-_POOL_THREADS = 0
-_POOL_PREFIX = "bev-warp"
 LAYOUTS = ("chw", "planar")
 
 
@@ -93,31 +88,6 @@ def _inverse_se2(M: np.ndarray) -> np.ndarray:
     out[:, :2, 2] = -(Rt @ M[:, :2, 2:3])[..., 0]
     out[:, 2, 2] = 1.0
     return out
-
-
-def _pool(threads: int) -> ThreadPoolExecutor:
-    global _POOL, _POOL_THREADS
-    if _POOL is None or _POOL_THREADS != threads:
-        if _POOL is not None:
-            _POOL.shutdown(wait=True)
-        _POOL = ThreadPoolExecutor(threads, thread_name_prefix=_POOL_PREFIX, initializer=cv2.setNumThreads,
-                                   initargs=(1,))
-        _POOL_THREADS = threads
-    return _POOL
-
-
-def parallel_range(fn, n: int, threads: int = 2, min_per_thread: int = 2) -> None:
-    """Run ``fn(lo, hi)`` over contiguous chunks of ``range(n)`` on the warp's thread pool
-    (inline when one chunk suffices). ``fn`` should spend its time in GIL-releasing code."""
-    threads = max(1, min(int(threads), n // max(min_per_thread, 1)))
-    if threads <= 1 or threading.current_thread().name.startswith(_POOL_PREFIX):  # no nesting
-        cv2.setNumThreads(1)
-        fn(0, n)
-        return
-    edges = np.linspace(0, n, threads + 1).astype(int).tolist()
-    futs = [_pool(threads).submit(fn, lo, hi) for lo, hi in zip(edges[:-1], edges[1:])]
-    for f in futs:
-        f.result()
 
 
 def _chunks(C: int) -> list[tuple[int, int]]:
