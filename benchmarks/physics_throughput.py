@@ -1,6 +1,7 @@
 """Throughput of the simulator's numpy physics: iLQR tracking, box overlap, TTC.
 
-Prints one JSON object. Usage: python benchmarks/physics_throughput.py [--repeats N]
+Prints one JSON object (the tracker on each backend: numpy, and numba when installed).
+Usage: python benchmarks/physics_throughput.py [--repeats N]
 """
 
 from __future__ import annotations
@@ -45,6 +46,14 @@ def _tracking_case(B: int, rng: np.random.Generator, params: VehicleParams):
     return start, reference_from_waypoints(s0, X[:, 5::5, :2]), X
 
 
+def _has_numba() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def _boxes(shape, rng, extent=100.0):
     return np.stack([rng.uniform(0, extent, shape), rng.uniform(0, extent, shape), rng.uniform(-np.pi, np.pi, shape),
                      rng.uniform(3.5, 5.5, shape), rng.uniform(1.6, 2.2, shape)], -1)
@@ -57,16 +66,19 @@ def main() -> None:
     rng = np.random.default_rng(0)
     params, cfg = VehicleParams(), ILQRConfig()
     out: dict = {"host": platform.node(), "cpu_count": os.cpu_count(), "numpy": np.__version__,
-                 "ilqr": {"horizon_steps": cfg.horizon_steps, "iterations": cfg.iterations}}
+                 "ilqr": {"horizon_steps": cfg.horizon_steps, "iterations": cfg.iterations, "rtol": cfg.rtol}}
 
+    backends = ["numpy"] + (["numba"] if _has_numba() else [])
     for B in (1, 16, 64, 256):
         start, ref, X = _tracking_case(B, rng, params)
-        r = _best_ms(lambda: track(start, ref, params, cfg), args.repeats)
-        U = track(start, ref, params, cfg)
-        err = np.linalg.norm(rollout(start, U, params)[:, 1:, :2] - X[:, 1:, :2], axis=-1)
-        r["pos_rms_m"] = round(float(np.sqrt((err**2).mean())), 4)
-        r["envs_per_s"] = round(B / (r["best_ms"] / 1e3), 1)
-        out[f"ilqr_B{B}"] = r
+        for backend in backends:
+            c = ILQRConfig(backend=backend)
+            r = _best_ms(lambda: track(start, ref, params, c), args.repeats)
+            U = track(start, ref, params, c)
+            err = np.linalg.norm(rollout(start, U, params)[:, 1:, :2] - X[:, 1:, :2], axis=-1)
+            r["pos_rms_m"] = round(float(np.sqrt((err**2).mean())), 4)
+            r["envs_per_s"] = round(B / (r["best_ms"] / 1e3), 1)
+            out[f"ilqr_{backend}_B{B}"] = r
 
     n = 500_000
     a, b = _boxes(n, rng), _boxes(n, rng)

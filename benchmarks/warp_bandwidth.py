@@ -1,10 +1,10 @@
 """BEV-Warp throughput vs this machine's memory bandwidth; prints one JSON object.
 
 For B environments of C × H × W features (default raster: 8 × 128 × 128), times
-``rad2cli.sim.warp.warp`` on the planar uint8 layout the simulator uses (RasterProvider's
-(B, 2, H, W, 4)), and on the classic (B, C, H, W) layout in uint8 and float32 (learned
+``rad2cli.sim.warp.warp`` on the planar layout the simulator uses (RasterProvider's
+(B, 2, H, W, 4)) and on the classic (B, C, H, W) layout, in uint8 and float32 (learned
 features), the bytes it moves (read + write) per second, and the ratio to ``np.copyto``
-bandwidth of a large buffer (target: ≥ 25 % at B = 64, planar uint8). Also: the share of
+bandwidth of a large buffer (targets at B = 64: uint8 ≥ 25 %, float32 ≥ 60 %). Also: the share of
 the planar time spent rotating the velocity pair, rasterising one step of a hand-built
 clip, and filling the reference cache for a whole clip vs every 4th step (h_reuse = 4).
 
@@ -19,6 +19,10 @@ import os
 import time
 
 import numpy as np
+
+
+TARGETS = {"uint8": 0.25, "float32": 0.60}
+"""Warp bandwidth targets at B = 64 as a fraction of memcpy, by dtype."""
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -77,7 +81,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     mem_bw = memcpy_bandwidth()
     rows = []
-    for layout, dtype in (("planar", "uint8"), ("chw", "uint8"), ("chw", "float32")):
+    for layout, dtype in (("planar", "uint8"), ("chw", "uint8"), ("planar", "float32"), ("chw", "float32")):
         for B in (1, 16, 64, 256):
             ref = (rng.random((B, C, H, W)) * 255).astype(dtype)
             if layout == "planar":
@@ -90,7 +94,7 @@ def main() -> None:
             row = {"layout": layout, "dtype": dtype, "B": B, "ms": round(t * 1e3, 3),
                    "us_per_env": round(t * 1e6 / B, 2), "bytes_moved": moved, "GBps": round(moved / t / 1e9, 3),
                    "ratio_to_memcpy": round(moved / t / mem_bw, 4)}
-            if layout == "planar" and B == 64:
+            if layout == "planar" and dtype == "uint8" and B == 64:
                 t0 = _median_time(lambda: warp(ref, M, cfg, threads=args.threads, rotate_vectors=False), args.repeats)
                 row["ms_without_velocity_rotation"] = round(t0 * 1e3, 3)
             rows.append(row)
@@ -109,9 +113,9 @@ def main() -> None:
         "bev": {"C": C, "H": H, "W": W},
         "memcpy_GBps": round(mem_bw / 1e9, 3),
         "warp": rows,
-        "target_ratio_at_B64": 0.25,
+        "target_ratio_at_B64": TARGETS,
         "ratio_at_B64": at64,
-        "meets_target": {k: v >= 0.25 for k, v in at64.items()},
+        "meets_target": {k: v >= TARGETS[k.split("/")[1]] for k, v in at64.items()},
         "raster_ms_per_step": round(t_raster * 1e3, 3),
         "reference_clip_ms": {"steps": T, "ms": round(t_cache * 1e3, 1),
                               "every_4th_step_ms": round(t_lazy * 1e3, 1),

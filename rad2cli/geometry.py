@@ -93,35 +93,57 @@ def resample_polyline(pts: np.ndarray, num: int | None = None, spacing: float | 
     return np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], -1)
 
 
-def project_to_polylines(points: np.ndarray, lines: np.ndarray, window: int | None = None):
+def project_to_polylines(points: np.ndarray, lines: np.ndarray, window: int | None = None,
+                         arc_length: np.ndarray | None = None):
     """Project points (B, Q, 2) onto polylines (B, R, 2), one polyline per batch row.
 
     Returns (arc length along the polyline (B, Q) m, signed lateral offset (B, Q) m, left
     of the direction of travel positive). Padding a polyline by repeating its last point
     is fine (zero-length segments never win). ``window=None`` checks every segment;
     ``window=w`` only the w segments on each side of the nearest vertex (same answer
-    unless the polyline doubles back within that distance; much faster for long lines).
+    unless the polyline doubles back within that distance; much faster for long lines:
+    the vertex search is one squared distance per vertex on x/y planes, and only the
+    2w candidate segments are gathered). ``arc_length`` (B, R): the lines' cumulative arc
+    length at each vertex (``polyline_arclength``) when the caller has it (a packed
+    route's ``route_s``); computed here otherwise (windowed mode only uses it).
     """
     points = np.asarray(points, dtype=np.float64)
     lines = np.asarray(lines, dtype=np.float64)
     B, R = lines.shape[:2]
-    seg = lines[:, 1:] - lines[:, :-1]  # (B, R-1, 2)
-    seg_len = np.sqrt((seg**2).sum(-1))
-    s0 = np.concatenate([np.zeros((B, 1)), np.cumsum(seg_len, 1)], 1)[:, :-1]  # (B, R-1)
-    if window is None:
-        j = np.broadcast_to(np.arange(R - 1), points.shape[:2] + (R - 1,))  # (B, Q, S)
-    else:
-        d2v = ((points[:, :, None, :] - lines[:, None]) ** 2).sum(-1)  # (B, Q, R)
-        near = np.argmin(d2v, -1)
-        j = np.clip(near[..., None] + np.arange(-window, window)[None, None], 0, R - 2)  # (B, Q, 2w)
     b = np.arange(B)[:, None, None]
-    a, ab, L = lines[b, j], seg[b, j], seg_len[b, j]  # (B, Q, S, 2), (B, Q, S)
+    if window is None:
+        seg = lines[:, 1:] - lines[:, :-1]  # (B, R-1, 2)
+        seg_len = np.sqrt((seg**2).sum(-1))
+        s0 = np.concatenate([np.zeros((B, 1)), np.cumsum(seg_len, 1)], 1)[:, :-1]  # (B, R-1)
+        j = np.broadcast_to(np.arange(R - 1), points.shape[:2] + (R - 1,))  # (B, Q, S)
+        a, ab, L = lines[b, j], seg[b, j], seg_len[b, j]  # (B, Q, S, 2), (B, Q, S)
+        s_j = s0[b, j]
+    else:
+        lx, ly = lines[..., 0], lines[..., 1]  # (B, R)
+        dx = points[:, :, None, 0] - lx[:, None]
+        dy = points[:, :, None, 1] - ly[:, None]
+        dx *= dx
+        dy *= dy
+        dx += dy  # squared distance to every vertex (B, Q, R)
+        near = np.argmin(dx, -1)
+        j = np.clip(near[..., None] + np.arange(-window, window)[None, None], 0, R - 2)  # (B, Q, 2w)
+        a = lines[b, j]
+        ab = lines[b, j + 1] - a  # (B, Q, 2w, 2)
+        L = np.sqrt((ab**2).sum(-1))
+        if arc_length is None:
+            ex, ey = np.diff(lx, axis=1), np.diff(ly, axis=1)
+            ex *= ex
+            ey *= ey
+            ex += ey
+            arc_length = np.zeros((B, R))
+            np.cumsum(np.sqrt(ex, out=ex), 1, out=arc_length[:, 1:])
+        s_j = np.asarray(arc_length, dtype=np.float64)[b, j]
     ap = points[:, :, None, :] - a
     L2 = np.maximum(L**2, 1e-12)
     t = np.clip((ap * ab).sum(-1) / L2, 0.0, 1.0)
     d2 = ((ap - t[..., None] * ab) ** 2).sum(-1)
     k = np.argmin(d2, -1)[..., None]  # (B, Q, 1)
     pick = lambda x: np.take_along_axis(x, k, -1)[..., 0]  # noqa: E731
-    arc = pick(s0[b, j] + t * L)
+    arc = pick(s_j + t * L)
     cross = pick(ab[..., 0] * ap[..., 1] - ab[..., 1] * ap[..., 0])
     return arc, np.where(cross < 0, -1.0, 1.0) * np.sqrt(pick(d2))

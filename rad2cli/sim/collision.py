@@ -167,7 +167,22 @@ def time_to_collision(
     """
     K = min(int(round(t_max_s / dt_s)) + 1, agent_future.shape[2])
     ego = project_ego_boxes(ego_state, ego_yaw_rate, ego_size, K, dt_s)  # (B, K, 5)
-    hit = boxes_overlap(ego[:, None], agent_future[:, :, :K]) & agent_future_valid[:, :, :K]
-    hit_k = hit.any(1)  # (B, K)
+    fut = np.asarray(agent_future, dtype=np.float64)[:, :, :K]
+    valid = np.asarray(agent_future_valid, dtype=bool)[:, :, :K]
+    B = len(ego)
+    hit_k = np.zeros((B, K), dtype=bool)
+    if fut.size:
+        # Only valid pairs within the largest possible sum of circumscribed radii in x and
+        # in y can overlap; the exact test runs on those (the same answer as
+        # boxes_overlap(...) & valid, without gathering every pair).
+        big = lambda v: np.fmax.reduce(v, axis=None)  # noqa: E731  (max ignoring NaN padding)
+        reach = 0.5 * (np.hypot(big(ego[..., 3]), big(ego[..., 4])) + np.hypot(big(fut[..., 3]), big(fut[..., 4])))
+        near = np.abs(fut[..., 0] - ego[:, None, :, 0]) <= reach
+        near &= np.abs(fut[..., 1] - ego[:, None, :, 1]) <= reach
+        near &= valid
+        b, n, k = np.nonzero(near)
+        if len(b):
+            hit = boxes_overlap(ego[b, k], fut[b, n, k])
+            hit_k[b[hit], k[hit]] = True
     first = np.where(hit_k.any(1), np.argmax(hit_k, 1), K)
     return np.minimum(np.round(first * dt_s, 9), t_max_s)

@@ -69,32 +69,45 @@ def _sinc_half(dth: np.ndarray) -> np.ndarray:
     return np.where(small, 1.0 - h * h / 6.0, np.sin(h) / np.where(small, 1.0, h))
 
 
-def _advance(state: np.ndarray, accel: np.ndarray, steer: np.ndarray, params: VehicleParams, out: np.ndarray | None = None):
+def _advance(state: np.ndarray, accel: np.ndarray, steer: np.ndarray, params: VehicleParams,
+             out: np.ndarray | None = None, full: bool = True):
     """Step core for controls already within limits.
 
-    Returns (next_state, ds, v_next, stopped, capped); next_state is written into ``out``
-    (..., 4) when given (hot loops avoid a stack per step).
+    Returns (next_state, ds, v_next, stopped, capped) with ``full``, else next_state;
+    next_state is written into ``out`` (..., ≥4: only the first 4 entries are written)
+    when given (hot loops avoid a stack per step). Written for few numpy calls (the
+    tracker's forward pass calls it H times per iteration on small arrays): the chord
+    factor sin(h)/h is evaluated directly (it is accurate in floating point for every
+    h ≠ 0; h = 0 is replaced by a tiny value, where it is exactly 1).
     """
     dt = params.dt_s
     x, y, yaw, v = state[..., 0], state[..., 1], state[..., 2], state[..., 3]
-    v_raw = v + accel * dt
-    stopped = v_raw < 0.0
-    capped = v_raw > params.max_speed_mps
+    v_raw = accel * dt
+    v_raw += v
     v_next = np.minimum(np.maximum(v_raw, 0.0), params.max_speed_mps)
-    ds = (v + v_next) * (0.5 * dt)
-    # Braking to a standstill within the step: exact stopping distance v²/(2|a|).
-    ds = np.where(stopped, v * v / np.maximum(-2.0 * accel, 1e-12), ds)
-    kappa = np.tan(steer) * (1.0 / params.wheelbase_m)
-    dth = kappa * ds
-    chord = ds * _sinc_half(dth)
-    mid = yaw + 0.5 * dth
+    ds = v + v_next
+    ds *= 0.5 * dt
+    stopped = v_raw < 0.0
+    if stopped.any():
+        # Braking to a standstill within the step: exact stopping distance v²/(2|a|).
+        ds = np.where(stopped, v * v / np.maximum(-2.0 * accel, 1e-12), ds)
+    dth = np.tan(steer)
+    dth *= ds * (1.0 / params.wheelbase_m)  # κ·ds, κ = tan(δ)/L
+    h = 0.5 * dth
+    hs = np.where(h == 0.0, 1e-300, h)
+    chord = np.sin(hs)
+    chord *= ds
+    chord /= hs  # ds·sin(h)/h
+    mid = yaw + h
     if out is None:
         out = np.empty(np.broadcast_shapes(state.shape, v_next.shape + (4,)))
-    out[..., 0] = x + chord * np.cos(mid)
-    out[..., 1] = y + chord * np.sin(mid)
-    out[..., 2] = yaw + dth
+    np.add(x, chord * np.cos(mid), out=out[..., 0])
+    np.add(y, chord * np.sin(mid), out=out[..., 1])
+    np.add(yaw, dth, out=out[..., 2])
     out[..., 3] = v_next
-    return out, ds, v_next, stopped, capped
+    if not full:
+        return out
+    return out, ds, v_next, stopped, v_raw > params.max_speed_mps
 
 
 def step(state: np.ndarray, control: np.ndarray, params: VehicleParams = VehicleParams()) -> np.ndarray:
@@ -105,7 +118,7 @@ def step(state: np.ndarray, control: np.ndarray, params: VehicleParams = Vehicle
     """
     state = np.asarray(state, dtype=np.float64)
     u = clip_controls(control, params)
-    return _advance(state, u[..., 0], u[..., 1], params)[0]
+    return _advance(state, u[..., 0], u[..., 1], params, full=False)
 
 
 def rollout(state0: np.ndarray, controls: np.ndarray, params: VehicleParams = VehicleParams(), prev_steer: np.ndarray | None = None) -> np.ndarray:
@@ -120,7 +133,7 @@ def rollout(state0: np.ndarray, controls: np.ndarray, params: VehicleParams = Ve
     out = np.empty(state0.shape[:-1] + (H + 1, 4))
     out[..., 0, :] = state0
     for k in range(H):
-        _advance(out[..., k, :], u[..., k, 0], u[..., k, 1], params, out=out[..., k + 1, :])
+        _advance(out[..., k, :], u[..., k, 0], u[..., k, 1], params, out=out[..., k + 1, :], full=False)
     return out
 
 

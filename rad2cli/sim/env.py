@@ -252,8 +252,9 @@ class BEVWarpEnv:
         world = to_world(traj_ego, self.state[idx, :3])
         ref = ilqr.reference_from_waypoints(self.state[idx], world, self.cfg.plan.waypoint_dt_s,
                                             self.cfg.vehicle.dt_s, self.cfg.tracker.horizon_steps)
+        warm = ilqr.shift_controls(self.controls[idx], self.k[idx])  # the rest of the latched plan
         self.controls[idx] = ilqr.track(self.state[idx], ref, self.cfg.vehicle, self.cfg.tracker,
-                                        prev_control=self.prev_control[idx])
+                                        prev_control=self.prev_control[idx], warm_start=warm)
         if self.cfg.replan_ttc_s is not None:
             self.plan_states[idx] = dynamics.rollout(self.state[idx], self.controls[idx], self.cfg.vehicle,
                                                      prev_steer=self.prev_control[idx, 1])

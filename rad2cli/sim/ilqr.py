@@ -1,4 +1,4 @@
-"""Batched iLQR trajectory tracker for the kinematic bicycle (numpy, vectorised over B).
+"""Batched iLQR trajectory tracker for the kinematic bicycle (numpy over B, or compiled).
 
 Minimises, for each of B environments independently (paper Eq. ilqr),
 
@@ -20,6 +20,21 @@ evaluated for all environments at once; each environment keeps its best step if 
 lowers its cost, otherwise it keeps its controls and raises its own Levenberg–Marquardt
 regularisation μ on Q_uu. At a standstill the forward pass holds braking at 0 (it has
 no effect there) so the optimiser's one-sided derivative cannot accumulate effort.
+
+Speed (B = 64, H = 40: a few hundred numbers per array, so numpy's per-call overhead in
+the sequential H-step loops is the cost, not arithmetic):
+
+- an environment stops iterating once an iteration changes its cost by at most
+  ``ILQRConfig.rtol`` of it (iLQR converges quadratically near the optimum); the loop
+  ends when every environment has stopped;
+- ``warm_start``: the previous decision's controls advanced by the steps executed since
+  (``shift_controls``) are rolled out beside the feedforward guess and the cheaper start
+  is kept, so a warm start can only help;
+- the numpy path lays the forward pass out as (B, H+1, 6, n) with the n line-search
+  candidates last (the feedback is one (B, 2, 6) @ (B, 6, n) matmul per step) and writes
+  the backward pass in homogeneous form (one 7 × 7 value matrix, two matmuls per step);
+- with numba installed, ``ILQRConfig.backend = "auto"`` runs the same algorithm compiled
+  per environment (``ilqr_kernel``, ~7× faster at B = 64); results agree to rounding.
 """
 
 from __future__ import annotations
@@ -69,6 +84,15 @@ class ILQRConfig:
     """Initial Levenberg–Marquardt regularisation added to Q_uu."""
     mu_max: float = 1e4
     """Largest regularisation (an environment that keeps failing stops moving)."""
+    backend: str = "auto"
+    """"numba": the compiled per-environment kernel (``ilqr_kernel``, needs numba); "numpy":
+    the vectorised numpy path; "auto": numba when it is installed, else numpy. Both give
+    the same controls to rounding."""
+    rtol: float = 1e-4
+    """Convergence: an environment stops iterating once an iteration changes its cost by
+    at most this fraction of it (0: always run all ``iterations``). Near the optimum the
+    iterations converge quadratically, so 1e-4 leaves the rolled-out states within
+    ~1e-6 m of running all iterations."""
 
 
 def reference_from_waypoints(
@@ -202,38 +226,123 @@ def _cost(X, U, ref, prev_u, has_prev, cfg: ILQRConfig):
     return c + 0.5 * has_prev * (rd * d0 * d0).sum(-1)
 
 
-def _forward(z0, U_nom, Z_nom, kff, K, alpha, params, steer_rate, prev_steer):
-    """Closed-loop forward pass u_k = u_nom + α·k + K (z_k − z_nom) for all step sizes
-    ``alpha`` (nA,) at once: returns X (nA, B, H+1, 4), U (nA, B, H, 2). Controls are
-    clamped here (limits, steering rate)."""
-    nA = len(alpha)
-    B, H = U_nom.shape[:2]
-    X = np.empty((nA, B, H + 1, 4))
-    U = np.empty((nA, B, H, 2))
-    X[:, :, 0] = z0[:, :4]
-    z = np.empty((nA, B, 6, 1))  # current augmented state (x, u_prev)
-    z[..., 4:, 0] = z0[:, 4:]
-    # Everything but the feedback on the current state, for all steps at once.
-    u_open = U_nom + alpha[:, None, None, None] * kff - np.matmul(K, Z_nom[:, :H, :, None])[..., 0]
-    prev = None if prev_steer is None else np.broadcast_to(prev_steer, (nA, B))
+def _forward(z0, u_open, K, Z_nom, params, steer_rate, rate_at_0):
+    """Forward pass of n candidates per environment at once (step sizes of the line
+    search, or candidate starts): u_k = u_open_k + K_k (z_k − z_nom_k), K None: open
+    loop u_k = u_open_k.
+
+    z0 (B, 6) start (x, y, yaw, v, a_prev, δ_prev); u_open (B, H, 2, n); K (B, H, 2, 6);
+    Z_nom (B, H+1, 6). Returns Z (B, H+1, 6, n): states ``Z[:, :, :4]`` and the clamped
+    (limits, steering rate) controls ``Z[:, 1:, 4:]``. Candidates are the last axis so
+    that the feedback is one (B, 2, 6) @ (B, 6, n) matmul per step and the elementwise
+    work runs on contiguous (B, n) rows (few, cheap numpy calls: the sequential loop
+    dominates at simulator batch sizes)."""
+    B, H, _, n = u_open.shape
+    Z = np.empty((B, H + 1, 6, n))
+    Z[:, 0] = z0[..., None]
+    if K is not None:
+        u_open = u_open + np.matmul(K, Z_nom[:, :H, :, None])[..., 0, None] * -1.0
     amax, amin, smax = params.max_accel_mps2, -params.max_decel_mps2, params.max_steer_rad
     for k in range(H):
-        z[..., :4, 0] = X[:, :, k]
-        u = u_open[:, :, k] + np.matmul(K[:, k], z)[..., 0]
+        zk, zn = Z[:, k], Z[:, k + 1]
+        if K is None:
+            u = u_open[:, k]
+        else:
+            u = np.matmul(K[:, k], zk)
+            u += u_open[:, k]
+        a, d = zn[:, 4], zn[:, 5]
         # Limits. At a standstill braking does nothing; hold it at 0 so that the
         # optimiser's one-sided derivative there (dynamics.jacobians) cannot pile up effort.
-        a = np.maximum(np.minimum(u[..., 0], amax), np.where(X[:, :, k, 3] > 0.0, amin, 0.0))
-        d = np.maximum(np.minimum(u[..., 1], smax), -smax)
-        if steer_rate is not None:
-            if prev is not None:  # no previous steer known at k = 0 without prev_control
-                d = np.minimum(np.maximum(d, prev - steer_rate), prev + steer_rate)
-            prev = d
-        U[:, :, k, 0] = a
-        U[:, :, k, 1] = d
-        z[..., 4, 0] = a
-        z[..., 5, 0] = d
-        _advance(X[:, :, k], a, d, params, out=X[:, :, k + 1])
-    return X, U
+        np.minimum(u[:, 0], amax, out=a)
+        np.maximum(a, np.where(zk[:, 3] > 0.0, amin, 0.0), out=a)
+        np.minimum(u[:, 1], smax, out=d)
+        np.maximum(d, -smax, out=d)
+        if steer_rate is not None and (k > 0 or rate_at_0):  # no previous steer known at k = 0 without prev_control
+            prev = zk[:, 5]
+            np.maximum(d, prev - steer_rate, out=d)
+            np.minimum(d, prev + steer_rate, out=d)
+        _advance(zk.swapaxes(-1, -2), a, d, params, out=zn.swapaxes(-1, -2), full=False)
+    return Z
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    """``geometry.wrap_angle`` with floor instead of the (slower) float modulo."""
+    return a - (2.0 * np.pi) * np.floor((a + np.pi) * (0.5 / np.pi))
+
+
+def _candidate_costs(Z, ref_terms, prev_u, has_prev, cfg):
+    """Costs (n, B) of forward-pass candidates Z (B, H+1, 6, n); the same sum as ``_cost``,
+    computed in Z's layout. ref_terms: ``_ref_terms(ref, cfg)``."""
+    rx, ry, ryaw, rv, c, s, scale = ref_terms
+    X1 = Z[:, 1:]
+    ex = X1[:, :, 0] - rx  # (B, H, n)
+    ey = X1[:, :, 1] - ry
+    elon = c * ex
+    elon += s * ey
+    elat = c * ey
+    elat -= s * ex
+    eyaw = _wrap(X1[:, :, 2] - ryaw)
+    ev = X1[:, :, 3] - rv
+    d = cfg.lon_huber_m
+    q = elon * (1.0 / d)
+    q *= q
+    q += 1.0
+    np.sqrt(q, out=q)
+    q -= 1.0
+    cost = (cfg.w_lon * d * d) * q
+    cost += (0.5 * cfg.w_lat) * (elat * elat)
+    cost += (0.5 * cfg.w_yaw) * (eyaw * eyaw)
+    cost += (0.5 * cfg.w_speed) * (ev * ev)
+    cost *= scale
+    J = cost.sum(1)  # (B, n)
+    U = Z[:, 1:, 4:]  # (B, H, 2, n)
+    du = U[:, 1:] - U[:, :-1]
+    d0 = U[:, 0] - prev_u[..., None]  # (B, 2, n)
+    for i, (wr, wd) in enumerate(((cfg.w_accel, cfg.w_accel_rate), (cfg.w_steer, cfg.w_steer_rate))):
+        J += (0.5 * wr) * (U[:, :, i] * U[:, :, i]).sum(1)
+        J += (0.5 * wd) * (du[:, :, i] * du[:, :, i]).sum(1)
+        J += (0.5 * wd) * has_prev[:, None] * (d0[:, i] * d0[:, i])
+    return J.T
+
+
+def _ref_terms(ref: np.ndarray, cfg: ILQRConfig):
+    """Per-call constants of ``_candidate_costs``: reference components (B, H, 1), the
+    cos/sin of its heading and the terminal scale (H, 1)."""
+    scale = np.ones((ref.shape[1], 1))
+    scale[-1] = cfg.terminal_scale
+    yaw = ref[..., 2:3]
+    return ref[..., 0:1], ref[..., 1:2], yaw, ref[..., 3:4], np.cos(yaw), np.sin(yaw), scale
+
+
+_KERNEL: dict = {}
+
+
+def _kernel(backend: str):
+    """The compiled kernel module for ``backend`` (None: use numpy). Imported on first use
+    (numba's import and compilation stay out of ``rad2 --help`` and numpy-only runs)."""
+    if backend == "numpy":
+        return None
+    if backend not in ("auto", "numba"):
+        raise ValueError(f"ILQRConfig.backend must be 'auto', 'numba' or 'numpy', not {backend!r}")
+    if "mod" not in _KERNEL:
+        try:
+            from rad2cli.sim import ilqr_kernel
+        except ImportError:
+            ilqr_kernel = None
+        _KERNEL["mod"] = ilqr_kernel
+    if _KERNEL["mod"] is None and backend == "numba":
+        raise ImportError("ILQRConfig(backend='numba') needs numba (pip install numba)")
+    return _KERNEL["mod"]
+
+
+def shift_controls(controls: np.ndarray, steps) -> np.ndarray:
+    """A warm start for the next decision: controls (B, H, 2) advanced by ``steps`` (int or
+    (B,)) executed steps, the last control held for the tail. Returns a new (B, H, 2)."""
+    controls = np.asarray(controls, dtype=np.float64)
+    B, H = controls.shape[:2]
+    steps = np.broadcast_to(np.asarray(steps, np.int64), (B,))
+    j = np.minimum(np.arange(H)[None] + steps[:, None], H - 1)
+    return np.take_along_axis(controls, j[..., None], 1)
 
 
 def track(
@@ -243,6 +352,7 @@ def track(
     cfg: ILQRConfig = ILQRConfig(),
     prev_control: np.ndarray | None = None,
     init_controls: np.ndarray | None = None,
+    warm_start: np.ndarray | None = None,
 ) -> np.ndarray:
     """Controls (B, H, 2) that track ``ref`` from ``state0``.
 
@@ -252,8 +362,17 @@ def track(
                    H may differ from ``cfg.horizon_steps`` (the reference decides).
     prev_control:  (B, 2) control applied last step (steering-rate limit and rate cost
                    at k = 0); None: no coupling to the past.
-    init_controls: (B, H, 2) warm start; None: a feedforward guess from the reference.
+    init_controls: (B, H, 2) start exactly here; None: a feedforward guess from the reference.
+    warm_start:    (B, H, 2) a second candidate start, typically the previous decision's
+                   solution advanced by the steps executed since (``shift_controls``);
+                   each environment starts from whichever of it and the ``init_controls``
+                   / feedforward guess rolls out at the lower cost. None: not used.
     Returns controls within the vehicle limits (steering rate included when set).
+
+    Each environment stops iterating once an iteration changes its cost by at most
+    ``cfg.rtol`` of it (its controls are then final; the result of an environment does
+    not depend on the others in the batch); the loop ends when all have stopped or
+    after ``cfg.iterations``.
     """
     state0 = np.asarray(state0, dtype=np.float64)
     ref = np.asarray(ref, dtype=np.float64)
@@ -261,78 +380,111 @@ def track(
     has_prev = np.zeros(B) if prev_control is None else np.ones(B)
     prev_u = np.zeros((B, 2)) if prev_control is None else np.asarray(prev_control, dtype=np.float64)
     steer_rate = None if params.max_steer_rate_radps is None else params.max_steer_rate_radps * params.dt_s
-    prev_steer = prev_u[:, 1] if prev_control is not None else None
+    rate_at_0 = prev_control is not None
+    U0 = _initial_controls(state0, ref, params) if init_controls is None else np.asarray(init_controls, dtype=np.float64)
+    if warm_start is not None and np.shape(warm_start) != U0.shape:
+        raise ValueError(f"warm_start has shape {np.shape(warm_start)}, expected {U0.shape}")
+    warm = None if warm_start is None else np.asarray(warm_start, dtype=np.float64)
+    kernel = _kernel(cfg.backend)
+    if kernel is not None:
+        return _track_compiled(kernel, state0, ref, U0, warm, prev_u, has_prev, rate_at_0, steer_rate, params, cfg)
+    return _track_numpy(state0, ref, U0, warm, prev_u, has_prev, rate_at_0, steer_rate, params, cfg)
 
+
+def _track_compiled(kernel, state0, ref, U0, warm, prev_u, has_prev, rate_at_0, steer_rate, params, cfg):
+    """``track`` on the compiled kernel (``ilqr_kernel.track_batch``): settings as arrays."""
+    W = U0 if warm is None else warm
+    veh = np.array([params.dt_s, 1.0 / params.wheelbase_m, params.max_speed_mps, params.max_accel_mps2,
+                    -params.max_decel_mps2, params.max_steer_rad, params.wheelbase_m])
+    w = np.array([cfg.w_lon, cfg.lon_huber_m, cfg.w_lat, cfg.w_yaw, cfg.w_speed, cfg.w_accel, cfg.w_steer,
+                  cfg.w_accel_rate, cfg.w_steer_rate, cfg.terminal_scale])
+    c = np.ascontiguousarray
+    return kernel.track_batch(c(state0), c(ref), c(U0), c(W), warm is not None, c(prev_u), has_prev, rate_at_0, veh,
+                              -1.0 if steer_rate is None else float(steer_rate), w,
+                              np.asarray(cfg.line_search, dtype=np.float64), int(cfg.iterations), float(cfg.rtol),
+                              float(cfg.mu_init), float(cfg.mu_max))
+
+
+def _track_numpy(state0, ref, U0, warm, prev_u, has_prev, rate_at_0, steer_rate, params, cfg):
+    """``track`` vectorised over B in numpy (module docstring): the reference path."""
+    B, H = ref.shape[:2]
+    ar = np.arange(B)
     r = np.array([cfg.w_accel, cfg.w_steer])
     rd = np.array([cfg.w_accel_rate, cfg.w_steer_rate])
 
-    U0 = _initial_controls(state0, ref, params) if init_controls is None else np.asarray(init_controls, dtype=np.float64)
     z0 = np.concatenate([state0, prev_u], -1)
-    zero_k = np.zeros((B, H, 2))
-    zero_K = np.zeros((B, H, 2, 6))
-    Z_dummy = np.zeros((B, H + 1, 6))
-    # Initial nominal: the clamped warm start rolled out open loop.
-    X, U = _forward(z0, U0, Z_dummy, zero_k, zero_K, np.array([0.0]), params, steer_rate, prev_steer)
-    X, U = X[0], U[0]
-    J = _cost(X, U, ref, prev_u, has_prev, cfg)
+    # Initial nominal: the clamped start rolled out open loop (both candidates at once).
+    starts = U0[..., None] if warm is None else np.stack([U0, warm], -1)
+    Zc = _forward(z0, starts, None, None, params, steer_rate, rate_at_0)
+    ref_terms = _ref_terms(ref, cfg)
+    Jc = _candidate_costs(Zc, ref_terms, prev_u, has_prev, cfg)  # (n, B)
+    pick = np.argmin(Jc, 0)  # ties: the first (init_controls / feedforward)
+    Z, J = Zc[ar, :, :, pick], Jc[pick, ar]
     mu = np.full(B, cfg.mu_init)
     alphas = np.asarray(cfg.line_search, dtype=np.float64)
+    active = np.ones(B, bool)
 
+    # Homogeneous form of the LQ subproblem: ξ = (δz, 1, δu), z = (x, y, yaw, v, a_prev,
+    # δ_prev); the linearised transition (δz', 1) = F̃ ξ (7 × 9) and the stage cost
+    # ½ ξᵀ L̃ ξ (9 × 9, gradient in row/column 6) make the value function one 7 × 7 matrix
+    # Ṽ (Hessian and gradient), so each backward step is two matmuls and a 2 × 2 solve.
+    Fh = np.zeros((B, H, 7, 9))
+    Fh[..., 4, 7] = Fh[..., 5, 8] = Fh[..., 6, 6] = 1.0
+    FhT = np.ascontiguousarray(Fh.swapaxes(-1, -2))
+    rd_k = np.broadcast_to(rd, (B, H, 2)).copy()
+    rd_k[:, 0] *= has_prev[:, None]
+    Lh = np.zeros((B, H, 9, 9))
+    for i in range(2):  # rate cost ½(u − u_prev)ᵀRd(u − u_prev) and effort
+        Lh[..., 4 + i, 4 + i] = rd_k[..., i]
+        Lh[..., 4 + i, 7 + i] = Lh[..., 7 + i, 4 + i] = -rd_k[..., i]
+    Luu = [r[i] + rd_k[..., i] for i in range(2)]
+    sign = np.array([[1.0, -1.0], [-1.0, 1.0]])
+    G = np.empty((B, H, 2, 7))  # Quu⁻¹ [Quz | qu] per step
     for _ in range(cfg.iterations):
-        # Linearise along the nominal (all H at once): F = [A | B] of the augmented system
-        # z' = (f(x, u), u), and the stage cost's gradient l and Hessian L in (z, u).
+        X, U = Z[..., :4], Z[:, 1:, 4:]
+        # Linearise along the nominal (all H at once).
         A4, B4 = jacobians(X[:, :-1], U, params)
-        F = np.zeros((B, H, 6, 8))
-        F[..., :4, :4] = A4
-        F[..., :4, 6:] = B4
-        F[..., 4, 6] = 1.0
-        F[..., 5, 7] = 1.0
-        Ft = np.ascontiguousarray(F.swapaxes(-1, -2))
-        rd_k = np.broadcast_to(rd, (B, H, 2)).copy()
-        rd_k[:, 0] *= has_prev[:, None]
-        du = U - np.concatenate([prev_u[:, None], U[:, :-1]], 1)
+        Fh[..., :4, :4] = A4
+        Fh[..., :4, 7:] = B4
+        FhT[..., :4, :4] = A4.swapaxes(-1, -2)
+        FhT[..., 7:, :4] = B4.swapaxes(-1, -2)
+        du = U - Z[:, :-1, 4:]  # u_k − u_{k−1} (u_{−1} = prev_u)
         # State cost of x_k (k ≥ 1) sits in stage k; x_H's in the terminal value.
         _, gx, hx = _state_terms(X[:, 1:], ref, cfg)  # wrt x_{k+1}: (B, H, 4), (B, H, 4, 4)
-        l = np.zeros((B, H, 8))
-        l[:, 1:, :4] = gx[:, :-1]
-        l[..., 4:6] = -rd_k * du
-        l[..., 6:] = r * U + rd_k * du
-        L = np.zeros((B, H, 8, 8))
-        L[:, 1:, :4, :4] = hx[:, :-1]
-        for i in range(2):  # rate cost ½(u − u_prev)ᵀRd(u − u_prev), effort, regularisation
-            L[..., 4 + i, 4 + i] = rd_k[..., i]
-            L[..., 4 + i, 6 + i] = L[..., 6 + i, 4 + i] = -rd_k[..., i]
-            L[..., 6 + i, 6 + i] = r[i] + rd_k[..., i] + mu[:, None]
-        Z = np.concatenate([X, np.concatenate([prev_u[:, None], U], 1)], -1)  # (B, H+1, 6)
+        Lh[:, 1:, :4, :4] = hx[:, :-1]
+        Lh[:, 1:, :4, 6] = Lh[:, 1:, 6, :4] = gx[:, :-1]
+        Lh[..., 4:6, 6] = Lh[..., 6, 4:6] = -rd_k * du
+        Lh[..., 7:, 6] = Lh[..., 6, 7:] = r * U + rd_k * du
+        for i in range(2):  # regularisation on Q_uu
+            Lh[..., 7 + i, 7 + i] = Luu[i] + mu[:, None]
 
-        Vx = np.zeros((B, 6, 1))
-        Vxx = np.zeros((B, 6, 6))
-        Vx[:, :4, 0] = gx[:, -1]
-        Vxx[:, :4, :4] = hx[:, -1]
-        G = np.empty((B, H, 2, 7))  # [k | K] before the sign flip
+        V = np.zeros((B, 7, 7))
+        V[:, :4, :4] = hx[:, -1]
+        V[:, :4, 6] = V[:, 6, :4] = gx[:, -1]
         for k in range(H - 1, -1, -1):
-            Qf = np.matmul(Ft[:, k], np.matmul(Vxx, F[:, k])) + L[:, k]  # (B, 8, 8)
-            q = np.matmul(Ft[:, k], Vx)[..., 0] + l[:, k]  # (B, 8)
-            # Solve Quu [k | K] = [Qu | Qux] in closed form (2 × 2 stack).
-            M = np.concatenate([q[:, 6:, None], Qf[:, 6:, :6]], -1)  # (B, 2, 7)
-            a, b, c, d = Qf[:, 6, 6, None], Qf[:, 6, 7, None], Qf[:, 7, 6, None], Qf[:, 7, 7, None]
-            inv_det = 1.0 / (a * d - b * c)
-            g = np.stack([(d * M[:, 0] - b * M[:, 1]) * inv_det, (a * M[:, 1] - c * M[:, 0]) * inv_det], 1)
+            Q = np.matmul(FhT[:, k], np.matmul(V, Fh[:, k]))
+            Q += Lh[:, k]  # (B, 9, 9)
+            Quu = Q[:, 7:, 7:]
+            det = Quu[:, 0, 0] * Quu[:, 1, 1] - Quu[:, 0, 1] * Quu[:, 1, 0]
+            g = np.matmul(Quu.swapaxes(-1, -2)[:, ::-1, ::-1] * sign, Q[:, 7:, :7])  # adj(Quu) [Quz | qu]
+            g /= det[:, None, None]
             G[:, k] = g
-            # V = Q_zz − Q_zu Quu⁻¹ Q_uz (and likewise for the gradient).
-            S = np.matmul(Qf[:, :6, 6:], g)  # (B, 6, 7)
-            Vx = q[:, :6, None] - S[:, :, :1]
-            Vxx = Qf[:, :6, :6] - S[:, :, 1:]
-            Vxx = 0.5 * (Vxx + Vxx.swapaxes(-1, -2))
-        kff, K = -G[..., 0], -G[..., 1:]
+            # Ṽ = Q_zz − Q_zu Quu⁻¹ Q_uz (gradient in the last row/column).
+            V = Q[:, :7, :7] - np.matmul(Q[:, :7, 7:], g)
+            V += V.swapaxes(-1, -2)
+            V *= 0.5
+        kff, K = -G[..., 6], -G[..., :6]
 
-        Xa, Ua = _forward(z0, U, Z, kff, K, alphas, params, steer_rate, prev_steer)
-        Ja = _cost(Xa, Ua, ref, prev_u[None], has_prev[None], cfg)  # (nA, B)
+        Za = _forward(z0, U[..., None] + kff[..., None] * alphas, K, Z, params, steer_rate, rate_at_0)
+        Ja = _candidate_costs(Za, ref_terms, prev_u, has_prev, cfg)  # (nA, B)
         best = np.argmin(Ja, 0)
-        Jb = Ja[best, np.arange(B)]
-        better = Jb < J
-        X = np.where(better[:, None, None], Xa[best, np.arange(B)], X)
-        U = np.where(better[:, None, None], Ua[best, np.arange(B)], U)
+        Jb = Ja[best, ar]
+        better = (Jb < J) & active
+        Z = np.where(better[:, None, None], Za[ar, :, :, best], Z)
+        mu = np.where(active, np.where(better, np.maximum(mu * 0.1, cfg.mu_init), np.minimum(mu * 10.0, cfg.mu_max)), mu)
+        if cfg.rtol > 0:
+            active &= np.abs(J - Jb) > cfg.rtol * np.abs(J)
         J = np.where(better, Jb, J)
-        mu = np.where(better, np.maximum(mu * 0.1, cfg.mu_init), np.minimum(mu * 10.0, cfg.mu_max))
-    return U
+        if not active.any():
+            break
+    return np.ascontiguousarray(Z[:, 1:, 4:])

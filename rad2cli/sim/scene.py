@@ -75,7 +75,8 @@ class SceneBatch:
         positive), on the segments around the nearest route point.
         """
         scene_idx = np.asarray(scene_idx, np.int64)
-        arc, lat = project_to_polylines(xy[:, None, :], self.route[scene_idx], window=3)
+        arc, lat = project_to_polylines(xy[:, None, :], self.route[scene_idx], window=3,
+                                        arc_length=self.route_s[scene_idx])
         return arc[:, 0], lat[:, 0]
 
     def route_points(self, scene_idx: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

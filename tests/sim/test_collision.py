@@ -115,3 +115,22 @@ def test_nan_boxes_never_overlap():
     got = boxes_overlap(a, b)  # filtered path
     np.testing.assert_array_equal(got, np.arange(5000) % 2 == 1)
     np.testing.assert_array_equal(boxes_overlap(a, b[:10]), np.arange(10) % 2 == 1)  # direct path
+
+
+def test_ttc_equals_first_overlap_of_the_definition():
+    """time_to_collision's candidate filter gives the definition's answer: the first step at
+    which the projected ego box overlaps a valid agent box (NaN padding never does)."""
+    rng = np.random.default_rng(4)
+    B, N, K = 16, 12, 31
+    ego = np.stack([rng.uniform(0, 20, B), rng.uniform(0, 20, B), rng.uniform(-3, 3, B), rng.uniform(0, 15, B)], -1)
+    fut = np.stack([rng.uniform(0, 40, (B, N, K)), rng.uniform(0, 40, (B, N, K)), rng.uniform(-3, 3, (B, N, K)),
+                    rng.uniform(0.5, 6, (B, N, K)), rng.uniform(0.5, 2.5, (B, N, K))], -1)
+    fut[rng.random((B, N, K)) < 0.1] = np.nan
+    valid = rng.random((B, N, K)) < 0.8
+    yaw_rate, size = rng.normal(0, 0.3, B), np.tile([4.5, 2.0], (B, 1))
+    boxes = project_ego_boxes(ego, yaw_rate, size, K)
+    hit = (boxes_overlap(boxes[:, None], fut) & valid).any(1)
+    expect = np.where(hit.any(1), np.argmax(hit, 1) * 0.1, 3.0)
+    ttc = time_to_collision(ego, yaw_rate, size, fut, valid)
+    np.testing.assert_allclose(ttc, expect, atol=1e-9)
+    assert 0 < (ttc < 3.0).sum() < B  # the case has both answers

@@ -1,7 +1,8 @@
 import numpy as np
+import pytest
 
 from rad2cli.sim.dynamics import VehicleParams, rollout
-from rad2cli.sim.ilqr import ILQRConfig, _cost, reference_from_waypoints, track
+from rad2cli.sim.ilqr import ILQRConfig, _cost, reference_from_waypoints, shift_controls, track
 
 P = VehicleParams()
 H = 40
@@ -100,3 +101,102 @@ def test_reference_constant_velocity_and_stationary():
     # stationary plan: hold the current yaw, zero speed
     np.testing.assert_allclose(ref[1, :, 2], 0.3)
     np.testing.assert_allclose(ref[1, :, 3], 0.0, atol=1e-12)
+
+
+# -- the fast path against the previous implementation (tests/sim/ilqr_reference.py) --------
+
+def _random_cases(B, seed, params=P):
+    """Smooth random expert rollouts at 3-15 m/s (8 waypoints at 0.5 s) and perturbed starts."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(H) * params.dt_s
+    u = np.zeros((B, H, 2))
+    u[..., 0] = rng.uniform(-2.0, 1.5, (B, 1))
+    u[..., 1] = rng.uniform(-0.15, 0.15, (B, 1)) * np.sin(2 * np.pi * t / rng.uniform(3, 8, (B, 1)))
+    s0 = np.stack([rng.uniform(-50, 50, B), rng.uniform(-50, 50, B), rng.uniform(-np.pi, np.pi, B),
+                   rng.uniform(3, 15, B)], -1)
+    X = rollout(s0, u, params)
+    start = s0 + np.stack([np.zeros(B), rng.normal(0, 0.5, B), rng.normal(0, 0.05, B), rng.normal(0, 1.0, B)], -1)
+    start[:, 3] = np.maximum(start[:, 3], 0.0)
+    return start, reference_from_waypoints(s0, X[:, 5::5, :2]), rng.normal(0, 0.05, (B, 2))
+
+
+def _backend(name):
+    if name == "numba":
+        pytest.importorskip("numba", reason="numba not installed: the compiled iLQR path is not used")
+    return name
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("steer_rate", [None, 0.5])
+@pytest.mark.parametrize("with_prev", [False, True])
+def test_fast_path_matches_reference_implementation(backend, steer_rate, with_prev):
+    from ilqr_reference import track_reference
+
+    p = VehicleParams(max_steer_rate_radps=steer_rate)
+    start, ref, prev = _random_cases(24, seed=3, params=p)
+    prev = prev if with_prev else None
+    cfg = ILQRConfig(rtol=0.0, backend=_backend(backend))  # all iterations, as the reference
+    U = track(start, ref, p, cfg, prev_control=prev)
+    U_ref = track_reference(start, ref, p, cfg, prev_control=prev)
+    np.testing.assert_allclose(U, U_ref, atol=1e-6)
+    prev_steer = None if prev is None else prev[:, 1]
+    np.testing.assert_allclose(rollout(start, U, p, prev_steer)[..., :2], rollout(start, U_ref, p, prev_steer)[..., :2],
+                               atol=1e-6)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_early_stop_is_converged(backend):
+    """Stopping at rtol leaves the result where running every iteration would put it (to 0.1 mm)."""
+    start, ref, prev = _random_cases(32, seed=5)
+    full = track(start, ref, P, ILQRConfig(rtol=0.0, backend=_backend(backend)), prev_control=prev)
+    early = track(start, ref, P, ILQRConfig(backend=backend), prev_control=prev)  # backend checked above
+    assert ILQRConfig().rtol > 0
+    np.testing.assert_allclose(rollout(start, early, P)[..., :2], rollout(start, full, P)[..., :2], atol=1e-4)
+
+
+def test_shift_controls():
+    U = np.arange(2 * 5 * 2, dtype=float).reshape(2, 5, 2)
+    S = shift_controls(U, np.array([2, 0]))
+    np.testing.assert_array_equal(S[0], U[0, [2, 3, 4, 4, 4]])
+    np.testing.assert_array_equal(S[1], U[1])
+    np.testing.assert_array_equal(shift_controls(U, 9)[:, :], np.repeat(U[:, -1:], 5, 1))
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_backends_agree_with_warm_start_and_rate_limit(backend):
+    """The compiled kernel and the numpy path give the same controls (to rounding),
+    including the warm-start choice, early stopping and the steering-rate limit."""
+    p = VehicleParams(max_steer_rate_radps=0.5)
+    start, ref, prev = _random_cases(40, seed=7, params=p)
+    warm = shift_controls(track(start, ref, p, ILQRConfig(backend="numpy")), 3)
+    warm[::3] = 0.0  # some useless warm starts: the feedforward start wins there
+    kw = dict(prev_control=prev, warm_start=warm)
+    np.testing.assert_allclose(track(start, ref, p, ILQRConfig(backend=_backend(backend)), **kw),
+                               track(start, ref, p, ILQRConfig(backend="numpy"), **kw), atol=1e-7)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_warm_start_tracks_as_well_as_cold_start(backend):
+    """Closed loop: execute 4 steps of a plan, re-plan on the same expert. Warm-started from
+    the shifted previous solution the tracker reaches the cold-started cost (or better), and a
+    useless warm start (full braking) changes nothing: the feedforward start is kept."""
+    s0, X = _expert()
+    wp = X[:, 5::5, :2]
+    U1 = track(s0, reference_from_waypoints(s0, wp), P, ILQRConfig(backend=_backend(backend)))
+    h = 4
+    Xs = rollout(s0, U1, P)
+    now = Xs[:, h]
+    # the expert's remaining path, re-sampled from the new state's time
+    X2 = np.concatenate([X[:, h:], np.repeat(X[:, -1:], h, 1)], 1)
+    ref2 = reference_from_waypoints(now, X2[:, 5::5, :2])
+    prev = U1[:, h - 1]
+    cfg = ILQRConfig(backend=_backend(backend))
+    cost = lambda U: _cost(rollout(now, U, P), U, ref2, prev, np.ones(3), cfg)  # noqa: E731
+    cold = track(now, ref2, P, cfg, prev_control=prev)
+    warm = track(now, ref2, P, cfg, prev_control=prev, warm_start=shift_controls(U1, h))
+    assert (cost(warm) <= cost(cold) * (1 + 1e-6) + 1e-9).all(), (cost(warm), cost(cold))
+    assert (_rms(rollout(now, warm, P)[:, 1:], ref2) < 0.3).all()
+    brake = np.tile([-P.max_decel_mps2, 0.0], (3, H, 1))
+    np.testing.assert_array_equal(track(now, ref2, P, cfg, prev_control=prev, warm_start=brake), cold)
+    with pytest.raises(ValueError, match="warm_start"):
+        track(now, ref2, P, cfg, warm_start=brake[:, :5])
