@@ -22,6 +22,8 @@ SCHEMA_VERSION = 1
 MIN_DURATION_S = 5.0
 MAX_ABS_COORD_M = 1.0e7
 MAX_SPEED_MPS = 100.0
+MAX_STEPS = 36_000
+"""Longest clip a table may declare (an hour at 10 Hz): ``num_steps`` sizes dense arrays."""
 
 CLIPS_SCHEMA = pa.schema([
     ("clip_id", pa.string()), ("source", pa.string()), ("scenario", pa.string()),
@@ -151,9 +153,20 @@ def tables_to_clips(clips_df: pd.DataFrame, tracks: pa.Table, map_tbl: pa.Table,
     t_groups = dict(tuple(tdf.groupby("clip_id", sort=False))) if len(tdf) else {}
     m_groups = dict(tuple(mdf.groupby("clip_id", sort=False))) if len(mdf) else {}
     out = []
+    for col in ("clip_id", "source", "scenario", "dt", "num_steps", "ego_track_id"):
+        if clips_df[col].isna().any():
+            raise Rad2InputError("null value in the clips table", file=file, field=col)
+    for col in ("clip_id", "track_id", "step", "kind", "valid"):
+        if tdf[col].isna().any():
+            raise Rad2InputError("null value in the tracks table", file=file, field=col)
+    for col in ("clip_id", "element_id", "kind", "xs", "ys"):
+        if mdf[col].isna().any():
+            raise Rad2InputError("null value in the map table", file=file, field=col)
     for row in clips_df.itertuples(index=False):
         cid = row.clip_id
         T = int(row.num_steps)
+        if not 2 <= T <= MAX_STEPS:
+            raise Rad2InputError(f"num_steps {T} outside 2..{MAX_STEPS}", file=file, clip=cid, field="num_steps")
         g = t_groups.get(cid)
         if g is None or not len(g):
             raise Rad2InputError("clip has no track rows", file=file, clip=cid, field="tracks")
@@ -162,6 +175,8 @@ def tables_to_clips(clips_df: pd.DataFrame, tracks: pa.Table, map_tbl: pa.Table,
         if steps.min() < 0 or steps.max() >= T:
             raise Rad2InputError(f"step outside 0..{T - 1}", file=file, clip=cid, field="step")
         N = len(tids)
+        if np.unique(tid_codes.astype(np.int64) * T + steps).size != len(steps):
+            raise Rad2InputError("duplicate (track_id, step) rows", file=file, clip=cid, field="step")
         arrs = {}
         for k in ("x", "y", "yaw", "vx", "vy", "length", "width"):
             a = np.zeros((N, T), dtype=np.float64)

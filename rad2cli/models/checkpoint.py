@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -32,6 +33,7 @@ from rad2cli.errors import Rad2InputError
 from rad2cli.models.discriminator import Discriminator
 from rad2cli.models.encoders import ModelConfig
 from rad2cli.models.generator import Generator
+from rad2cli.paths import disk_full_error, is_disk_full
 from rad2cli.sim.types import BEVConfig, ObsConfig, PlanConfig
 
 CONFIG_CLASSES = {"model": ModelConfig, "plan": PlanConfig, "obs": ObsConfig, "bev": BEVConfig}
@@ -57,6 +59,43 @@ def configs_to_json(model: torch.nn.Module) -> str:
     }, sort_keys=True)
 
 
+MAX_CONFIG_INT = 1 << 20
+"""Largest integer a stored config may hold (sizes, counts); beyond it the file is refused
+before any model is built (a forged size must not allocate terabytes)."""
+
+
+def _config_value(default: Any, value: Any, path: Path, where: str) -> Any:
+    """``value`` checked against the type of the field's ``default`` (and made a tuple where
+    the default is one)."""
+    def bad(why: str):
+        raise Rad2InputError(f"checkpoint config value {why}", file=path, field=where)
+
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            bad("is not a boolean")
+    elif isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            bad("is not an integer")
+        if not 0 <= value <= MAX_CONFIG_INT:
+            bad(f"{value} is outside 0..{MAX_CONFIG_INT}")
+    elif isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            bad("is not a finite number")
+        value = float(value)
+    elif isinstance(default, str):
+        if not isinstance(value, str):
+            bad("is not a string")
+    elif isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)) or len(value) > 64:
+            bad("is not a list")
+        proto = default[0] if default else value[0] if value else None
+        value = tuple(_config_value(proto, v, path, f"{where}[{i}]") for i, v in enumerate(value))
+    elif default is None:
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float, str))):
+            bad("has an unexpected type")
+    return value
+
+
 def _config_from_dict(cls, data: Any, path: Path, section: str):
     if not isinstance(data, dict):
         raise Rad2InputError(f"checkpoint config section {section!r} is not an object", file=path, field=section)
@@ -65,13 +104,12 @@ def _config_from_dict(cls, data: Any, path: Path, section: str):
     if unknown:
         raise Rad2InputError(f"checkpoint config does not match this version's {cls.__name__}", file=path,
                              field=f"{section}.{unknown[0]}")
-    kwargs = {}
-    for name, value in data.items():
-        default = getattr(cls(), name)
-        kwargs[name] = tuple(value) if isinstance(default, tuple) and isinstance(value, list) else value
+    base = cls()
+    kwargs = {name: _config_value(getattr(base, name), value, path, f"{section}.{name}")
+              for name, value in data.items()}
     try:
         return cls(**kwargs)
-    except (TypeError, ValueError, Rad2InputError) as err:
+    except (TypeError, ValueError, ZeroDivisionError, OverflowError, Rad2InputError) as err:
         raise Rad2InputError(f"checkpoint config is invalid: {err}", file=path, field=section) from None
 
 
@@ -86,14 +124,23 @@ def save_checkpoint(model: Generator | Discriminator, path: str | os.PathLike, e
         "rad2.sha256": _tensor_hash(tensors),
         "rad2.extra": json.dumps(extra or {}, sort_keys=True),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+        os.close(fd)
         save_file(tensors, tmp, metadata=meta)
         os.replace(tmp, path)
+    except OSError as err:
+        if is_disk_full(err) or "No space left" in str(err):
+            raise disk_full_error(err, path) from None
+        raise
+    except Exception as err:  # safetensors reports I/O failures as its own SafetensorError
+        if "No space left" in str(err) or "os error 28" in str(err):
+            raise disk_full_error(err, path) from None
+        raise
     finally:
-        if os.path.exists(tmp):
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
     return path
 
@@ -132,7 +179,7 @@ def _load(path: str | os.PathLike, cls: type, device: str | torch.device, expect
                              field="rad2.architecture")
     try:
         raw = json.loads(meta["rad2.configs"])
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, RecursionError):
         raise Rad2InputError("checkpoint config is not valid JSON", file=path, field="rad2.configs") from None
     if not isinstance(raw, dict) or set(raw) != set(CONFIG_CLASSES):
         raise Rad2InputError("checkpoint config does not match the expected sections", file=path, field="rad2.configs")
@@ -142,7 +189,13 @@ def _load(path: str | os.PathLike, cls: type, device: str | torch.device, expect
                     if getattr(expect, f.name) != getattr(cfgs["model"], f.name))
         raise Rad2InputError("checkpoint model config does not match the expected config", file=path,
                              field=f"model.{diff}")
-    model = cls(cfgs["model"], cfgs["plan"], cfgs["obs"], cfgs["bev"])
+    try:
+        model = cls(cfgs["model"], cfgs["plan"], cfgs["obs"], cfgs["bev"])
+    except (TypeError, ValueError, RuntimeError, ZeroDivisionError, OverflowError, IndexError, KeyError,
+            AssertionError, MemoryError) as err:
+        detail = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
+        raise Rad2InputError(f"checkpoint config cannot build a model: {detail}", file=path,
+                             field="rad2.configs") from None
     want = model.state_dict()
     for key in sorted(set(want) | set(tensors)):
         if key not in tensors:
@@ -174,9 +227,139 @@ def checkpoint_extra(path: str | os.PathLike) -> dict:
     """The caller JSON stored with :func:`save_checkpoint` (``extra``)."""
     meta, _ = read_checkpoint(path)
     try:
-        return json.loads(meta.get("rad2.extra", "{}"))
-    except json.JSONDecodeError:
+        extra = json.loads(meta.get("rad2.extra", "{}"))
+    except (json.JSONDecodeError, RecursionError):
         raise Rad2InputError("checkpoint extra metadata is not valid JSON", file=path, field="rad2.extra") from None
+    if not isinstance(extra, dict):
+        raise Rad2InputError("checkpoint extra metadata is not a JSON object", file=path, field="rad2.extra")
+    return extra
+
+
+def save_training_state(path: str | os.PathLike, state: dict) -> Path:
+    """``torch.save`` a training state (tensors and plain containers only) atomically:
+    a temporary file beside ``path``, then a rename. A full disk raises
+    :class:`Rad2InputError` and leaves neither a temporary nor a partial file."""
+    import io
+
+    path = Path(path)
+    buf = io.BytesIO()  # serialised in memory first: torch's own writer hides ENOSPC behind a RuntimeError
+    torch.save(state, buf)
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+        with os.fdopen(fd, "wb") as f:
+            f.write(buf.getbuffer())
+        os.replace(tmp, path)
+    except OSError as err:
+        if is_disk_full(err):
+            raise disk_full_error(err, path) from None
+        raise
+    finally:
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+_STATE_KEYS = {"optimizer": dict, "epoch": int, "step": int, "best_val_ade": float, "rng": str}
+
+
+def _check_optimizer_state(sd: dict, opt: torch.optim.Optimizer, path: Path) -> None:
+    """The stored optimizer state fits ``opt``: same groups and hyper-parameter types,
+    per-parameter tensors of the parameter's shape, finite, with one key set for all."""
+    def bad(why: str, field: str):
+        raise Rad2InputError(f"training state optimizer {why}", file=path, field=f"optimizer.{field}")
+
+    params = [p for g in opt.param_groups for p in g["params"]]
+    groups, state = sd.get("param_groups"), sd.get("state")
+    if not isinstance(groups, list) or not isinstance(state, dict):
+        bad("lacks param_groups/state", "param_groups")
+    ref = opt.state_dict()["param_groups"]
+    if len(groups) != len(ref):
+        bad(f"has {len(groups)} parameter groups, expected {len(ref)}", "param_groups")
+    for i, (g, r) in enumerate(zip(groups, ref)):
+        if not isinstance(g, dict) or set(g) != set(r):
+            bad("parameter group keys differ", f"param_groups.{i}")
+        for k, want in r.items():
+            got = g[k]
+            if k == "params":
+                if got != want:
+                    bad("parameter ids differ", f"param_groups.{i}.params")
+            elif isinstance(want, bool) or want is None or isinstance(want, str):
+                if type(got) is not type(want):
+                    bad("hyper-parameter has the wrong type", f"param_groups.{i}.{k}")
+            elif isinstance(want, (int, float)):
+                if isinstance(got, bool) or not isinstance(got, (int, float)) or not math.isfinite(got):
+                    bad("hyper-parameter is not a finite number", f"param_groups.{i}.{k}")
+            elif isinstance(want, (tuple, list)):
+                if not isinstance(got, (tuple, list)) or len(got) != len(want) or not all(
+                        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in got):
+                    bad("hyper-parameter is not a list of finite numbers", f"param_groups.{i}.{k}")
+    keys = None
+    for pid, entry in state.items():
+        if not isinstance(pid, int) or isinstance(pid, bool) or not 0 <= pid < len(params):
+            bad(f"state for unknown parameter {pid!r}", "state")
+        if not isinstance(entry, dict) or not entry:
+            bad("per-parameter state is not a dict of tensors", f"state.{pid}")
+        if keys is None:
+            keys = set(entry)
+        elif set(entry) != keys:
+            bad("per-parameter states hold different keys", f"state.{pid}")
+        for k, t in entry.items():
+            if not isinstance(t, torch.Tensor):
+                bad("per-parameter state is not a tensor", f"state.{pid}.{k}")
+            if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+                bad("per-parameter state holds NaN or infinite values", f"state.{pid}.{k}")
+            if k == "step":
+                if t.numel() != 1 or float(t) < 0:
+                    bad("step is not a non-negative scalar", f"state.{pid}.step")
+            elif t.shape != params[pid].shape or t.dtype != params[pid].dtype:
+                bad(f"tensor {tuple(t.shape)} {t.dtype} does not fit the parameter {tuple(params[pid].shape)}",
+                    f"state.{pid}.{k}")
+
+
+def load_training_state(path: str | os.PathLike, opt: torch.optim.Optimizer, rng) -> tuple[int, int, float]:
+    """Restore ``opt`` and ``rng`` (a numpy Generator) from a ``training_state.pt`` written
+    by pretraining; returns (epoch, step, best_val_ade). Loaded with
+    ``torch.load(weights_only=True)`` (tensors and plain containers only, no callables);
+    every failure is a :class:`Rad2InputError` naming the file and the field."""
+    import pickle
+    import zipfile
+
+    path = Path(path)
+    try:
+        st = torch.load(path, weights_only=True, map_location="cpu")
+    except FileNotFoundError:
+        raise Rad2InputError("training state file does not exist", file=path) from None
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, TypeError, KeyError, IndexError,
+            AttributeError, OverflowError, MemoryError, zipfile.BadZipFile, OSError, UnicodeDecodeError) as err:
+        detail = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
+        raise Rad2InputError(f"training state is corrupt, truncated or not weights-only: {detail}", file=path) from None
+    if not isinstance(st, dict):
+        raise Rad2InputError("training state is not a dict", file=path)
+    for key, typ in _STATE_KEYS.items():
+        v = st.get(key)
+        ok = isinstance(v, typ) and not isinstance(v, bool) or (typ is float and isinstance(v, int) and
+                                                                 not isinstance(v, bool))
+        if not ok:
+            raise Rad2InputError(f"training state field is missing or not a {typ.__name__}", file=path, field=key)
+    if st["epoch"] < 0 or st["step"] < 0:
+        raise Rad2InputError("training state epoch/step is negative", file=path, field="step")
+    try:
+        rng_state = json.loads(st["rng"])
+        probe = type(rng.bit_generator)()
+        probe.state = rng_state  # validate on a throw-away generator first
+    except (json.JSONDecodeError, RecursionError, TypeError, ValueError, KeyError, OverflowError):
+        raise Rad2InputError("training state rng is not a valid bit-generator state", file=path, field="rng") from None
+    _check_optimizer_state(st["optimizer"], opt, path)
+    try:
+        opt.load_state_dict(st["optimizer"])
+    except (ValueError, TypeError, KeyError, IndexError, AttributeError, RuntimeError) as err:
+        detail = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
+        raise Rad2InputError(f"training state does not fit this optimizer: {detail}", file=path,
+                             field="optimizer") from None
+    rng.bit_generator.state = rng_state
+    return st["epoch"], st["step"], float(st["best_val_ade"])
 
 
 def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> Generator | Discriminator:

@@ -191,7 +191,7 @@ def _load_info(d: Path) -> dict | None:
         info = json.loads((d / "run.json").read_text())
     except (OSError, ValueError, RecursionError):  # ValueError: JSONDecodeError, UnicodeDecodeError
         return None
-    if not isinstance(info, dict):
+    if not isinstance(info, dict) or not isinstance(info.get("id"), str) or not info["id"]:
         return None
     if info.get("status") == "running" and not _pid_alive(info.get("pid")):
         info["status"] = "killed"

@@ -5,13 +5,21 @@ whose last 12 bytes are ``b"RRF2FOOT"`` + a u32 version. A process killed while 
 leaves the chunks written so far but no footer: ``rerun rrd verify`` then fails with
 "Missing RRD footer", ``RrdReader.store()`` refuses it, but ``RrdReader.stream()`` still
 reads the complete messages — so :func:`summary` works on a truncated file (the viewer
-opens it too), and :func:`is_truncated` tells the two apart without shelling out.
+opens it too), and :func:`is_truncated` tells the two apart.
+
+Rerun's decoder can abort the whole process on some damaged files (a Rust panic in a
+worker thread, e.g. an Arrow buffer length forged by a bit flip). So each file is first
+decoded once in a child process (:func:`probe`); only a file the child survived is read
+here, and a crash becomes a one-line :class:`~rad2cli.errors.Rad2InputError`.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import re
 import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -59,26 +67,106 @@ def verify(rrd: Path | str, timeout_s: float = 120.0) -> tuple[bool, str]:
     return proc.returncode == 0, msg
 
 
+def _is_reader_error(err: BaseException) -> bool:
+    """Errors Rerun's reader raises for a damaged file (its Rust panics arrive as
+    ``pyo3_runtime.PanicException``, a BaseException)."""
+    return isinstance(err, (RuntimeError, ValueError, OSError, EOFError)) or type(err).__name__ == "PanicException"
+
+
+def _unreadable(p: Path, err: BaseException):
+    from rad2cli.errors import Rad2InputError
+
+    detail = (str(err).strip().splitlines() or [type(err).__name__])[0]
+    detail = detail.replace(f"Failed to read RRD file at {p}: ", "")[:200]
+    return Rad2InputError(f"recording is damaged and cannot be read: {detail}", file=p)
+
+
+_PROBE = r"""
+import json, sys, warnings
+warnings.simplefilter("ignore")
+from rerun.chunk import RrdReader
+
+def first_line(e):
+    return (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
+
+out = {}
+try:
+    r = RrdReader(sys.argv[1])
+    if r.recordings():
+        r.stream().to_chunks()
+    r.blueprints()
+    out["decode"] = "ok"
+except BaseException as e:
+    out["decode"] = first_line(e)
+try:
+    r = RrdReader(sys.argv[1])
+    if r.recordings():
+        r.store()
+    out["store"] = "ok"
+except BaseException as e:
+    out["store"] = first_line(e)
+print(json.dumps(out))
+"""
+_probe_cache: dict[tuple, dict] = {}
+
+
+def probe(rrd: Path | str, timeout_s: float = 120.0) -> dict:
+    """Decode the file in a child process: ``{"decode": "ok" | error, "store": "ok" |
+    error}``, or ``{"crashed": how}`` when Rerun's reader killed the child. Cached per
+    (path, size, mtime)."""
+    p = Path(rrd)
+    st = p.stat()
+    key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _probe_cache:
+        env = {**os.environ, "RUST_BACKTRACE": "0", "RUST_LOG": "off"}
+        try:
+            proc = subprocess.run([sys.executable, "-c", _PROBE, str(p)], capture_output=True, text=True,
+                                  timeout=timeout_s, stdin=subprocess.DEVNULL, env=env)
+            lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+            if proc.returncode == 0 and lines:
+                res = json.loads(lines[-1])
+            else:
+                panic = [ln for ln in proc.stderr.splitlines() if "panicked" in ln or ln.startswith("Error")]
+                res = {"crashed": f"exit {proc.returncode}" + (f": {panic[-1][:200]}" if panic else "")}
+        except subprocess.TimeoutExpired:
+            res = {"crashed": f"no answer in {timeout_s:g} s"}
+        if len(_probe_cache) > 256:
+            _probe_cache.clear()
+        _probe_cache[key] = res
+    return _probe_cache[key]
+
+
 def _chunks(p: Path):
     from rerun.chunk import RrdReader
 
-    with warnings.catch_warnings():
-        # a footer-less (truncated) file warns "legacy format"; we read it anyway
-        warnings.simplefilter("ignore")
-        reader = RrdReader(p)
-        stores = reader.recordings()
-        chunks = reader.stream().to_chunks() if stores else []
+    try:
+        with warnings.catch_warnings():
+            # a footer-less (truncated) file warns "legacy format"; we read it anyway
+            warnings.simplefilter("ignore")
+            reader = RrdReader(p)
+            stores = reader.recordings()
+            chunks = reader.stream().to_chunks() if stores else []
+    except BaseException as err:
+        if _is_reader_error(err):
+            raise _unreadable(p, err) from None
+        raise
     return reader, stores, chunks
 
 
 def summary(rrd: Path | str) -> dict:
-    """What a recording holds, read with Rerun's own reader.
+    """What a recording holds, read with Rerun's own reader (a damaged file raises
+    :class:`~rad2cli.errors.Rad2InputError`).
 
     Returns ``{"path", "application_id", "recording_id", "num_blueprints", "num_chunks",
     "timelines": [..], "truncated": bool, "entities": {path: {"rows": temporal rows,
     "static_rows": n, "timelines": [..]}}}``. Entity paths are as logged, without the
     leading ``/``; Rerun's internal ``__properties`` entities are included."""
     p = _require(rrd)
+    pr = probe(p)
+    if "crashed" in pr:
+        from rad2cli.errors import Rad2InputError
+
+        raise Rad2InputError(f"recording is damaged: Rerun's reader crashed on it ({pr['crashed']})", file=p)
     reader, stores, chunks = _chunks(p)
     entities: dict[str, dict] = {}
     timelines: set[str] = set()
@@ -94,9 +182,14 @@ def summary(rrd: Path | str) -> dict:
             timelines |= names
     for e in entities.values():
         e["timelines"] = sorted(e["timelines"])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        num_blueprints = len(reader.blueprints())
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            num_blueprints = len(reader.blueprints())
+    except BaseException as err:
+        if _is_reader_error(err):
+            raise _unreadable(p, err) from None
+        raise
     return {
         "path": str(p),
         "application_id": stores[0].application_id if stores else None,
@@ -123,14 +216,5 @@ def is_truncated(rrd: Path | str) -> bool:
         tail = f.read(12)
     if head != HEADER_MAGIC or tail[:8] != FOOTER_MAGIC:
         return True
-    try:
-        from rerun.chunk import RrdReader
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            reader = RrdReader(p)
-            if reader.recordings():
-                reader.store()  # needs the manifest: raises if the footer is damaged
-    except Exception:
-        return True
-    return False
+    # store() needs the manifest: it fails when the footer is damaged
+    return probe(p).get("store") != "ok"

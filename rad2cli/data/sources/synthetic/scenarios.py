@@ -6,10 +6,12 @@ safety families (the expert avoids it by reacting).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .config import SyntheticConfig
-from .layouts import junction, on_ramp, open_road
+from .layouts import Layout, junction, on_ramp, open_road
 from .scene import Scene, driver_params, ego_params
 from .traffic import KIND_CYCLIST, CutIn
 
@@ -31,10 +33,6 @@ def _gentle_curves(rng: np.random.Generator, length_m: float) -> list[tuple[floa
         return []
     r = rng.uniform(250.0, 900.0) * (1 if rng.random() < 0.5 else -1)
     return [(rng.uniform(0.0, max(1.0, length_m - 300.0)), 30.0, rng.uniform(50.0, 200.0), 1.0 / r)]
-
-
-def _start(rng: np.random.Generator) -> float:
-    return float(rng.uniform(100.0, 140.0))
 
 
 def _road_length(ego_s: float, v0: float, steps: int, dt: float) -> float:
@@ -78,6 +76,60 @@ def _crosswalk_avoid(sc: Scene) -> list[tuple[float, float]]:
     if sc.layout.junction_s_m is not None:
         out.append((sc.layout.junction_s_m - 25.0, sc.layout.junction_s_m + 25.0))
     return out
+
+
+@dataclass(frozen=True)
+class RoadDraw:
+    """The random road every builder starts from (drawn in this order from the rng)."""
+
+    steps: int  # clip length in steps (num_steps, both ends included)
+    n_fwd: int  # lanes in the ego's direction
+    n_onc: int  # oncoming lanes
+    v_lim: float  # m/s, speed limit
+    lane_width: float  # m
+    ego_s: float  # m, ego start along road 0
+    length: float  # m, road length: the ego's start plus 1.05 × plan speed × duration plus 140 m
+    dt_s: float  # s, step
+
+    @property
+    def duration_s(self) -> float:
+        return (self.steps - 1) * self.dt_s
+
+
+def _draw_road(rng: np.random.Generator, config: SyntheticConfig, *, fwd: tuple[int, ...],
+               onc: tuple[int, ...] | None, v_lim_mps: tuple[float, float], min_s: float = 0.0,
+               ego_s_m: tuple[float, float] = (100.0, 140.0), plan_speed_mps: float | None = None) -> RoadDraw:
+    """Duration (at least ``min_s`` s), lane counts, speed limit, lane width and ego start.
+
+    ``onc=None``: a one-way road with ``fwd[0]..fwd[-1]`` lanes drawn uniformly; otherwise
+    see :func:`_lanes`. The road is long enough for an ego at ``plan_speed_mps``
+    (default 1.12 × the speed limit) to stay on it.
+    """
+    steps = _duration_steps(rng, config, min_s)
+    if onc is None:
+        n_fwd, n_onc = int(rng.integers(fwd[0], fwd[-1] + 1)), 0
+    else:
+        n_fwd, n_onc = _lanes(rng, fwd, onc)
+    v_lim = float(rng.uniform(*v_lim_mps))
+    w = _lane_width(rng)
+    ego_s = float(rng.uniform(*ego_s_m))
+    v_plan = 1.12 * v_lim if plan_speed_mps is None else plan_speed_mps
+    return RoadDraw(steps=steps, n_fwd=n_fwd, n_onc=n_onc, v_lim=v_lim, lane_width=w, ego_s=ego_s,
+                    length=_road_length(ego_s, v_plan, steps, config.dt_s), dt_s=config.dt_s)
+
+
+def _open_road(rng: np.random.Generator, config: SyntheticConfig, rd: RoadDraw, *,
+               curves: list[tuple[float, float, float, float]], parking: bool, crosswalk_s: list[float]) -> Layout:
+    return open_road(rng, length_m=rd.length, n_fwd=rd.n_fwd, n_onc=rd.n_onc, lane_width_m=rd.lane_width,
+                     speed_limit_mps=rd.v_lim, curves=curves, parking=parking, crosswalk_s=crosswalk_s,
+                     spacing_m=config.map_spacing_m)
+
+
+def _junction(rng: np.random.Generator, config: SyntheticConfig, rd: RoadDraw, *, junction_s_m: float,
+              cross_lanes_per_dir: int, tee_side: int) -> Layout:
+    return junction(rng, length_m=rd.length, junction_s_m=junction_s_m, n_fwd=rd.n_fwd, n_onc=rd.n_onc,
+                    lane_width_m=rd.lane_width, speed_limit_mps=rd.v_lim, cross_lanes_per_dir=cross_lanes_per_dir,
+                    tee_side=tee_side, spacing_m=config.map_spacing_m)
 
 
 def _new(scenario: str, rng: np.random.Generator, config: SyntheticConfig, steps: int, layout) -> Scene:
@@ -125,23 +177,15 @@ def _main_signal(sc: Scene, red_until_step: int) -> None:
 # --- safety families ------------------------------------------------------------------
 
 def lead_brake(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
-    steps = _duration_steps(rng, config)
-    dur = (steps - 1) * config.dt_s
-    n_fwd, n_onc = _lanes(rng, (1, 2, 3), (0, 1, 2))
-    v_lim = float(rng.uniform(10.0, 22.0))
-    w = _lane_width(rng)
-    ego_s = _start(rng)
-    length = _road_length(ego_s, 1.12 * v_lim, steps, config.dt_s)
+    rd = _draw_road(rng, config, fwd=(1, 2, 3), onc=(0, 1, 2), v_lim_mps=(10.0, 22.0))
+    n_fwd, v_lim, ego_s, dur = rd.n_fwd, rd.v_lim, rd.ego_s, rd.duration_s
     if rng.random() < 0.35 and v_lim < 17:
-        layout = junction(rng, length_m=length, junction_s_m=ego_s + rng.uniform(40.0, 120.0), n_fwd=n_fwd,
-                          n_onc=n_onc, lane_width_m=w, speed_limit_mps=v_lim,
-                          cross_lanes_per_dir=int(rng.integers(1, 3)), tee_side=int(rng.integers(-1, 2)),
-                          spacing_m=config.map_spacing_m)
+        layout = _junction(rng, config, rd, junction_s_m=ego_s + rng.uniform(40.0, 120.0),
+                           cross_lanes_per_dir=int(rng.integers(1, 3)), tee_side=int(rng.integers(-1, 2)))
     else:
-        layout = open_road(rng, length_m=length, n_fwd=n_fwd, n_onc=n_onc, lane_width_m=w, speed_limit_mps=v_lim,
-                           curves=_gentle_curves(rng, length), parking=v_lim < 16 and rng.random() < 0.6,
-                           crosswalk_s=[], spacing_m=config.map_spacing_m)
-    sc = _new("lead_brake", rng, config, steps, layout)
+        layout = _open_road(rng, config, rd, curves=_gentle_curves(rng, rd.length),
+                            parking=v_lim < 16 and rng.random() < 0.6, crosswalk_s=[])
+    sc = _new("lead_brake", rng, config, rd.steps, layout)
     e_lane = int(rng.integers(n_fwd))
     ego = sc.ego_driver(v_lim, lane_changes=False)
     v_e = ego["v0"] * rng.uniform(0.85, 1.0)
@@ -166,16 +210,9 @@ def lead_brake(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
 
 
 def cut_in(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
-    steps = _duration_steps(rng, config)
-    dur = (steps - 1) * config.dt_s
-    n_fwd, n_onc = _lanes(rng, (2, 3), (0, 1))
-    v_lim = float(rng.uniform(12.0, 25.0))
-    w = _lane_width(rng)
-    ego_s = _start(rng)
-    length = _road_length(ego_s, 1.12 * v_lim, steps, config.dt_s)
-    layout = open_road(rng, length_m=length, n_fwd=n_fwd, n_onc=n_onc, lane_width_m=w, speed_limit_mps=v_lim,
-                       curves=_gentle_curves(rng, length), parking=False, crosswalk_s=[],
-                       spacing_m=config.map_spacing_m)
+    rd = _draw_road(rng, config, fwd=(2, 3), onc=(0, 1), v_lim_mps=(12.0, 25.0))
+    n_fwd, v_lim, ego_s, dur, steps = rd.n_fwd, rd.v_lim, rd.ego_s, rd.duration_s, rd.steps
+    layout = _open_road(rng, config, rd, curves=_gentle_curves(rng, rd.length), parking=False, crosswalk_s=[])
     sc = _new("cut_in", rng, config, steps, layout)
     e_lane = int(rng.integers(n_fwd))
     c_lane = e_lane + 1 if e_lane == 0 or (e_lane < n_fwd - 1 and rng.random() < 0.5) else e_lane - 1
@@ -206,13 +243,8 @@ def cut_in(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
 
 
 def ped_crossing(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
-    steps = _duration_steps(rng, config)
-    dur = (steps - 1) * config.dt_s
-    n_fwd, n_onc = _lanes(rng, (1, 2), (1,))
-    v_lim = float(rng.uniform(9.0, 14.0))
-    w = _lane_width(rng)
-    ego_s = _start(rng)
-    length = _road_length(ego_s, 1.12 * v_lim, steps, config.dt_s)
+    rd = _draw_road(rng, config, fwd=(1, 2), onc=(1,), v_lim_mps=(9.0, 14.0))
+    n_fwd, n_onc, v_lim, w, ego_s, dur = rd.n_fwd, rd.n_onc, rd.v_lim, rd.lane_width, rd.ego_s, rd.duration_s
     r = rng
     e_lane = int(r.integers(n_fwd))
     # Pedestrian and crossing point first: the ego (at constant speed) would meet the
@@ -232,13 +264,11 @@ def ped_crossing(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
     s_cw = ego_s + ego["length"] / 2 + v_e * t_arr
     if use_junction:
         half_c = int(r.integers(1, 3)) * w
-        layout = junction(rng, length_m=length, junction_s_m=s_cw + half_c + 2.5, n_fwd=n_fwd, n_onc=n_onc,
-                          lane_width_m=w, speed_limit_mps=v_lim, cross_lanes_per_dir=int(round(half_c / w)),
-                          tee_side=int(r.integers(-1, 2)), spacing_m=config.map_spacing_m)
+        layout = _junction(rng, config, rd, junction_s_m=s_cw + half_c + 2.5,
+                           cross_lanes_per_dir=int(round(half_c / w)), tee_side=int(r.integers(-1, 2)))
     else:
-        layout = open_road(rng, length_m=length, n_fwd=n_fwd, n_onc=n_onc, lane_width_m=w, speed_limit_mps=v_lim,
-                           curves=[], parking=parking, crosswalk_s=[s_cw], spacing_m=config.map_spacing_m)
-    sc = _new("ped_crossing", rng, config, steps, layout)
+        layout = _open_road(rng, config, rd, curves=[], parking=parking, crosswalk_s=[s_cw])
+    sc = _new("ped_crossing", rng, config, rd.steps, layout)
     sc.add_vehicle(ego, 0, e_lane, ego_s, v_e)
     sc.add_crosser(0, s_cw + r.uniform(-0.8, 0.8), d_start, d_end, v_p, t_arr - t_walk, key=True)
     if len(layout.roads) > 1:
@@ -252,13 +282,9 @@ def ped_crossing(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
 
 
 def merge(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
-    steps = _duration_steps(rng, config)
-    dur = (steps - 1) * config.dt_s
+    rd = _draw_road(rng, config, fwd=(1, 2, 3), onc=None, v_lim_mps=(18.0, 27.0), ego_s_m=(180.0, 220.0))
+    n_fwd, v_lim, ego_s, dur, steps = rd.n_fwd, rd.v_lim, rd.ego_s, rd.duration_s, rd.steps
     r = rng
-    n_fwd = int(r.integers(1, 4))
-    v_lim = float(r.uniform(18.0, 27.0))
-    w = _lane_width(r)
-    ego_s = float(r.uniform(180.0, 220.0))
     ego = ego_params(rng, config, v_lim, lane_changes=False)
     v_e = ego["v0"] * r.uniform(0.9, 1.0)
     merger = driver_params(rng, v_lim)
@@ -272,8 +298,7 @@ def merge(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
     join = s_trig - r.uniform(10.0, 30.0)
     ramp_start = max(5.0, min(join - 90.0, s_m0 - 20.0))
     end = s_trig + r.uniform(60.0, 120.0)
-    length = _road_length(ego_s, 1.12 * v_lim, steps, config.dt_s)
-    layout = on_ramp(rng, length_m=length, n_fwd=n_fwd, lane_width_m=w, speed_limit_mps=v_lim,
+    layout = on_ramp(rng, length_m=rd.length, n_fwd=n_fwd, lane_width_m=rd.lane_width, speed_limit_mps=v_lim,
                      ramp_start_s_m=ramp_start, join_s_m=join, end_s_m=end, spacing_m=config.map_spacing_m)
     sc = _new("merge", rng, config, steps, layout)
     sc.add_vehicle(ego, 0, 1, ego_s, v_e)
@@ -292,16 +317,10 @@ def merge(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
 # --- efficiency families ----------------------------------------------------------------
 
 def slow_lead(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
-    steps = _duration_steps(rng, config)
-    n_fwd, n_onc = _lanes(rng, (2, 3), (0, 1, 2))
-    v_lim = float(rng.uniform(13.0, 25.0))
-    w = _lane_width(rng)
-    ego_s = _start(rng)
-    length = _road_length(ego_s, 1.12 * v_lim, steps, config.dt_s)
-    layout = open_road(rng, length_m=length, n_fwd=n_fwd, n_onc=n_onc, lane_width_m=w, speed_limit_mps=v_lim,
-                       curves=_gentle_curves(rng, length), parking=False, crosswalk_s=[],
-                       spacing_m=config.map_spacing_m)
-    sc = _new("slow_lead", rng, config, steps, layout)
+    rd = _draw_road(rng, config, fwd=(2, 3), onc=(0, 1, 2), v_lim_mps=(13.0, 25.0))
+    n_fwd, v_lim, ego_s = rd.n_fwd, rd.v_lim, rd.ego_s
+    layout = _open_road(rng, config, rd, curves=_gentle_curves(rng, rd.length), parking=False, crosswalk_s=[])
+    sc = _new("slow_lead", rng, config, rd.steps, layout)
     e_lane = int(rng.integers(n_fwd))
     free_lane = e_lane + 1 if e_lane + 1 < n_fwd else e_lane - 1
     ego = sc.ego_driver(v_lim, lane_changes=True)
@@ -319,16 +338,11 @@ def slow_lead(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
 
 
 def stop_and_go(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
-    steps = _duration_steps(rng, config, min_s=14.0)
-    dt = config.dt_s
-    n_fwd, n_onc = _lanes(rng, (1, 2, 3), (0, 1, 2))
-    v_lim = float(rng.uniform(10.0, 16.0))
-    w = _lane_width(rng)
-    ego_s = _start(rng)
-    length = _road_length(ego_s, 20.0, steps, dt)
-    layout = open_road(rng, length_m=length, n_fwd=n_fwd, n_onc=n_onc, lane_width_m=w, speed_limit_mps=v_lim,
-                       curves=_gentle_curves(rng, length), parking=v_lim < 15 and rng.random() < 0.5,
-                       crosswalk_s=[], spacing_m=config.map_spacing_m)
+    rd = _draw_road(rng, config, fwd=(1, 2, 3), onc=(0, 1, 2), v_lim_mps=(10.0, 16.0), min_s=14.0,
+                    plan_speed_mps=20.0)
+    n_fwd, v_lim, ego_s, steps, dt = rd.n_fwd, rd.v_lim, rd.ego_s, rd.steps, rd.dt_s
+    layout = _open_road(rng, config, rd, curves=_gentle_curves(rng, rd.length),
+                        parking=v_lim < 15 and rng.random() < 0.5, crosswalk_s=[])
     sc = _new("stop_and_go", rng, config, steps, layout)
     r = rng
     e_lane = int(r.integers(n_fwd))
@@ -364,13 +378,9 @@ def stop_and_go(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
 
 
 def start_from_stop(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
-    steps = _duration_steps(rng, config, min_s=12.0)
-    dt = config.dt_s
-    n_fwd, n_onc = _lanes(rng, (1, 2), (1, 2))
-    v_lim = float(rng.uniform(10.0, 15.0))
-    w = _lane_width(rng)
+    rd = _draw_road(rng, config, fwd=(1, 2), onc=(1, 2), v_lim_mps=(10.0, 15.0), min_s=12.0, plan_speed_mps=20.0)
+    n_fwd, n_onc, v_lim, w, ego_s, steps, dt = rd.n_fwd, rd.n_onc, rd.v_lim, rd.lane_width, rd.ego_s, rd.steps, rd.dt_s
     r = rng
-    ego_s = _start(rng)
     ego = ego_params(rng, config, v_lim, lane_changes=False)
     e_lane = int(r.integers(n_fwd))
     n_queue = int(r.integers(0, 3))
@@ -381,10 +391,8 @@ def start_from_stop(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
     half_c = int(r.integers(1, 3)) * w
     stop_s = ego_s + ahead
     js = stop_s + 4.5 + half_c
-    length = _road_length(ego_s, 20.0, steps, dt)
-    layout = junction(rng, length_m=length, junction_s_m=js, n_fwd=n_fwd, n_onc=n_onc, lane_width_m=w,
-                      speed_limit_mps=v_lim, cross_lanes_per_dir=int(round(half_c / w)),
-                      tee_side=int(r.integers(-1, 2)) if r.random() < 0.4 else 0, spacing_m=config.map_spacing_m)
+    layout = _junction(rng, config, rd, junction_s_m=js, cross_lanes_per_dir=int(round(half_c / w)),
+                       tee_side=int(r.integers(-1, 2)) if r.random() < 0.4 else 0)
     stop_s = next(st.s_m for st in layout.stop_lines if st.road == 0 and st.direction == 1)
     sc = _new("start_from_stop", rng, config, steps, layout)
     s = stop_s
@@ -433,11 +441,8 @@ def start_from_stop(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
 
 
 def curve(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
-    steps = _duration_steps(rng, config)
-    n_fwd, n_onc = _lanes(rng, (1, 2), (0, 1, 2))
-    v_lim = float(rng.uniform(15.0, 25.0))
-    w = _lane_width(rng)
-    ego_s = _start(rng)
+    rd = _draw_road(rng, config, fwd=(1, 2), onc=(0, 1, 2), v_lim_mps=(15.0, 25.0))
+    n_fwd, v_lim, w, ego_s = rd.n_fwd, rd.v_lim, rd.lane_width, rd.ego_s
     ego = ego_params(rng, config, v_lim, lane_changes=True)
     v_e = ego["v0"] * rng.uniform(0.9, 1.0)
     v_c = v_e * rng.uniform(0.55, 0.8)
@@ -452,10 +457,8 @@ def curve(rng: np.random.Generator, config: SyntheticConfig) -> Scene:
         r2 = float(np.clip(radius * rng.uniform(0.8, 1.5), 30.0, 300.0))
         curves.append((c0 + 2 * ramp + hold + rng.uniform(20.0, 60.0), ramp, max(10.0, angle * r2 * 0.7 - ramp),
                        -sign / r2))
-    length = _road_length(ego_s, 1.12 * v_lim, steps, config.dt_s)
-    layout = open_road(rng, length_m=length, n_fwd=n_fwd, n_onc=n_onc, lane_width_m=w, speed_limit_mps=v_lim,
-                       curves=curves, parking=False, crosswalk_s=[], spacing_m=config.map_spacing_m)
-    sc = _new("curve", rng, config, steps, layout)
+    layout = _open_road(rng, config, rd, curves=curves, parking=False, crosswalk_s=[])
+    sc = _new("curve", rng, config, rd.steps, layout)
     e_lane = int(rng.integers(n_fwd))
     sc.add_vehicle(ego, 0, e_lane, ego_s, v_e)
     _background(sc, e_lane, ego_s, ego_lane_ahead_from=ego_s + 80.0 if rng.random() < 0.4 else None,

@@ -115,18 +115,61 @@ def _idm(v, v0, gap, v_lead, has_lead, T, a, b, s0):
     return a * (free - inter)
 
 
-def simulate(roads: tuple[Road, ...], veh: Vehicles, scr: Scripted, num_steps: int, dt: float,
-             speed: SpeedScript, cut_ins: list[CutIn], mobil_every: int = 10,
-             lc_cooldown_s: float = 4.0) -> SimResult:
-    """Step all vehicles for ``num_steps`` steps (the state at step 0 is the initial one).
+@dataclass
+class _Lanes:
+    """Lane tables of all roads padded to common sizes (R roads, L lanes, K stations)."""
 
-    ``speed`` and ``cut_ins`` are copied, so the same scene can be re-simulated.
-    """
-    speed = SpeedScript(speed.v_target.copy(), speed.decel.copy(), speed.accel.copy())
-    cut_ins = [replace(ci, fired_step=-1) for ci in cut_ins]
-    nv, ns = veh.s.size, scr.road.size
-    ne = nv + ns
-    T = num_steps
+    lane_d: np.ndarray  # (R, L, K) m, lane-centre offsets; NaN where a lane does not exist
+    fill: np.ndarray  # (R, L, K) m, the same with gaps filled from the nearest existing point
+    left_ok: np.ndarray  # (R, L, K) bool, a change to the left lane is allowed
+    right_ok: np.ndarray  # (R, L, K) bool, a change to the right lane is allowed
+    lane_dir: np.ndarray  # (R, L) int, +1 along the road, -1 against it
+    caps: np.ndarray  # (2 R + 1, K) m/s, speed caps per (road, direction), last row the ego's
+
+
+@dataclass
+class _Pairs:
+    """Constants of the vehicle × entity pairs, Ne = Nv + Ns."""
+
+    e_hw: np.ndarray  # (Ne,) m, half widths
+    e_tau: np.ndarray  # (Ne,) s, lateral anticipation horizon
+    base: np.ndarray  # (Nv, Ne) bool, same road and not oneself
+    half_len: np.ndarray  # (Nv, Ne) m, sum of half lengths
+    is_veh_col: np.ndarray  # (Ne,) bool, the entity is a vehicle
+
+
+@dataclass
+class _State:
+    """Mutable per-vehicle state, each (Nv,)."""
+
+    s: np.ndarray  # m
+    v: np.ndarray  # m/s
+    d: np.ndarray  # m
+    d_dot: np.ndarray  # m/s
+    lane: np.ndarray  # int, lane occupied (target lane during a change)
+    idx: np.ndarray  # int, station index of s
+    lc_from: np.ndarray  # int, lane a change started from
+    lc_t0: np.ndarray  # int, step the last lane change started
+    lc_steps: np.ndarray  # int, duration of the current lane change in steps
+    hes_count: np.ndarray  # int, consecutive MOBIL evaluations that wanted a change
+
+
+@dataclass
+class _View:
+    """What the vehicles see at one step: entity states (Ne,) (buffers reused across
+    steps), distances ahead and the pairs a vehicle may react to."""
+
+    e_s: np.ndarray  # m, position along the road
+    e_d: np.ndarray  # m, lateral offset
+    e_vl: np.ndarray  # m/s, signed velocity along +s
+    e_dd: np.ndarray  # m/s, lateral velocity
+    e_act: np.ndarray  # bool, exists and obstructs
+    fwd: np.ndarray | None = None  # (Nv, Ne) m, signed distance ahead along each vehicle's direction
+    valid_pair: np.ndarray | None = None  # (Nv, Ne) bool
+
+
+def _lane_tables(roads: tuple[Road, ...], veh: Vehicles) -> _Lanes:
+    """Pad every road's lane tables to a common (L, K) and compute the speed caps."""
     K = max(r.s.size for r in roads)
     L = max(r.num_lanes for r in roads)
     R = len(roads)
@@ -146,25 +189,6 @@ def simulate(roads: tuple[Road, ...], veh: Vehicles, scr: Scripted, num_steps: i
     ego_cap = np.pad(anticipated_speed(roads[int(veh.road[0])], 1, float(veh.lat_accel[0]), 1.5),
                      (0, K - roads[int(veh.road[0])].s.size), mode="edge")
     caps = np.vstack([caps, ego_cap[None]])
-
-    road = veh.road.astype(np.int64)
-    lane = veh.lane.astype(np.int64).copy()
-    dirv = lane_dir[road, lane].astype(float)
-    cap_row = road * 2 + (dirv < 0)
-    cap_row[0] = caps.shape[0] - 1
-    s = veh.s.astype(float).copy()
-    v = veh.v.astype(float).copy()
-    idx = np.clip((s / DS_M + 0.5).astype(np.int64), 0, K - 1)
-    d = lane_d[road, lane, idx] + veh.d_offset
-    d_dot = np.zeros(nv)
-    lc_from = lane.copy()
-    lc_t0 = np.full(nv, -10**6, dtype=np.int64)
-    lc_steps = np.maximum(1, np.rint(veh.lc_duration_s / dt)).astype(np.int64)
-    cooldown = int(lc_cooldown_s / dt)
-    hes_count = np.zeros(nv, np.int64)
-    ar = np.arange(nv)
-    a_cap = 1.2 * veh.a_max
-    hw_lat = 0.5 * veh.width + veh.lat_margin
     # Lane offsets with gaps filled from the nearest existing point: positions never
     # see NaN (a vehicle past the end of its lane just keeps its offset).
     lane_fill = lane_d.copy()
@@ -174,25 +198,192 @@ def simulate(roads: tuple[Road, ...], veh: Vehicles, scr: Scripted, num_steps: i
             ok_ = ~np.isnan(row)
             if ok_.any() and not ok_.all():
                 row[:] = np.interp(np.arange(K), np.flatnonzero(ok_), row[ok_])
+    return _Lanes(lane_d=lane_d, fill=lane_fill, left_ok=left_ok, right_ok=right_ok, lane_dir=lane_dir, caps=caps)
 
+
+def _initial_state(veh: Vehicles, lanes: _Lanes, dt: float) -> _State:
+    """Vehicles on their lane centres (plus offsets), no lane change under way."""
+    road = veh.road.astype(np.int64)
+    lane = veh.lane.astype(np.int64).copy()
+    K = lanes.lane_d.shape[2]
+    s = veh.s.astype(float).copy()
+    idx = np.clip((s / DS_M + 0.5).astype(np.int64), 0, K - 1)
+    nv = s.size
+    return _State(s=s, v=veh.v.astype(float).copy(), d=lanes.lane_d[road, lane, idx] + veh.d_offset,
+                  d_dot=np.zeros(nv), lane=lane, idx=idx, lc_from=lane.copy(),
+                  lc_t0=np.full(nv, -10**6, dtype=np.int64),
+                  lc_steps=np.maximum(1, np.rint(veh.lc_duration_s / dt)).astype(np.int64),
+                  hes_count=np.zeros(nv, np.int64))
+
+
+def _pairs(veh: Vehicles, scr: Scripted, road: np.ndarray) -> _Pairs:
+    """Step-independent constants of the vehicle × entity pairs; ``road`` (Nv,) int."""
+    nv, ns = veh.s.size, scr.road.size
+    ar = np.arange(nv)
     e_road = np.concatenate([road, scr.road.astype(np.int64)])
     e_len = np.concatenate([veh.length, scr.length])
-    e_hw = 0.5 * np.concatenate([veh.width, scr.width])
-    e_tau = np.concatenate([np.full(nv, 1.0), scr.tau])
-    hw_i = 0.5 * veh.width
     base = (road[:, None] == e_road[None, :])
     base[ar, ar] = False
-    base_free = base
-    half_len = 0.5 * (veh.length[:, None] + e_len[None, :])
-    tau_ego = float(veh.tau_scale[0])
-    is_veh_col = np.zeros(ne, bool)
+    is_veh_col = np.zeros(nv + ns, bool)
     is_veh_col[:nv] = True
+    return _Pairs(e_hw=0.5 * np.concatenate([veh.width, scr.width]),
+                  e_tau=np.concatenate([np.full(nv, 1.0), scr.tau]), base=base,
+                  half_len=0.5 * (veh.length[:, None] + e_len[None, :]), is_veh_col=is_veh_col)
+
+
+def _leader_gap(st: _State, veh: Vehicles, lanes: _Lanes, pairs: _Pairs, view: _View, road: np.ndarray,
+                dirv: np.ndarray, hw_lat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Leader: nearest entity ahead whose (anticipated) lateral span meets my corridor.
+    Returns the bumper gap (Nv,) m (inf without a leader) and the leader's speed (Nv,) m/s."""
+    fwd, valid_pair, e_d, e_hw = view.fwd, view.valid_pair, view.e_d, pairs.e_hw
+    d = st.d
+    d_tgt = lanes.fill[road, st.lane, st.idx] + veh.d_offset
+    lo_i = (np.minimum(d, d_tgt) - hw_lat)[:, None]
+    hi_i = (np.maximum(d, d_tgt) + hw_lat)[:, None]
+    step = view.e_dd * pairs.e_tau
+    lo_j = np.minimum(e_d, e_d + step) - e_hw
+    hi_j = np.maximum(e_d, e_d + step) + e_hw
+    cand = valid_pair & (fwd > 0) & (lo_j < hi_i) & (hi_j > lo_i)
+    # The expert looks further ahead in time at others' lateral motion.
+    step *= float(veh.tau_scale[0])
+    cand[0] = valid_pair[0] & (fwd[0] > 0) & (np.minimum(e_d, e_d + step) - e_hw < hi_i[0]) & \
+        (np.maximum(e_d, e_d + step) + e_hw > lo_i[0])
+    gap_m = np.where(cand, fwd - pairs.half_len, np.inf)
+    jl = gap_m.argmin(axis=1)
+    gap = gap_m[np.arange(d.size), jl]  # inf without a leader: the interaction term vanishes
+    v_lead = np.maximum(view.e_vl[jl] * dirv, 0.0)
+    return gap, v_lead
+
+
+def _idm_accel(v: np.ndarray, v0e: np.ndarray, gap: np.ndarray, v_lead: np.ndarray, veh: Vehicles,
+               sqrt_ab: np.ndarray) -> np.ndarray:
+    """IDM acceleration (Nv,) m/s^2 with desired speed ``v0e``; ``gap`` inf means free road."""
+    r2 = v / v0e
+    r2 *= r2
+    sstar = veh.s0 + np.maximum(0.0, v * veh.headway + v * (v - v_lead) / sqrt_ab)
+    q = sstar / np.maximum(gap, 0.1)
+    return veh.a_max * (1.0 - r2 * r2 - q * q)
+
+
+def _mobil(st: _State, veh: Vehicles, lanes: _Lanes, pairs: _Pairs, view: _View, road: np.ndarray,
+           dirv: np.ndarray, v0e: np.ndarray, acc: np.ndarray, elig: np.ndarray, t: int) -> None:
+    """MOBIL lane-change decisions for the ``elig`` (Nv,) drivers; updates ``st`` in place."""
+    nv = st.s.size
+    ar = np.arange(nv)
+    L = lanes.lane_d.shape[1]
+    v, lane, idx = st.v, st.lane, st.idx
+    fwd, valid_pair, e_d, e_hw, e_vl = view.fwd, view.valid_pair, view.e_d, pairs.e_hw, view.e_vl
+    hw_i = 0.5 * veh.width
+    best = np.zeros(nv)
+    best_lane = lane.copy()
+    for side, okm in ((1, lanes.left_ok), (-1, lanes.right_ok)):
+        ok = elig & okm[road, lane, idx]
+        if not ok.any():
+            continue
+        tl = np.clip(lane + side, 0, L - 1)
+        dT = lanes.lane_d[road, tl, idx] + veh.d_offset
+        lat = ((e_d[None, :] - e_hw[None, :]) < (dT + hw_i + 0.3)[:, None]) & \
+              ((e_d[None, :] + e_hw[None, :]) > (dT - hw_i - 0.3)[:, None]) & valid_pair
+        g_ahead = np.where(lat & (fwd > 0), fwd - pairs.half_len, np.inf)
+        g_behind = np.where(lat & (fwd <= 0) & pairs.is_veh_col[None, :], -fwd - pairs.half_len, np.inf)
+        jn = g_ahead.argmin(axis=1)
+        gn = g_ahead[ar, jn]
+        hn = np.isfinite(gn)
+        vn = np.where(hn, np.maximum(e_vl[jn] * dirv, 0.0), 0.0)
+        a_new = _idm(v, v0e, gn, vn, hn, veh.headway, veh.a_max, veh.b_comf, veh.s0)
+        jf = g_behind.argmin(axis=1)
+        gf = g_behind[ar, jf]
+        hf = np.isfinite(gf)
+        jf = np.where(hf, jf, 0)
+        af_new = _idm(v[jf], v0e[jf], gf, v, hf, veh.headway[jf], veh.a_max[jf], veh.b_comf[jf], veh.s0[jf])
+        af_old = acc[jf]
+        safe = (gn > veh.s0) & (~hf | ((gf > veh.s0[jf]) & (af_new > -3.0))) & (a_new > -3.0)
+        gain = a_new - acc + veh.politeness * np.where(hf, af_new - af_old, 0.0)
+        want = ok & safe & (gain > veh.lc_threshold) & (gain > best)
+        best = np.where(want, gain, best)
+        best_lane = np.where(want, tl, best_lane)
+    wants = best_lane != lane
+    st.hes_count = np.where(wants, st.hes_count + 1, 0)
+    go = wants & (st.hes_count >= veh.hesitation)
+    if go.any():
+        st.lc_from = np.where(go, lane, st.lc_from)
+        st.lane = np.where(go, best_lane, lane)
+        st.lc_t0 = np.where(go, t, st.lc_t0)
+        st.hes_count = np.where(go, 0, st.hes_count)
+
+
+def _fire_cut_ins(t: int, pending: list[CutIn], st: _State, veh: Vehicles, dirv: np.ndarray, speed: SpeedScript,
+                  has_speed: np.ndarray, speed_any: np.ndarray, fired: dict[int, int], dt: float) -> None:
+    """Triggered cut-ins (a handful of scalar checks per step): start the lane change and
+    the post-cut-in speed script of each one that is ready; updates its arguments in place."""
+    s, lane = st.s, st.lane
+    for ci in pending:
+        k = ci.vehicle
+        gap_k = dirv[k] * (s[k] - s[0]) - 0.5 * (veh.length[k] + veh.length[0])
+        ready = t >= ci.earliest_step and gap_k >= ci.min_gap_m and dirv[k] * s[k] >= ci.min_s_m
+        # Past the latest step it goes into any gap: ahead of the ego or well behind it.
+        late = t >= ci.latest_step and (gap_k >= 1.0 or gap_k < -veh.length[0] - veh.length[k] - 5.0)
+        if ready or late:
+            ci.fired_step = t
+            fired[k] = t
+            st.lc_from[k], lane[k], st.lc_t0[k] = lane[k], ci.target_lane, t
+            st.lc_steps[k] = max(1, int(round(ci.duration_s / dt)))
+            a0 = t + ci.post_delay_steps
+            speed.v_target[a0:a0 + ci.post_steps, k] = ci.post_speed_mps
+            speed.decel[a0:a0 + ci.post_steps, k] = ci.post_decel_mps2
+            speed.accel[a0:a0 + ci.post_steps, k] = 0.5
+            has_speed[a0:a0 + ci.post_steps, k] = True
+            speed_any[a0:a0 + ci.post_steps] = True
+
+
+def _advance(st: _State, veh: Vehicles, lanes: _Lanes, road: np.ndarray, acc: np.ndarray, dirv: np.ndarray,
+             t: int, dt: float) -> None:
+    """Move every vehicle one step under ``acc`` (Nv,) m/s^2 (already delayed and clipped);
+    updates ``st`` in place."""
+    K = lanes.lane_d.shape[2]
+    v = st.v
+    v_next = v + acc * dt
+    stopping = v_next < 0.0
+    ds = np.where(stopping, v * v / (2.0 * np.maximum(-acc, 1e-6)), 0.5 * (v + v_next) * dt)
+    st.v = np.maximum(v_next, 0.0)
+    st.s = st.s + dirv * ds
+    st.idx = idx = np.minimum(np.maximum((st.s * (1.0 / DS_M) + 0.5).astype(np.int64), 0), K - 1)
+
+    # Lateral: minimum-jerk blend between the old and new lane centre.
+    u = np.minimum((t + 1 - st.lc_t0) / st.lc_steps, 1.0)
+    h = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+    d_to = lanes.fill[road, st.lane, idx]
+    d_from = lanes.fill[road, st.lc_from, idx]
+    d_new = d_from + (d_to - d_from) * h + veh.d_offset
+    st.d_dot = (d_new - st.d) / dt
+    st.d = d_new
+
+
+def simulate(roads: tuple[Road, ...], veh: Vehicles, scr: Scripted, num_steps: int, dt: float,
+             speed: SpeedScript, cut_ins: list[CutIn], mobil_every: int = 10,
+             lc_cooldown_s: float = 4.0) -> SimResult:
+    """Step all vehicles for ``num_steps`` steps (the state at step 0 is the initial one).
+
+    ``speed`` and ``cut_ins`` are copied, so the same scene can be re-simulated.
+    """
+    speed = SpeedScript(speed.v_target.copy(), speed.decel.copy(), speed.accel.copy())
+    cut_ins = [replace(ci, fired_step=-1) for ci in cut_ins]
+    nv, ns = veh.s.size, scr.road.size
+    ne = nv + ns
+    T = num_steps
+    lanes = _lane_tables(roads, veh)
+    road = veh.road.astype(np.int64)
+    st = _initial_state(veh, lanes, dt)
+    dirv = lanes.lane_dir[road, st.lane].astype(float)
+    cap_row = road * 2 + (dirv < 0)
+    cap_row[0] = lanes.caps.shape[0] - 1
+    cooldown = int(lc_cooldown_s / dt)
+    ar = np.arange(nv)
+    a_cap = 1.2 * veh.a_max
+    hw_lat = 0.5 * veh.width + veh.lat_margin
+    pairs = _pairs(veh, scr, road)
     sqrt_ab = 2.0 * np.sqrt(veh.a_max * veh.b_comf)
-    e_s = np.empty(ne)
-    e_d = np.empty(ne)
-    e_vl = np.empty(ne)
-    e_dd = np.empty(ne)
-    e_act = np.ones(ne, bool)
+    view = _View(e_s=np.empty(ne), e_d=np.empty(ne), e_vl=np.empty(ne), e_dd=np.empty(ne), e_act=np.ones(ne, bool))
     ignore = np.zeros((nv, ne), bool)
     ign_none = True
     # Signals switching to red: drivers too close to stop comfortably go through (latched).
@@ -211,109 +402,37 @@ def simulate(roads: tuple[Road, ...], veh: Vehicles, scr: Scripted, num_steps: i
     pending = list(cut_ins)
 
     for t in range(T):
-        out_s[t], out_d[t], out_v[t], out_lane[t] = s, d, v, lane
+        out_s[t], out_d[t], out_v[t], out_lane[t] = st.s, st.d, st.v, st.lane
         if t == T - 1:
             break
-        e_s[:nv], e_s[nv:] = s, scr.s[t]
-        e_d[:nv], e_d[nv:] = d, scr.d[t]
-        e_vl[:nv], e_vl[nv:] = dirv * v, scr.v_long[t]
-        e_dd[:nv], e_dd[nv:] = d_dot, scr.d_dot[t]
-        e_act[nv:] = scr.active[t]
-        fwd = (e_s[None, :] - s[:, None]) * dirv[:, None]
+        view.e_s[:nv], view.e_s[nv:] = st.s, scr.s[t]
+        view.e_d[:nv], view.e_d[nv:] = st.d, scr.d[t]
+        view.e_vl[:nv], view.e_vl[nv:] = dirv * st.v, scr.v_long[t]
+        view.e_dd[:nv], view.e_dd[nv:] = st.d_dot, scr.d_dot[t]
+        view.e_act[nv:] = scr.active[t]
+        view.fwd = fwd = (view.e_s[None, :] - st.s[:, None]) * dirv[:, None]
         if t in on_steps:
             new = np.flatnonzero(turns_on[t]) + nv
-            committed = (fwd[:, new] - half_len[:, new]) < (v * v / (2 * 3.0))[:, None]
+            committed = (fwd[:, new] - pairs.half_len[:, new]) < (st.v * st.v / (2 * 3.0))[:, None]
             ignore[:, new] |= committed
             ign_none = not ignore.any()
-        valid_pair = (base_free if ign_none else base & ~ignore) & e_act
+        view.valid_pair = (pairs.base if ign_none else pairs.base & ~ignore) & view.e_act
 
-        # Leader: nearest entity ahead whose (anticipated) lateral span meets my corridor.
-        d_tgt = lane_fill[road, lane, idx] + veh.d_offset
-        lo_i = (np.minimum(d, d_tgt) - hw_lat)[:, None]
-        hi_i = (np.maximum(d, d_tgt) + hw_lat)[:, None]
-        step = e_dd * e_tau
-        lo_j = np.minimum(e_d, e_d + step) - e_hw
-        hi_j = np.maximum(e_d, e_d + step) + e_hw
-        cand = valid_pair & (fwd > 0) & (lo_j < hi_i) & (hi_j > lo_i)
-        # The expert looks further ahead in time at others' lateral motion.
-        step *= tau_ego
-        cand[0] = valid_pair[0] & (fwd[0] > 0) & (np.minimum(e_d, e_d + step) - e_hw < hi_i[0]) & \
-            (np.maximum(e_d, e_d + step) + e_hw > lo_i[0])
-        gap_m = np.where(cand, fwd - half_len, np.inf)
-        jl = gap_m.argmin(axis=1)
-        gap = gap_m[ar, jl]  # inf without a leader: the interaction term vanishes
-        v_lead = np.maximum(e_vl[jl] * dirv, 0.0)
-        v0e = np.minimum(veh.v0, caps[cap_row, idx])
-        r2 = v / v0e
-        r2 *= r2
-        sstar = veh.s0 + np.maximum(0.0, v * veh.headway + v * (v - v_lead) / sqrt_ab)
-        q = sstar / np.maximum(gap, 0.1)
-        acc = veh.a_max * (1.0 - r2 * r2 - q * q)
+        gap, v_lead = _leader_gap(st, veh, lanes, pairs, view, road, dirv, hw_lat)
+        v0e = np.minimum(veh.v0, lanes.caps[cap_row, st.idx])
+        acc = _idm_accel(st.v, v0e, gap, v_lead, veh, sqrt_ab)
         if speed_any[t]:
             m = has_speed[t]
-            scripted = np.minimum(np.maximum(4.0 * (speed.v_target[t] - v), -speed.decel[t]), speed.accel[t])
+            scripted = np.minimum(np.maximum(4.0 * (speed.v_target[t] - st.v), -speed.decel[t]), speed.accel[t])
             acc = np.where(m, np.minimum(acc, scripted), acc)
 
         # MOBIL: every few steps, for drivers free to decide.
         if t % mobil_every == 0:
-            elig = veh.lc_enabled & (t - lc_t0 > lc_steps + cooldown) & (v > 4.0)
+            elig = veh.lc_enabled & (t - st.lc_t0 > st.lc_steps + cooldown) & (st.v > 4.0)
             if elig.any():
-                best = np.zeros(nv)
-                best_lane = lane.copy()
-                for side, okm in ((1, left_ok), (-1, right_ok)):
-                    ok = elig & okm[road, lane, idx]
-                    if not ok.any():
-                        continue
-                    tl = np.clip(lane + side, 0, L - 1)
-                    dT = lane_d[road, tl, idx] + veh.d_offset
-                    lat = ((e_d[None, :] - e_hw[None, :]) < (dT + hw_i + 0.3)[:, None]) & \
-                          ((e_d[None, :] + e_hw[None, :]) > (dT - hw_i - 0.3)[:, None]) & valid_pair
-                    g_ahead = np.where(lat & (fwd > 0), fwd - half_len, np.inf)
-                    g_behind = np.where(lat & (fwd <= 0) & is_veh_col[None, :], -fwd - half_len, np.inf)
-                    jn = g_ahead.argmin(axis=1)
-                    gn = g_ahead[ar, jn]
-                    hn = np.isfinite(gn)
-                    vn = np.where(hn, np.maximum(e_vl[jn] * dirv, 0.0), 0.0)
-                    a_new = _idm(v, v0e, gn, vn, hn, veh.headway, veh.a_max, veh.b_comf, veh.s0)
-                    jf = g_behind.argmin(axis=1)
-                    gf = g_behind[ar, jf]
-                    hf = np.isfinite(gf)
-                    jf = np.where(hf, jf, 0)
-                    af_new = _idm(v[jf], v0e[jf], gf, v, hf, veh.headway[jf], veh.a_max[jf], veh.b_comf[jf],
-                                  veh.s0[jf])
-                    af_old = acc[jf]
-                    safe = (gn > veh.s0) & (~hf | ((gf > veh.s0[jf]) & (af_new > -3.0))) & (a_new > -3.0)
-                    gain = a_new - acc + veh.politeness * np.where(hf, af_new - af_old, 0.0)
-                    want = ok & safe & (gain > veh.lc_threshold) & (gain > best)
-                    best = np.where(want, gain, best)
-                    best_lane = np.where(want, tl, best_lane)
-                wants = best_lane != lane
-                hes_count = np.where(wants, hes_count + 1, 0)
-                go = wants & (hes_count >= veh.hesitation)
-                if go.any():
-                    lc_from = np.where(go, lane, lc_from)
-                    lane = np.where(go, best_lane, lane)
-                    lc_t0 = np.where(go, t, lc_t0)
-                    hes_count = np.where(go, 0, hes_count)
+                _mobil(st, veh, lanes, pairs, view, road, dirv, v0e, acc, elig, t)
 
-        # Triggered cut-ins (a handful of scalar checks per step).
-        for ci in pending:
-            k = ci.vehicle
-            gap_k = dirv[k] * (s[k] - s[0]) - 0.5 * (veh.length[k] + veh.length[0])
-            ready = t >= ci.earliest_step and gap_k >= ci.min_gap_m and dirv[k] * s[k] >= ci.min_s_m
-            # Past the latest step it goes into any gap: ahead of the ego or well behind it.
-            late = t >= ci.latest_step and (gap_k >= 1.0 or gap_k < -veh.length[0] - veh.length[k] - 5.0)
-            if ready or late:
-                ci.fired_step = t
-                fired[k] = t
-                lc_from[k], lane[k], lc_t0[k] = lane[k], ci.target_lane, t
-                lc_steps[k] = max(1, int(round(ci.duration_s / dt)))
-                a0 = t + ci.post_delay_steps
-                speed.v_target[a0:a0 + ci.post_steps, k] = ci.post_speed_mps
-                speed.decel[a0:a0 + ci.post_steps, k] = ci.post_decel_mps2
-                speed.accel[a0:a0 + ci.post_steps, k] = 0.5
-                has_speed[a0:a0 + ci.post_steps, k] = True
-                speed_any[a0:a0 + ci.post_steps] = True
+        _fire_cut_ins(t, pending, st, veh, dirv, speed, has_speed, speed_any, fired, dt)
         if fired:
             pending = [ci for ci in pending if ci.fired_step < 0]
 
@@ -321,20 +440,6 @@ def simulate(roads: tuple[Road, ...], veh: Vehicles, scr: Scripted, num_steps: i
         a_hist[t % hist_len] = acc
         acc = a_hist[(t - veh.delay_steps) % hist_len, ar] if hist_len > 1 else acc
         acc = np.minimum(np.maximum(acc, -veh.b_max), a_cap)
-        v_next = v + acc * dt
-        stopping = v_next < 0.0
-        ds = np.where(stopping, v * v / (2.0 * np.maximum(-acc, 1e-6)), 0.5 * (v + v_next) * dt)
-        v = np.maximum(v_next, 0.0)
-        s = s + dirv * ds
-        idx = np.minimum(np.maximum((s * (1.0 / DS_M) + 0.5).astype(np.int64), 0), K - 1)
-
-        # Lateral: minimum-jerk blend between the old and new lane centre.
-        u = np.minimum((t + 1 - lc_t0) / lc_steps, 1.0)
-        h = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
-        d_to = lane_fill[road, lane, idx]
-        d_from = lane_fill[road, lc_from, idx]
-        d_new = d_from + (d_to - d_from) * h + veh.d_offset
-        d_dot = (d_new - d) / dt
-        d = d_new
+        _advance(st, veh, lanes, road, acc, dirv, t, dt)
 
     return SimResult(s=out_s, d=out_d, v=out_v, lane=out_lane, cut_in_steps=fired)
