@@ -13,9 +13,14 @@ def console(stderr: bool = False):
     from rich.console import Console
 
     stream = sys.stderr if stderr else sys.stdout
-    # Not a terminal (pipes, CI, tests): wide enough that tables are not cut.
-    width = None if stream.isatty() else 160
-    return Console(stderr=stderr, highlight=False, width=width)
+    # Not a terminal (pipes, CI, logs): tables up to LOG_WIDTH columns print whole, and
+    # text lines are never wrapped (soft_wrap), so a log holds complete rows.
+    tty = stream.isatty()
+    return Console(stderr=stderr, highlight=False, width=None if tty else LOG_WIDTH, soft_wrap=not tty)
+
+
+LOG_WIDTH = 400
+"""Console width when the output is not a terminal (Rich would otherwise assume 80)."""
 
 
 def _sigterm(signum, frame):

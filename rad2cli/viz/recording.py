@@ -46,6 +46,11 @@ class Scene:
     """BEV (height, width) in pixels, to frame the BEV views on the image."""
     bev_metres: tuple[float, float, float, float] | None = None
     """BEV image extent (x0, x1, y0, y1) in the view's metres, when it is placed in metres."""
+    ego_view: str | None = None
+    """Entity whose (time-varying) transform is the ego frame, heading up: origin of a
+    second 2-D view of the same scene that follows the ego."""
+    ego_view_bounds: tuple[float, float, float, float] = (-30.0, 30.0, -60.0, 20.0)
+    """Extent (u0, u1, v0, v1) in metres of the follow-ego view (v grows downwards, behind the ego)."""
 
 
 class Recorder:
@@ -68,6 +73,7 @@ class Recorder:
         self.kind: Kind = kind
         self.scenes: list[Scene] = []
         self.has_training = False
+        self.plots: list[tuple[str, str]] = []
         self._closed = False
         self.stream = rr.RecordingStream(application_id=application_id, recording_id=self.recording_id)
         # log_time / log_tick would add two timelines and a column to every row for nothing:
@@ -85,6 +91,10 @@ class Recorder:
     def mark_training(self) -> None:
         self.has_training = True
 
+    def add_plot(self, origin: str, name: str) -> None:
+        """A time-series tab on ``origin`` (e.g. an ablation's metric against the varied key)."""
+        self.plots.append((origin, name))
+
     # -- lifecycle ------------------------------------------------------------------------
     def close(self) -> None:
         """Send the final blueprint, flush everything and write the footer. Idempotent."""
@@ -93,8 +103,8 @@ class Recorder:
         import rerun.blueprint as rrb
 
         self._closed = True
-        if self.scenes or self.has_training:
-            self.stream.send_blueprint(build_blueprint(rrb, self.scenes, self.has_training, self.kind))
+        if self.scenes or self.has_training or self.plots:
+            self.stream.send_blueprint(build_blueprint(rrb, self.scenes, self.has_training, self.kind, self.plots))
         self.stream.flush()
         # disconnect() finalises the file sink: the footer is written and the file closed.
         self.stream.disconnect()
@@ -134,6 +144,11 @@ def _scene_tab(rrb, s: Scene):
         bounds = rrb.VisualBounds2D(x_range=[x0, x1], y_range=[-y1, -y0])  # view space is y-flipped
     world = rrb.Spatial2DView(origin="/", contents=[f"+ /{s.world}/**"], name=f"{s.title} world", visual_bounds=bounds)
     top = [world]
+    if s.ego_view:
+        # origin at the moving ego frame: Rerun places the scene (the frame's parents) by the inverse transform
+        u0, u1, v0, v1 = s.ego_view_bounds
+        top.append(rrb.Spatial2DView(origin=f"/{s.ego_view}", contents=[f"+ /{s.world}/**"], name=f"{s.title} follow ego",
+                                     visual_bounds=rrb.VisualBounds2D(x_range=[u0, u1], y_range=[v0, v1])))
     if s.bev:
         bev_bounds = None
         if s.bev_metres is not None:  # images placed in metres around the ego (origin "/": the transform applies)
@@ -152,15 +167,18 @@ def _scene_tab(rrb, s: Scene):
         bottom.append(rrb.TimeSeriesView(origin=f"/{s.metrics}", name="TTC / progress"))
     if s.events:
         bottom.append(rrb.TextLogView(origin=f"/{s.events}", name="events"))
-    upper = rrb.Horizontal(*top, column_shares=[2, 1]) if len(top) == 2 else top[0]
+    shares = {1: None, 2: [2, 1], 3: [2, 2, 1]}[len(top)]
+    upper = rrb.Horizontal(*top, column_shares=shares) if len(top) > 1 else top[0]
     if not bottom:
         return rrb.Vertical(upper, name=s.title)
     return rrb.Vertical(upper, rrb.Horizontal(*bottom), row_shares=[3, 1], name=s.title)
 
 
-def build_blueprint(rrb, scenes: list[Scene], has_training: bool, kind: str):
-    """One tab per scene (at most :data:`MAX_TABS`), an "all scenes" tab past that, training."""
-    tabs = [_scene_tab(rrb, s) for s in scenes[:MAX_TABS]]
+def build_blueprint(rrb, scenes: list[Scene], has_training: bool, kind: str, plots: list[tuple[str, str]] = ()):
+    """Plot tabs (``plots``: (origin, name)) first, then one tab per scene (at most
+    :data:`MAX_TABS`), an "all scenes" tab past that, training."""
+    tabs = [rrb.TimeSeriesView(origin=f"/{o.lstrip('/')}", name=n) for o, n in plots]
+    tabs += [_scene_tab(rrb, s) for s in scenes[:MAX_TABS]]
     if len(scenes) > MAX_TABS:
         roots = sorted({s.world.split("/")[0] for s in scenes})
         tabs.append(rrb.Spatial2DView(origin="/", contents=[f"+ /{r}/**" for r in roots], name="all scenes"))

@@ -54,6 +54,11 @@ BEV_LAYERS = (  # painted in this order, later layers on top
     ("vehicle", (60, 110, 255)),
     ("pedestrian_cyclist", (255, 50, 50)),
 )
+EGO_VIEW_BOUNDS = (-30.0, 30.0, -60.0, 20.0)
+"""Follow-ego view extent (u0, u1, v0, v1) in metres of the view frame: 30 m either side,
+60 m ahead (up on screen) and 20 m behind."""
+_VIEW_TO_EGO = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+"""Follow-ego view frame (u right, v down on screen) → ego frame (x forward, y left): x = -v, y = -u."""
 _VIRIDIS = np.array([(68, 1, 84), (59, 82, 139), (33, 145, 140), (94, 201, 98), (253, 231, 37)], dtype=np.float64)
 _WARN_WORDS = ("collision", "collide", "off-road", "offroad", "off_road", "off road")
 
@@ -79,6 +84,28 @@ def to_ego(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     d = points - pose[..., :2]
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
     return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def ego_view_transforms(ego_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step transform of the follow-ego view frame into the world (its parent).
+
+    ``ego_pose`` (T, 3) world (x, y, yaw). Returns (translation (T, 3), matrix (T, 3, 3))
+    with ``world = R(yaw) · V · p + (x, y, 0)`` for a view point ``p = (u, v, 0)``, ``V`` =
+    :data:`_VIEW_TO_EGO`: the ego at the view origin, its heading up on screen and its
+    left to the left (a 2-D view draws +v downwards)."""
+    pose = np.asarray(ego_pose, dtype=np.float64)
+    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    rot = np.zeros((len(pose), 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
+    translation = np.concatenate([pose[:, :2], np.zeros((len(pose), 1))], axis=1)
+    return translation.astype(np.float32), (rot @ _VIEW_TO_EGO).astype(np.float32)
+
+
+def _send_ego_view(stream, path: str, times: np.ndarray, ego_pose: np.ndarray) -> None:
+    rr = _rr()
+    translation, mat = ego_view_transforms(ego_pose)
+    stream.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+                        columns=rr.Transform3D.columns(translation=translation, mat3x3=mat))
 
 
 def ego_to_pixels(xy: np.ndarray, cfg: "BEVConfig") -> np.ndarray:
@@ -287,7 +314,8 @@ def log_rollout(rec: Recorder, trace: "RolloutTrace", prefix: str | None = None)
 
     World (``prefix``, default ``sim/<clip>/<rollout>``): map; ``agents/<kind>``, ``ego``
     (simulated box), ``ego_path`` (path so far), ``ego_log`` (logged ego ghost) — T rows
-    each; ``candidates`` (M strips coloured by score, starting at the ego) and ``chosen``
+    each; ``ego_view`` (a per-step transform: the frame of the "follow ego" view, see
+    :func:`ego_view_transforms`); ``candidates`` (M strips coloured by score, starting at the ego) and ``chosen``
     (thick magenta, labelled with its score) — one row per decision step (``chosen >= 0``),
     so between decisions the viewer keeps showing the latched plan.
     BEV (``bev/<clip>/<rollout>/{reference,warped}``): colour composites placed in metres
@@ -325,6 +353,8 @@ def log_rollout(rec: Recorder, trace: "RolloutTrace", prefix: str | None = None)
     _style(s, f"{prefix}/ego_log", EGO_LOG_COLOR, 1.5, 8.0)
     _send_strips(s, f"{prefix}/ego_log", times, box_polygons(ego_log[:, 0], ego_log[:, 1], ego_log[:, 2], el, ew), ones)
     _rr_log_path(s, f"{prefix}/ego_log_path", ego_log[:, :2].astype(np.float32), EGO_LOG_COLOR, 1.0, 5.0)
+    # a frame that follows the ego (heading up): the origin of the "follow ego" view
+    _send_ego_view(s, f"{prefix}/ego_view", times, ego_pose)
 
     # candidates at decision steps, prefixed with the ego position so they start at the car
     chosen = np.asarray(trace.chosen, dtype=np.int64)
@@ -389,6 +419,8 @@ def log_rollout(rec: Recorder, trace: "RolloutTrace", prefix: str | None = None)
         Scene(
             title=f"{trace.clip_id} #{trace.rollout}",
             world=prefix,
+            ego_view=f"{prefix}/ego_view",
+            ego_view_bounds=EGO_VIEW_BOUNDS,
             bev=bev_root if bev_size else None,
             metrics=metrics_root,
             events=events_root,

@@ -1,0 +1,609 @@
+"""``rad2 ablate``: a grid of settings → one child run per cell × seed → a paper-style table.
+
+An ablation is a run (command ``ablate``) whose children are ordinary runs of a *cell
+runner* (``eval`` today; ``rl`` once the RL recipe registers one in :data:`RUNNERS`),
+each naming the ablation and the base run as parents and carrying, in its config,
+``ablate = {"key": <hash of the cell's full spec>, "cell": "candidates=8", "seed": 0}``.
+
+Cells that finished are reused: before running a cell the registry is searched for a
+finished child whose ``ablate.key`` matches (same base run, dataset, clips, budget,
+settings and seed), so re-running an ablation, or resuming one (``--resume``) after a
+crash, runs only the cells that are missing, failed or were killed. A cell that fails
+is reported in the table (status ``failed`` with its error), not hidden.
+
+Grid keys are dotted keys of :class:`~rad2cli.evaluate.EvalConfig` (``candidates``,
+``h_reuse``, ...) or, with the ``rl.`` prefix, of the RL recipe's config; the shared
+override syntax (:mod:`rad2cli.overrides`) parses and checks them.
+
+Summary (pure, :func:`summarize`): per cell, mean and sample standard deviation
+(ddof = 1; none for one seed) of each metric over its seeds, from the closed-loop row
+of the evaluated policy (the first planner of the child's table unless ``planner`` is
+given) and the chosen clip group (``all`` / ``safety`` / ``efficiency``). The best
+mean per column (lowest for CR / AF-CR, highest otherwise) is bold.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from rad2cli.errors import Rad2InputError
+
+TABLE_METRICS = ("CR", "AF-CR", "Safety@1", "Safety@2", "EP-Mean", "EP@1.0", "EP@0.9")
+"""Columns of the ablation table (paper order)."""
+LOWER_IS_BETTER = frozenset({"CR", "AF-CR", "OR"})
+CLIP_GROUPS = ("all", "safety", "efficiency", "other")
+RL_PREFIX = "rl."
+
+PRESETS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
+    # inference-time scaling (paper Tab. "candidate trajectories"): no training
+    "M": (("candidates", ("8", "16", "32", "64", "128")),),
+    # the RL ablations of the paper; the keys name RLConfig fields (``rl.`` prefix)
+    "pipeline": (("rl.pipeline", ("IL", "IL+OGO", "IL+OGO+IL", "IL+disc", "IL+OGO+IL+disc")),),
+    "h_reuse": (("rl.h_reuse", ("2", "4", "8", "16")),),
+    "filter": (("rl.filter", ("false", "true")),),
+    "disc_init": (("rl.disc_init", ("random", "head")),),
+    "group_size": (("rl.group_size", ("2", "4", "8")),),
+    "entropy": (("rl.entropy", ("false", "true")),),
+}
+"""Named grids: preset → ((key, values), ...). Presets over ``rl.*`` keys need ``rad2 rl``."""
+
+LABELLED_AXES: dict[str, dict[str, tuple[str, ...]]] = {
+    # paper Tab. "training pipeline": which parts of the joint recipe run (IL = the base run)
+    "rl.pipeline": {
+        "IL": ("rl.ogo=false", "rl.disc_rl=false"),
+        "IL+OGO": ("rl.ogo=true", "rl.il_mix=false", "rl.disc_rl=false"),
+        "IL+OGO+IL": ("rl.ogo=true", "rl.il_mix=true", "rl.disc_rl=false"),
+        "IL+disc": ("rl.ogo=false", "rl.disc_rl=true"),
+        "IL+OGO+IL+disc": ("rl.ogo=true", "rl.il_mix=true", "rl.disc_rl=true"),
+    },
+}
+"""Axes whose values are labels for several settings at once (not config keys themselves)."""
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One point of the grid: its ``key=value`` assignments in grid order (a labelled axis,
+    :data:`LABELLED_AXES`, contributes its label here and its settings to :attr:`settings`)."""
+
+    assignments: tuple[str, ...]
+
+    @property
+    def settings(self) -> tuple[str, ...]:
+        out: list[str] = []
+        for a in self.assignments:
+            k, _, v = a.partition("=")
+            out += LABELLED_AXES[k][v] if k in LABELLED_AXES else [a]
+        return tuple(out)
+
+    @property
+    def label(self) -> str:
+        return " ".join(self.assignments)
+
+    def value(self, key: str) -> str:
+        for a in self.assignments:
+            k, _, v = a.partition("=")
+            if k == key:
+                return v
+        raise KeyError(key)
+
+    @property
+    def rl(self) -> tuple[str, ...]:
+        return tuple(a[len(RL_PREFIX):] for a in self.settings if a.startswith(RL_PREFIX))
+
+    @property
+    def eval(self) -> tuple[str, ...]:
+        return tuple(a for a in self.settings if not a.startswith(RL_PREFIX))
+
+
+@dataclass(frozen=True)
+class AblateConfig:
+    """What an ablation varies and how each cell is run and reported."""
+
+    base: str
+    """The run every cell starts from (a pretrain run; an RL run once ``rl`` cells exist)."""
+    grid: tuple[tuple[str, tuple[str, ...]], ...]
+    """(dotted key, values as text) per varied setting; cells are their product."""
+    dataset: str | None = None
+    """Evaluation dataset (e.g. a curated ``NAME:eval`` subset); None: the base run's."""
+    clips: int | None = None
+    """Evaluate a seeded sample of this many clips (None: all)."""
+    seeds: int = 1
+    """Seeds per cell (0 .. seeds-1, offset by ``seed``)."""
+    seed: int = 0
+    """First seed."""
+    budget: int | None = None
+    """Per-cell training budget handed to the runner (rl: environment steps); unused by eval."""
+    clips_group: str = "all"
+    """Closed-loop clip group reported: all, safety, efficiency or other."""
+    planner: str | None = None
+    """Planner row reported (None: the child's evaluated policy, its table's first row)."""
+    eval_set: tuple[str, ...] = ()
+    """Fixed EvalConfig overrides applied to every cell before the cell's own."""
+
+    def __post_init__(self) -> None:
+        if self.seeds < 1:
+            raise Rad2InputError("--seeds must be at least 1", field="seeds")
+        if self.clips is not None and self.clips < 1:
+            raise Rad2InputError("--clips must be at least 1", field="clips")
+        if self.clips_group not in CLIP_GROUPS:
+            raise Rad2InputError(f"--clips-group must be one of {', '.join(CLIP_GROUPS)}; got {self.clips_group!r}",
+                                 field="clips_group")
+        if not self.grid:
+            raise Rad2InputError("nothing to vary: give --grid KEY=V1,V2 or --preset NAME", field="grid")
+        keys = [k for k, _ in self.grid]
+        if len(set(keys)) != len(keys):
+            raise Rad2InputError(f"--grid names a key twice: {', '.join(keys)}", field="grid")
+
+    @property
+    def runner(self) -> str:
+        return "rl" if any(k.startswith(RL_PREFIX) for k, _ in self.grid) else "eval"
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        return tuple(k for k, _ in self.grid)
+
+    def cells(self) -> list[Cell]:
+        axes = [[f"{k}={v}" for v in vals] for k, vals in self.grid]
+        return [Cell(tuple(c)) for c in itertools.product(*axes)]
+
+
+@dataclass(frozen=True)
+class CellJob:
+    """Everything a cell runner needs for one cell × seed."""
+
+    ablation: str
+    base: str
+    cell: Cell
+    seed: int
+    dataset: str | None
+    clips: int | None
+    budget: int | None
+    eval_cfg: object
+    """The EvalConfig of this cell (fixed overrides, then the cell's)."""
+    tag: dict = field(default_factory=dict)
+    """Put in the child's config under ``ablate`` (key, cell, seed) so it can be found again."""
+    argv: tuple[str, ...] | None = None
+    on_status: Callable[[str], None] | None = None
+
+
+def run_eval_cell(job: CellJob) -> str:
+    """Evaluate the base run with the cell's EvalConfig; returns the eval run id."""
+    from rad2cli.evaluate import evaluate
+
+    run_id, _, _ = evaluate(job.base, job.dataset, clips=job.clips, cfg=job.eval_cfg, seed=job.seed,
+                            on_status=job.on_status, argv=list(job.argv) if job.argv is not None else None,
+                            parent_runs=(job.ablation,), extra_config={"ablate": job.tag})
+    return run_id
+
+
+RUNNERS: dict[str, Callable[[CellJob], str] | None] = {"eval": run_eval_cell, "rl": None}
+"""Cell runners by kind; ``rl`` is plugged in by the RL recipe (``RUNNERS["rl"] = run_rl_cell``).
+An ``rl`` runner trains from ``job.base`` with ``job.cell.rl`` overrides and ``job.budget``,
+then evaluates the result with ``job.eval_cfg``, and returns the eval run's id (its
+closed-loop table is what the ablation reports); it must pass ``job.tag`` as the
+``ablate`` entry of that run's config and name ``job.ablation`` as a parent."""
+RUNNER_COMMAND = {"eval": "eval", "rl": "eval"}
+"""The command of the child run whose ``results/closed_loop.parquet`` a runner's id points to."""
+RUNNER_CONFIGS: dict[str, type | None] = {"rl": None}
+"""The config class whose dotted keys a runner's ``rl.*`` grid keys name (EvalConfig for eval)."""
+
+
+def register_runner(kind: str, runner: Callable[[CellJob], str], config_cls: type | None = None,
+                    command: str = "eval") -> None:
+    """Plug a cell runner in (the RL recipe: ``register_runner("rl", run_rl_cell, RLConfig)``)."""
+    RUNNERS[kind] = runner
+    RUNNER_CONFIGS[kind] = config_cls
+    RUNNER_COMMAND[kind] = command
+
+
+def load_rl_runner() -> None:
+    """Register the RL recipe's cell runner, by convention ``rad2cli.rl.train.run_ablation_cell``
+    (a ``CellJob -> eval run id`` function) with ``rad2cli.rl.config.RLConfig``, when both exist."""
+    if RUNNERS.get("rl") is not None:
+        return
+    try:
+        from rad2cli.rl import train as rl_train
+        from rad2cli.rl.config import RLConfig
+    except ImportError:
+        return
+    fn = getattr(rl_train, "run_ablation_cell", None)
+    if fn is not None:
+        register_runner("rl", fn, RLConfig)
+
+
+# --------------------------------------------------------------------------- grid parsing
+def eval_config_cls():
+    from rad2cli.evaluate import EvalConfig
+
+    return EvalConfig
+
+
+def parse_grids(specs: list[str], preset: str | None = None, rl_config_cls=None) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """``--preset`` then each ``--grid KEY=V1,V2`` → ((key, values), ...), keys and values checked.
+
+    ``rl.*`` keys are checked against ``rl_config_cls`` (the RL recipe's config class);
+    without one they need ``rad2 rl`` (one-line error)."""
+    from rad2cli.overrides import parse_grid
+
+    if rl_config_cls is None and (any(g.strip().startswith(RL_PREFIX) for g in specs) or
+                                  any(k.startswith(RL_PREFIX) for k, _ in PRESETS.get(preset or "", ()))):
+        load_rl_runner()
+        rl_config_cls = RUNNER_CONFIGS.get("rl")
+    grid: list[tuple[str, tuple[str, ...]]] = []
+    if preset is not None:
+        if preset not in PRESETS:
+            raise Rad2InputError(f"unknown preset {preset!r}; one of {', '.join(PRESETS)}", field="preset")
+        for key, values in PRESETS[preset]:
+            if key.startswith(RL_PREFIX) and (RUNNERS.get("rl") is None or rl_config_cls is None):
+                raise Rad2InputError(f"preset {preset} needs rad2 rl (not available yet)", field="preset")
+            # the preset's keys must exist in the registered config (checked like --grid)
+            if key in LABELLED_AXES:
+                for a in {a for label in values for a in LABELLED_AXES[key][label]}:
+                    parse_grid(rl_config_cls, a[len(RL_PREFIX):], "--preset")
+            elif key.startswith(RL_PREFIX):
+                parse_grid(rl_config_cls, f"{key[len(RL_PREFIX):]}={','.join(values)}", "--preset")
+            else:
+                parse_grid(eval_config_cls(), f"{key}={','.join(values)}", "--preset")
+            grid.append((key, tuple(values)))
+    for spec in specs:
+        key = spec.partition("=")[0].strip()
+        if key.startswith(RL_PREFIX):
+            if RUNNERS.get("rl") is None or rl_config_cls is None:
+                raise Rad2InputError(f"--grid {key} needs rad2 rl (not available yet)", field=key)
+            k, values = parse_grid(rl_config_cls, spec[len(RL_PREFIX):], "--grid")
+            grid.append((RL_PREFIX + k, tuple(values)))
+        else:
+            k, values = parse_grid(eval_config_cls(), spec, "--grid")
+            grid.append((k, tuple(values)))
+    return tuple(grid)
+
+
+def cell_eval_config(cfg: AblateConfig, cell: Cell):
+    """The EvalConfig of a cell: defaults, then ``eval_set``, then the cell's assignments."""
+    from rad2cli.overrides import apply_overrides
+
+    return apply_overrides(eval_config_cls()(), [*cfg.eval_set, *cell.eval], option="--grid")
+
+
+NOT_IN_RESULT = frozenset({"batch", "record", "backend", "ray_address", "workers"})
+"""EvalConfig fields that change how a cell runs, not its numbers (left out of the cell key)."""
+
+
+def cell_key(cfg: AblateConfig, base_id: str, cell: Cell, seed: int, eval_cfg) -> str:
+    """Hash of everything that determines a cell's result (two equal keys: reuse the run)."""
+    ev = {k: v for k, v in asdict(eval_cfg).items() if k not in NOT_IN_RESULT}
+    spec = {"runner": cfg.runner, "base": base_id, "dataset": cfg.dataset, "clips": cfg.clips, "budget": cfg.budget,
+            "eval": ev, "rl": list(cell.rl), "seed": int(seed)}
+    return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------- reuse
+def _closed_loop_path(info: dict) -> Path:
+    return Path(info["path"]) / "results" / "closed_loop.parquet"
+
+
+def finished_children(keys: set[str], command: str = "eval", root: Path | None = None) -> dict[str, dict]:
+    """Finished runs of ``command`` whose ``config.ablate.key`` is in ``keys`` (the newest per key)."""
+    from rad2cli.tracking.runs import list_runs
+
+    out: dict[str, dict] = {}
+    for info in list_runs(root, command=command, status="finished"):
+        tag = (info.get("config") or {}).get("ablate") or {}
+        if isinstance(tag, dict) and tag.get("key") in keys and _closed_loop_path(info).is_file():
+            out[tag["key"]] = info  # list_runs is oldest first: the newest wins
+    return out
+
+
+# --------------------------------------------------------------------------- tables
+def select_row(closed_loop, clips_group: str = "all", planner: str | None = None) -> dict:
+    """The reported row of a child's closed-loop table (the policy's row by default)."""
+    df = closed_loop
+    if not len(df):
+        raise ValueError("empty closed-loop table")
+    name = planner if planner is not None else str(df["planner"].iloc[0])
+    rows = df[(df["planner"] == name) & (df["clips"] == clips_group)]
+    if not len(rows):
+        groups = sorted(set(df.loc[df["planner"] == name, "clips"]))
+        raise ValueError(f"no closed-loop row for planner {name!r}, clips {clips_group!r} (has {groups or 'none'})")
+    return rows.iloc[0].to_dict()
+
+
+def summarize(results, keys: tuple[str, ...], metrics: tuple[str, ...] = TABLE_METRICS):
+    """Per-cell mean / std over seeds.
+
+    ``results``: one row per cell × seed with ``cell`` (label), one column per grid key,
+    ``seed``, ``status`` (finished / failed / ...), ``run``, ``error`` and the metrics (NaN
+    where the cell did not finish). Returns one row per cell in first-seen order:
+    ``cell``, the keys, ``seeds`` (finished), ``failed`` (count), ``runs``, ``error`` (first),
+    and ``<metric>`` (mean) / ``<metric>_std`` (sample std, NaN for < 2 seeds)."""
+    import numpy as np
+    import pandas as pd
+
+    out = []
+    for label, df in results.groupby("cell", sort=False):
+        ok = df[df["status"] == "finished"]
+        row = {"cell": label, **{k: df[k].iloc[0] for k in keys}, "seeds": int(len(ok)),
+               "failed": int((df["status"] != "finished").sum()), "runs": ",".join(str(r) for r in df["run"] if r),
+               "error": next((str(e) for e in df["error"] if isinstance(e, str) and e), "")}
+        for m in metrics:
+            v = ok[m].to_numpy(dtype=np.float64) if len(ok) else np.zeros(0)
+            row[m] = float(v.mean()) if len(v) else math.nan
+            row[f"{m}_std"] = float(v.std(ddof=1)) if len(v) >= 2 else math.nan
+        out.append(row)
+    return pd.DataFrame(out)
+
+
+def best_cells(summary, metrics: tuple[str, ...] = TABLE_METRICS, digits: int = 3) -> dict[str, set[int]]:
+    """Row positions holding the best mean per metric, compared as printed (``digits``
+    decimals; ties all bold); NaN never best."""
+    import numpy as np
+
+    best = {}
+    for m in metrics:
+        v = summary[m].to_numpy(dtype=np.float64)
+        if not np.isfinite(v).any():
+            best[m] = set()
+            continue
+        v = np.round(v, digits)  # ties as printed are all bold
+        target = np.nanmin(v) if m in LOWER_IS_BETTER else np.nanmax(v)
+        best[m] = {i for i in range(len(v)) if np.isfinite(v[i]) and v[i] == target}
+    return best
+
+
+def format_cell(mean: float, std: float, digits: int = 3) -> str:
+    """``0.337 ± 0.012``; the mean alone for one seed; ``failed`` for a cell without results."""
+    if not math.isfinite(mean):
+        return "failed"
+    return f"{mean:.{digits}f}" if not math.isfinite(std) else f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def table_rows(summary, keys: tuple[str, ...], bold: Callable[[str], str],
+               metrics: tuple[str, ...] = TABLE_METRICS) -> tuple[list[str], list[list[str]]]:
+    """Header and text rows of the table: the keys, seeds, the metrics (best bold via ``bold``), status."""
+    best = best_cells(summary, metrics)
+    header = [*keys, "seeds", *metrics, "status"]
+    rows = []
+    for i, r in enumerate(summary.to_dict("records")):
+        cells = [str(r[k]) for k in keys] + [str(r["seeds"])]
+        for m in metrics:
+            text = format_cell(r[m], r[f"{m}_std"])
+            cells.append(bold(text) if i in best[m] else text)
+        status = "ok" if not r["failed"] else f"{r['failed']} failed: {r['error']}"[:120]
+        cells.append(status)
+        rows.append(cells)
+    return header, rows
+
+
+def to_markdown(summary, keys: tuple[str, ...], title: str | None = None) -> str:
+    header, rows = table_rows(summary, keys, lambda s: f"**{s}**")
+    arrows = {m: (" ↓" if m in LOWER_IS_BETTER else " ↑") for m in TABLE_METRICS}
+    head = [h + arrows.get(h, "") for h in header]
+    lines = ([f"**{title}**", ""] if title else []) + ["| " + " | ".join(head) + " |",
+                                                         "|" + "|".join("---" for _ in head) + "|"]
+    lines += ["| " + " | ".join(c.replace("|", "\\|") for c in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def print_summary(summary, keys: tuple[str, ...], title: str | None = None, console=None) -> None:
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    console = console or Console()
+    header, rows = table_rows(summary, keys, lambda s: f"[bold]{s}[/bold]")
+    t = Table(title=title)
+    for h in header:
+        arrow = "" if h not in TABLE_METRICS else (" ↓" if h in LOWER_IS_BETTER else " ↑")
+        t.add_column(h + arrow, justify="left" if h == "status" else "right")
+    for row in rows:
+        t.add_row(*[c if c.startswith("[bold]") else escape(c) for c in row])
+    console.print(t)
+
+
+# --------------------------------------------------------------------------- plots
+def _numeric(values: list[str]):
+    try:
+        return [float(v) for v in values]
+    except ValueError:
+        return None
+
+
+def plot_curves(summary, keys: tuple[str, ...], folder: Path, metrics: tuple[str, ...] = TABLE_METRICS) -> list[Path]:
+    """One PNG per metric against the first varied key (one line per combination of the
+    others; error bars = std over seeds). Returns the files written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    folder.mkdir(parents=True, exist_ok=True)
+    x_key, rest = keys[0], keys[1:]
+    written = []
+    groups = summary.groupby(list(rest), sort=False) if rest else [((), summary)]
+    groups = list(groups)
+    for m in metrics:
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        for gkey, df in groups:
+            xs = [str(v) for v in df[x_key]]
+            num = _numeric(xs)
+            x = np.asarray(num) if num is not None else np.arange(len(xs))
+            y, e = df[m].to_numpy(np.float64), np.nan_to_num(df[f"{m}_std"].to_numpy(np.float64))
+            gk = gkey if isinstance(gkey, tuple) else (gkey,)
+            label = " ".join(f"{k}={v}" for k, v in zip(rest, gk)) or None
+            ax.errorbar(x, y, yerr=e, marker="o", capsize=3, label=label)
+            if num is not None and len(x) > 2 and x.min() > 0 and x.max() / x.min() >= 8:
+                ax.set_xscale("log", base=2)  # M = 8 .. 128: evenly spaced doublings
+                ax.minorticks_off()
+            if num is None or len(x) <= 12:
+                ax.set_xticks(x, xs)
+        ax.set_xlabel(x_key)
+        ax.set_ylabel(m + (" ↓" if m in LOWER_IS_BETTER else " ↑"))
+        ax.grid(alpha=0.3)
+        if rest:
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        path = folder / f"{m.replace('@', '_at_').replace('-', '_')}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def record_curves(path: Path, recording_id: str, summary, keys: tuple[str, ...],
+                  metrics: tuple[str, ...] = TABLE_METRICS) -> None:
+    """The same curves in the run's Rerun recording: ``ablation/<metric>[/<others>]`` Scalars on a
+    timeline named by the first varied key (its values when they are integers, else their index)."""
+    import numpy as np
+    import rerun as rr
+
+    from rad2cli.viz.recording import Recorder
+
+    x_key, rest = keys[0], keys[1:]
+    timeline = x_key.replace("/", "_")
+    with Recorder(path, recording_id, "train") as rec:
+        groups = list(summary.groupby(list(rest), sort=False)) if rest else [((), summary)]
+        for gkey, df in groups:
+            xs = [str(v) for v in df[x_key]]
+            num = _numeric(xs)
+            ints = num is not None and all(float(v).is_integer() for v in num)
+            seq = np.asarray([int(v) for v in num] if ints else range(len(xs)), dtype=np.int64)
+            gk = gkey if isinstance(gkey, tuple) else (gkey,)
+            suffix = "/".join(rr.escape_entity_path_part(f"{k}={v}") for k, v in zip(rest, gk))
+            for m in metrics:
+                y = df[m].to_numpy(np.float64)
+                ok = np.isfinite(y)
+                if not ok.any():
+                    continue
+                ent = "ablation/" + rr.escape_entity_path_part(m) + (f"/{suffix}" if suffix else "")
+                rec.stream.log(ent, rr.SeriesLines(names=m), static=True)
+                rec.stream.send_columns(ent, indexes=[rr.TimeColumn(timeline, sequence=seq[ok])],
+                                        columns=rr.Scalars.columns(scalars=y[ok]))
+        for m in metrics:
+            rec.add_plot(f"ablation/{rr.escape_entity_path_part(m)}", f"{m} vs {x_key}")
+
+
+# --------------------------------------------------------------------------- the command
+def resume_config(ablation_id: str) -> AblateConfig:
+    """The AblateConfig an earlier ablation ran with."""
+    from rad2cli.tracking.runs import find_run
+
+    info = find_run(ablation_id)
+    if info.get("command") != "ablate":
+        raise Rad2InputError(f"run {info['id']} is a {info.get('command')!r} run, not an ablation", field="resume")
+    c = dict(info.get("config") or {})
+    try:
+        c["grid"] = tuple((k, tuple(v)) for k, v in c["grid"])
+        c["eval_set"] = tuple(c.get("eval_set") or ())
+        return AblateConfig(**{k: c[k] for k in AblateConfig.__dataclass_fields__ if k in c})
+    except (KeyError, TypeError, ValueError) as e:
+        raise Rad2InputError(f"ablation {info['id']} has an unreadable config ({e})", file=Path(info["path"]) / "run.json",
+                             field="config") from None
+
+
+def _run_cell(runner, job: CellJob, reuse: dict | None, clips_group: str, planner: str | None) -> dict:
+    """One cell × seed: reuse the finished run ``reuse`` or call ``runner``; read its reported row.
+    Returns the per-seed result row (status finished / failed, metrics when finished)."""
+    import pandas as pd
+
+    from rad2cli.tracking.runs import find_run
+
+    row = {"run": "", "status": "failed", "reused": reuse is not None, "error": ""}
+    info = reuse
+    if info is None:
+        try:
+            info = find_run(runner(job))
+        except KeyboardInterrupt:
+            raise
+        except Exception as e:  # a failed cell is reported, not hidden (Rad2InputError included)
+            row["error"] = f"{type(e).__name__}: {e}".splitlines()[0][:300]
+            return row
+    row.update(run=info["id"], status=info.get("status", "finished"))
+    if row["status"] == "finished":
+        try:
+            m = select_row(pd.read_parquet(_closed_loop_path(info)), clips_group, planner)
+            row.update({k: float(m[k]) for k in TABLE_METRICS})
+        except (OSError, ValueError, KeyError) as e:
+            row.update(status="failed", error=f"results: {e}".splitlines()[0][:300])
+    return row
+
+
+def write_outputs(run, cfg: AblateConfig, base_id: str, summary, results) -> None:
+    """results/ablation.{md,parquet}, the per-seed table, plots/*.png, the Rerun curves, metrics."""
+    from rad2cli.sim.results import write_tables
+
+    write_tables(run.path / "results", {"ablation_runs": results})
+    summary.to_parquet(run.path / "results" / "ablation.parquet", index=False)
+    title = f"ablation {run.id}: {', '.join(cfg.keys)} on {base_id} (clips {cfg.clips_group})"
+    (run.path / "results" / "ablation.md").write_text(to_markdown(summary, cfg.keys, title))
+    plot_curves(summary, cfg.keys, run.path / "plots")
+    record_curves(run.path / "recording.rrd", run.id, summary, cfg.keys)
+    for j, r in enumerate(summary.to_dict("records")):
+        run.log_metrics(j, {f"ablation/{m}": r[m] for m in TABLE_METRICS if math.isfinite(r[m])})
+
+
+def ablate(cfg: AblateConfig, *, resume: str | None = None, fresh: bool = False, on_status=None, argv=None):
+    """Run (or resume) an ablation; returns (ablation run id, summary table, per-seed results table).
+
+    Bad input (unknown run, dataset, key or value; a base run without a generator) is
+    refused before anything runs; a cell that fails is a row with status ``failed``."""
+    import pandas as pd
+
+    from rad2cli.tracking.runs import find_run, start_run
+
+    if cfg.runner == "rl":
+        load_rl_runner()
+    runner = RUNNERS.get(cfg.runner)
+    if runner is None:
+        raise Rad2InputError(f"cells over {', '.join(k for k in cfg.keys if k.startswith(RL_PREFIX))} need rad2 rl "
+                             "(not available yet)", field="grid")
+    base = find_run(cfg.base)
+    if runner is run_eval_cell:
+        from rad2cli.evaluate import _checkpoint
+
+        _checkpoint(base)  # a base run without a generator is bad input, not a failure of every cell
+    if cfg.dataset is not None:
+        from rad2cli.data.store import open_dataset
+
+        open_dataset(cfg.dataset)
+    cells = cfg.cells()
+    eval_cfgs = [cell_eval_config(cfg, c) for c in cells]  # all checked before anything runs
+    seeds = [cfg.seed + s for s in range(cfg.seeds)]
+    jobs = [(c, e, s, cell_key(cfg, base["id"], c, s, e)) for c, e in zip(cells, eval_cfgs) for s in seeds]
+    parents = {"runs": [base["id"]] + ([find_run(resume)["id"]] if resume else [])}
+    config = {**asdict(cfg), "base": base["id"], "runner": cfg.runner, "cells": len(cells)}
+    with start_run("ablate", config=config, seed=cfg.seed, parents=parents, argv=argv) as run:
+        done = {} if fresh else finished_children({k for *_, k in jobs}, RUNNER_COMMAND[cfg.runner])
+        rows = []
+        for i, (cell, ecfg, seed, key) in enumerate(jobs):
+            reuse = done.get(key)
+            if on_status:
+                on_status(f"cell {i + 1}/{len(jobs)} {cell.label} seed {seed}"
+                          + (f": reusing {reuse['id']}" if reuse else ""))
+            job = CellJob(ablation=run.id, base=base["id"], cell=cell, seed=seed, dataset=cfg.dataset,
+                          clips=cfg.clips, budget=cfg.budget, eval_cfg=ecfg,
+                          tag={"key": key, "cell": cell.label, "seed": seed, "ablation": run.id},
+                          argv=tuple(argv) if argv is not None else None, on_status=on_status)
+            row = _run_cell(runner, job, reuse, cfg.clips_group, cfg.planner)
+            if row["status"] != "finished" and on_status:
+                on_status(f"cell {cell.label} seed {seed} failed: {row['error']}")
+            rows.append({"cell": cell.label, **{k: cell.value(k) for k in cfg.keys}, "seed": seed, "key": key, **row})
+        results = pd.DataFrame(rows)
+        for m in TABLE_METRICS:
+            if m not in results.columns:
+                results[m] = float("nan")
+        summary = summarize(results, cfg.keys)
+        write_outputs(run, cfg, base["id"], summary, results)
+        run.update(results={"cells": len(cells), "runs": int(len(results)), "reused": int(results["reused"].sum()),
+                            "failed": int((results["status"] != "finished").sum())})
+        return run.id, summary, results
+
+
+__all__ = ["AblateConfig", "CellJob", "PRESETS", "RUNNERS", "TABLE_METRICS", "ablate", "parse_grids", "register_runner",
+           "summarize"]

@@ -1,0 +1,68 @@
+"""``rad2 ablate``: a grid of settings → child runs → a paper-style table and curves."""
+
+from __future__ import annotations
+
+from typing import List, Optional
+
+import typer
+
+
+def ablate_cmd(
+    base: Optional[str] = typer.Option(None, "--base", help="Run every cell starts from (a pretrain run)."),
+    grid: List[str] = typer.Option([], "--grid", metavar="KEY=V1,V2",
+                                   help="A varied setting (repeatable; cells are the product), e.g. candidates=8,32 or "
+                                        "h_reuse=4,8. Keys: EvalConfig fields; rl.* keys need rad2 rl."),
+    preset: Optional[str] = typer.Option(None, "--preset",
+                                         help="A named grid: M (inference scaling, M = 8..128); pipeline, h_reuse, "
+                                              "filter, disc_init, group_size, entropy (need rad2 rl)."),
+    set_: List[str] = typer.Option([], "--set", metavar="KEY=VALUE", help="Fixed EvalConfig setting for every cell (repeatable)."),
+    dataset: Optional[str] = typer.Option(None, "--dataset", help="Evaluation dataset, e.g. a curated NAME:eval (default: the base run's)."),
+    clips: Optional[int] = typer.Option(None, "--clips", help="Evaluate a seeded sample of this many clips."),
+    seeds: int = typer.Option(1, "--seeds", help="Seeds per cell (mean ± std over them)."),
+    budget: Optional[int] = typer.Option(None, "--budget", help="Per-cell training budget (rl cells; unused by eval cells)."),
+    clips_group: str = typer.Option("all", "--clips-group", help="Clip group reported: all, safety, efficiency, other."),
+    planner: Optional[str] = typer.Option(None, "--planner", help="Planner row reported (default: the evaluated policy)."),
+    resume: Optional[str] = typer.Option(None, "--resume", help="Finish an earlier ablation: rerun only its missing or failed cells."),
+    fresh: bool = typer.Option(False, "--fresh", help="Run every cell again instead of reusing finished ones."),
+    seed: int = typer.Option(0, "--seed", help="First seed."),
+):
+    """Ablate settings over child runs; tabulate and plot the metrics.
+
+    Each cell × seed is an ordinary eval run naming the ablation as parent; finished cells
+    are reused. Table on screen, in results/ablation.md and .parquet; plots/ and a recording."""
+    import sys
+
+    from rad2cli.ablate import AblateConfig, ablate, parse_grids, print_summary, resume_config
+    from rad2cli.cli.common import console
+    from rad2cli.cli.progress import progress
+    from rad2cli.errors import Rad2InputError
+    from rad2cli.overrides import apply_overrides
+
+    if resume is not None:
+        if base or grid or preset:
+            raise Rad2InputError("--resume takes the base and grid of the earlier ablation; drop --base/--grid/--preset",
+                                 field="resume")
+        cfg = resume_config(resume)
+    else:
+        if base is None:
+            raise Rad2InputError("name the run to ablate with --base RUN", field="base")
+        from rad2cli.ablate import eval_config_cls
+
+        apply_overrides(eval_config_cls()(), set_, option="--set")  # checked before any run starts
+        cfg = AblateConfig(base=base, grid=parse_grids(grid, preset), dataset=dataset, clips=clips, seeds=seeds,
+                           seed=seed, budget=budget, clips_group=clips_group, planner=planner, eval_set=tuple(set_))
+    with progress("ablating") as prog:
+        run_id, summary, results = ablate(cfg, resume=resume, fresh=fresh, on_status=prog.stage, argv=sys.argv)
+    con = console()
+    print_summary(summary, cfg.keys, title=f"ablation {run_id} (clips {cfg.clips_group})", console=con)
+    reused = int(results["reused"].sum())
+    con.print(f"ablation run [bold]{run_id}[/]: {len(results)} cell runs ({reused} reused); "
+              f"table in runs/{run_id}/results/ablation.md, curves: rad2 view {run_id}")
+    failed = int((results["status"] != "finished").sum())
+    if failed:
+        console(stderr=True).print(f"{failed} cell run(s) failed; rerun with: rad2 ablate --resume {run_id}")
+        raise typer.Exit(1)
+
+
+def register(root: typer.Typer) -> None:
+    root.command("ablate")(ablate_cmd)
