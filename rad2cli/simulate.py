@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -10,6 +12,18 @@ from rad2cli.data.store import open_dataset
 from rad2cli.errors import Rad2InputError
 from rad2cli.sim.env import EnvConfig
 from rad2cli.tracking.runs import start_run
+
+
+def check_backend(backend: str, ray_address: str | None, workers: int | None) -> None:
+    """Refuse an unknown backend, --ray-address without ray, --workers under 1."""
+    from rad2cli.backends import BACKENDS
+
+    if backend not in BACKENDS:
+        raise Rad2InputError(f"--backend must be one of {', '.join(BACKENDS)}, not {backend!r}", field="backend")
+    if ray_address is not None and backend != "ray":
+        raise Rad2InputError("--ray-address needs --backend ray", field="ray-address")
+    if workers is not None and workers < 1:
+        raise Rad2InputError("--workers must be at least 1", field="workers")
 
 
 def select_clips(ds, clips: int | None, seed: int, scenario: str | None = None) -> list:
@@ -46,53 +60,248 @@ def record_traces(path, run_id: str, traces) -> None:
             log_rollout(rec, tr)
 
 
-def closed_loop(clips, planners, cfg, *, seed: int = 0, record: int = 0, batch: int = 64, rollouts: int = 1,
-                groups: dict[str, str] | None = None, on_chunk=None, record_candidates: bool = False,
-                keep_results: bool = False):
-    """Roll each planner out on ``clips`` in chunks of about ``batch`` environments.
+@dataclass(frozen=True)
+class PlannerSpec:
+    """How a worker builds a planner itself: a baseline by name, or the generator (with an
+    optional discriminator) from checkpoint paths; never a pickled model.
 
-    planners: (planner, select, traced) triples (select: a Selector or rule name);
-    ``rollouts`` environments per clip (a group from the same initial state, rollout
-    index 0..G−1); the first ``record`` clips of traced planners are kept as traces
-    (rollout 0). Each chunk of clips is packed once and shares one reference-BEV cache
-    across planners. Every environment draws from its own seed (run seed, clip, rollout),
-    so tables do not depend on ``batch``. Returns (rollouts table in planner order,
-    traces, results) with ``results`` the (scene, RolloutResult) pairs when
-    ``keep_results`` (else empty).
+    weights: new generator / discriminator weights for this batch (a state dict, or a
+    Ray ``ObjectRef`` to one, put once by the driver) loaded over the checkpoints;
+    ``weights_version`` names them, so a worker loads each version once (RL).
     """
-    import pandas as pd
 
+    name: str
+    """A baseline (log_replay, constant_velocity, pdm) or "generator"."""
+    select: str = "argmax"
+    """Selection rule: argmax, uniform/random or softmax."""
+    traced: bool = False
+    """Keep viewer traces of the first ``record`` clips."""
+    checkpoint: str | None = None
+    """Generator checkpoint (.safetensors), absolute path; "generator" only."""
+    candidates: int = 32
+    """M candidates per decision."""
+    steps: int | None = None
+    """DDIM steps K (None: the model's default)."""
+    discriminator: str | None = None
+    """Discriminator checkpoint reranking the candidates (None: uniform scores)."""
+    label: str | None = None
+    """Planner name in the tables (default: the planner's own)."""
+    weights: Any = None
+    """(generator state, discriminator state) for this batch, or None; see the class doc."""
+    weights_version: int = 0
+    """Cache key of ``weights``."""
+
+    def __post_init__(self):
+        if self.name == "generator" and not self.checkpoint:
+            raise Rad2InputError("the generator planner needs a checkpoint", field="checkpoint")
+
+
+@dataclass(frozen=True)
+class ChunkSpec:
+    """One task: everything a worker needs to roll out a chunk of clips, by reference.
+
+    Either ``dataset_path`` + ``clip_ids`` (workers read the clips themselves) or ``clips``
+    (in-process only). ``first``: index of the chunk's first clip among all clips of the
+    call (trace numbering, recording). ``planners``: PlannerSpecs, or (planner, select,
+    traced) triples of built planners (in-process only).
+    """
+
+    clip_ids: tuple[str, ...]
+    planners: tuple
+    env: EnvConfig
+    seed: int
+    rollouts: int = 1
+    first: int = 0
+    record: int = 0
+    dataset_path: str | None = None
+    groups: dict | None = None
+    record_candidates: bool = False
+    keep_results: bool = False
+    clips: tuple | None = None
+
+    @property
+    def shard_key(self) -> str:
+        """Chunks of the same clips go to the same worker (its reference-BEV cache)."""
+        return self.clip_ids[0] if self.clip_ids else ""
+
+
+@dataclass
+class ChunkResult:
+    """A chunk's rollout tables (one per planner), viewer traces and (planner name, scene,
+    RolloutResult) triples when ``keep_results``."""
+
+    tables: list
+    traces: list
+    results: list
+
+
+_WORKER_CACHE: dict[str, dict] = {"datasets": {}, "providers": {}, "planners": {}}
+"""Per-process caches of a worker (datasets, reference-BEV providers, built planners),
+kept between tasks; a few entries each (oldest dropped first)."""
+_CACHE_ENTRIES = {"datasets": 4, "providers": 2, "planners": 8}
+
+
+def _cached(kind: str, key, build):
+    c = _WORKER_CACHE[kind]
+    if key in c:
+        c[key] = c.pop(key)  # most recent last
+        return c[key]
+    v = build()
+    c[key] = v
+    while len(c) > _CACHE_ENTRIES[kind]:
+        c.pop(next(iter(c)))
+    return v
+
+
+def _resolve(obj):
+    """A state dict, or a Ray ObjectRef to one."""
+    if obj is not None and type(obj).__name__ == "ObjectRef":
+        import ray
+
+        return ray.get(obj)
+    return obj
+
+
+def build_planner(spec: PlannerSpec):
+    """The planner a spec describes (cached per process by spec, without its weights)."""
+    if spec.name != "generator":
+        from rad2cli.sim.planners import make_planner
+
+        def build_baseline():
+            p = make_planner(spec.name)
+            if spec.label:
+                p.name = spec.label
+            return p
+
+        return _cached("planners", (spec.name, spec.label), build_baseline)
+
+    def build():
+        from rad2cli.models.checkpoint import load_discriminator, load_generator
+        from rad2cli.models.planner import GeneratorPlanner
+
+        disc = load_discriminator(spec.discriminator) if spec.discriminator else None
+        p = GeneratorPlanner(load_generator(spec.checkpoint), spec.candidates, spec.steps, discriminator=disc,
+                             name=spec.label)
+        p.weights_version = 0
+        return p
+
+    p = _cached("planners", (spec.checkpoint, spec.discriminator, spec.candidates, spec.steps, spec.label), build)
+    if spec.weights is not None and p.weights_version != spec.weights_version:
+        g_state, d_state = (_resolve(w) for w in _resolve(spec.weights))
+        if g_state is not None:
+            p.gen.load_state_dict(g_state)
+        if d_state is not None and p.disc is not None:
+            p.disc.load_state_dict(d_state)
+        p.weights_version = spec.weights_version
+    return p
+
+
+def run_chunk(spec: ChunkSpec) -> ChunkResult:
+    """Roll every planner out on one chunk of clips (``rollouts`` environments per clip,
+    rollout index 0..G−1). The chunk is packed once and its reference BEVs are shared
+    across planners (and across chunks of the same worker when read from a dataset)."""
     from rad2cli.sim.bev import RasterProvider
     from rad2cli.sim.results import rollout_table
     from rad2cli.sim.rollout import run_closed_loop
     from rad2cli.sim.scene import pack_scenes
 
+    if spec.clips is not None:
+        clips = list(spec.clips)
+        provider = RasterProvider(spec.env.bev)
+    else:
+        from rad2cli.data.store import Dataset
+
+        ds = _cached("datasets", spec.dataset_path, lambda: Dataset(spec.dataset_path))
+        clips = ds.clips(list(spec.clip_ids))
+        provider = _cached("providers", (spec.dataset_path, spec.env.bev), lambda: RasterProvider(spec.env.bev))
+    G, lo = spec.rollouts, spec.first
+    scene = pack_scenes(clips)
+    scene_idx = np.repeat(np.arange(len(clips)), G)
+    rollout_idx = np.tile(np.arange(G), len(clips))
+    out = ChunkResult([], [], [])
+    for entry in spec.planners:
+        if isinstance(entry, PlannerSpec):
+            p, select, traced = build_planner(entry), entry.select, entry.traced
+        else:
+            p, select, traced = entry
+        want = [i * G for i in range(len(clips)) if lo + i < spec.record] if traced else []
+        res, tr = run_closed_loop(scene, p, spec.env, scene_idx=scene_idx, rollout_idx=rollout_idx, select=select,
+                                  seed=spec.seed, trace_envs=want, provider=provider,
+                                  record_candidates=spec.record_candidates)
+        out.tables.append(rollout_table(scene, res, planner=p.name, groups=spec.groups, rollout_idx=rollout_idx))
+        for t in tr:
+            t.rollout = lo + t.rollout // G
+        out.traces.extend(tr)
+        if spec.keep_results:
+            out.results.append((p.name, scene, res))
+    return out
+
+
+def chunk_specs(clip_ids, planners, cfg, *, seed: int = 0, record: int = 0, batch: int = 64, rollouts: int = 1,
+                groups: dict[str, str] | None = None, record_candidates: bool = False, keep_results: bool = False,
+                dataset_path: str | None = None, clips=None) -> list[ChunkSpec]:
+    """Split the clips into chunks of about ``batch`` environments (``batch // rollouts``
+    clips each, at least one), one ChunkSpec each."""
     if rollouts < 1:
         raise Rad2InputError("--rollouts must be at least 1", field="rollouts")
     per_chunk = max(1, batch // rollouts)
-    tables = [[] for _ in planners]
-    traces, results = [], []
-    for lo in range(0, len(clips), per_chunk):
-        chunk = clips[lo:lo + per_chunk]
-        scene = pack_scenes(chunk)
-        provider = RasterProvider(cfg.bev)
-        scene_idx = np.repeat(np.arange(len(chunk)), rollouts)
-        rollout_idx = np.tile(np.arange(rollouts), len(chunk))
-        for k, (p, select, traced) in enumerate(planners):
-            want = [i * rollouts for i in range(len(chunk)) if lo + i < record] if traced else []
-            res, tr = run_closed_loop(scene, p, cfg, scene_idx=scene_idx, rollout_idx=rollout_idx, select=select,
-                                      seed=seed, trace_envs=want, provider=provider,
-                                      record_candidates=record_candidates)
-            tables[k].append(rollout_table(scene, res, planner=p.name, groups=groups, rollout_idx=rollout_idx))
-            for t in tr:
-                t.rollout = lo + t.rollout // rollouts
-            traces.extend(tr)
-            if keep_results:
-                results.append((p.name, scene, res))
-        if on_chunk is not None:
-            on_chunk(len(chunk))
-    df = pd.concat([t for ts in tables for t in ts], ignore_index=True)
-    return df, traces, results
+    out = []
+    for lo in range(0, len(clip_ids), per_chunk):
+        ids = tuple(clip_ids[lo:lo + per_chunk])
+        out.append(ChunkSpec(ids, tuple(planners), cfg, seed, rollouts, lo, record, dataset_path,
+                             {c: groups[c] for c in ids if c in groups} if groups else None,
+                             record_candidates, keep_results,
+                             tuple(clips[lo:lo + per_chunk]) if clips is not None else None))
+    return out
+
+
+def closed_loop(clips, planners, cfg, *, seed: int = 0, record: int = 0, batch: int = 64, rollouts: int = 1,
+                groups: dict[str, str] | None = None, on_chunk=None, record_candidates: bool = False,
+                keep_results: bool = False, backend=None, dataset=None, clip_ids=None):
+    """Roll each planner out on ``clips`` in chunks of about ``batch`` environments.
+
+    planners: (planner, select, traced) triples (select: a Selector or rule name) or
+    :class:`PlannerSpec` s; ``rollouts`` environments per clip (a group from the same
+    initial state, rollout index 0..G−1); the first ``record`` clips of traced planners
+    are kept as traces (rollout 0). Each chunk of clips is packed once and shares one
+    reference-BEV cache across planners. Every environment draws from its own seed (run
+    seed, clip, rollout), so tables depend neither on ``batch`` nor on the backend.
+
+    backend: where chunks run (default :class:`~rad2cli.backends.LocalBackend`). Instead
+    of clip objects, pass ``dataset`` (a Dataset, or its folder) and ``clip_ids`` (and
+    ``clips=None``); a backend other than local needs these and PlannerSpecs (workers
+    read clips and checkpoints themselves). Returns (rollouts table in planner order,
+    traces, results) with ``results`` the (planner name, scene, RolloutResult) triples
+    when ``keep_results`` (else empty).
+    """
+    import pandas as pd
+
+    from rad2cli.backends import LocalBackend
+
+    backend = backend if backend is not None else LocalBackend()
+    remote = not isinstance(backend, LocalBackend)
+    if clips is None:
+        if dataset is None or clip_ids is None:
+            raise ValueError("closed_loop needs clips, or dataset and clip_ids")
+        path = str(Path(getattr(dataset, "path", dataset)).resolve())
+        ids = list(clip_ids)
+    else:
+        if remote:
+            raise ValueError(f"the {backend.name} backend reads clips itself: pass dataset= and clip_ids=")
+        path, ids = None, [c.clip_id for c in clips]
+    if remote and not all(isinstance(p, PlannerSpec) for p in planners):
+        raise ValueError(f"the {backend.name} backend builds planners from PlannerSpecs")
+    specs = chunk_specs(ids, planners, cfg, seed=seed, record=record, batch=batch, rollouts=rollouts, groups=groups,
+                        record_candidates=record_candidates, keep_results=keep_results, dataset_path=path,
+                        clips=clips)
+    done = backend.map(run_chunk, specs,
+                       on_result=(lambda i, r: on_chunk(len(specs[i].clip_ids))) if on_chunk is not None else None)
+    tables = [t for k in range(len(planners)) for r in done for t in r.tables[k:k + 1]]
+    traces = [t for r in done for t in r.traces]
+    results = [x for r in done for x in r.results]
+    if not tables:
+        return pd.DataFrame(), traces, results
+    return pd.concat(tables, ignore_index=True), traces, results
 
 
 @dataclass(frozen=True)
@@ -110,8 +319,15 @@ class SimConfig:
     batch: int = 64
     """Environments simulated at once (results do not depend on it)."""
     env: EnvConfig = field(default_factory=EnvConfig)
+    backend: str = "local"
+    """Where chunks run: "local" (this process) or "ray" (Ray workers)."""
+    ray_address: str | None = None
+    """Ray cluster to join ("auto", "HOST:6379", "ray://HOST:10001"); None: a local Ray instance."""
+    workers: int | None = None
+    """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
 
     def __post_init__(self):
+        check_backend(self.backend, self.ray_address, self.workers)
         if not self.planners:
             raise Rad2InputError("name at least one planner", field="planner")
         if self.batch < 1:
@@ -125,12 +341,21 @@ def simulate(dataset: str, cfg: SimConfig = SimConfig(), *, seed: int = 0, on_pr
     from rad2cli.sim.planners import make_planner
     from rad2cli.sim.results import metrics_table, write_tables
 
+    from rad2cli.backends import make_backend
+
     planner_objs = [make_planner(p) for p in cfg.planners]
     ds = open_dataset(dataset)
     ids = select_clips(ds, cfg.clips, seed, cfg.scenario)
     config = {"dataset": ds.ref, **asdict(cfg), "clips": len(ids)}
-    with start_run("sim run", config=config, seed=seed, parents={"datasets": [ds.version_ref]}, argv=argv) as run:
-        rollouts, traces, _ = closed_loop(ds.clips(ids), [(p, "argmax", True) for p in planner_objs], cfg.env,
+    backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
+    with backend, start_run("sim run", config=config, seed=seed, parents={"datasets": [ds.version_ref]},
+                            argv=argv) as run:
+        if backend.name == "local":
+            work = {"clips": ds.clips(ids), "planners": [(p, "argmax", True) for p in planner_objs]}
+        else:
+            work = {"clips": None, "dataset": ds, "clip_ids": ids,
+                    "planners": [PlannerSpec(p, "argmax", True) for p in cfg.planners]}
+        rollouts, traces, _ = closed_loop(work.pop("clips"), work.pop("planners"), cfg.env, **work, backend=backend,
                                           seed=seed, record=cfg.record, batch=cfg.batch, groups=ds.objectives(),
                                           on_chunk=lambda n: on_progress(n * len(planner_objs)) if on_progress else None)
         metrics = metrics_table(rollouts)
