@@ -1,45 +1,89 @@
-"""The whole chain on the embedded default: ingest synthetic → pretrain → eval (``rad2 demo``)."""
+"""The whole chain on the embedded default (``rad2 demo``): ingest synthetic → pretrain →
+eval → curate → rl → a small inference-scaling ablation of the RL run."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """Sizes of the embedded default run (about 10 minutes on a 2-core laptop CPU)."""
+    """Sizes of the embedded default run (README: measured time and memory)."""
 
     clips: int = 1200
     """Synthetic clips generated (training + held out)."""
     val_clips: int = 200
-    """Held-out clips for validation and evaluation."""
+    """Held-out clips for validation and evaluation of pretraining."""
     epochs: int = 3
     """Pretraining epochs."""
     max_steps: int | None = None
     """Cap on pretraining optimiser steps."""
     eval_clips: int | None = None
-    """Evaluate on this many of the held-out clips (None: all)."""
+    """Evaluate pretraining on this many of the held-out clips (None: all)."""
     candidates: int = 32
-    """M at evaluation."""
+    """M at evaluation and in RL."""
     name: str = "demo"
     """Dataset name."""
+    curate_rollouts: int = 4
+    """Rollouts per clip in curation."""
+    curate_candidates: int = 16
+    """M in curation (one drawn at random per decision)."""
+    curate_eval_clips: int = 128
+    """Eval clips per objective."""
+    rl_batches: int = 24
+    """RL batches (C = 16 clips × G = 4 rollouts each)."""
+    rl_clips_per_batch: int = 16
+    ablate_M: tuple[int, ...] = (8, 32)
+    """Inference-time scaling: the RL run evaluated at these M (empty: no ablation)."""
+    stages: tuple[str, ...] = field(default=("ingest", "pretrain", "eval", "curate", "rl", "ablate"))
 
 
 def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_stage=None, on_event=None):
-    """Returns (dataset ref, pretrain run id, eval run id, open-loop table, closed-loop table)."""
+    """Returns a dict: dataset, pretrain, eval (run ids), open_loop / closed_loop tables,
+    and when those stages ran curated (dataset ref), curate, rl, rl_headline, ablate."""
     from rad2cli.evaluate import EvalConfig, evaluate
     from rad2cli.ingest import ingest_synthetic
     from rad2cli.pretrain import PretrainConfig, pretrain
 
-    if on_stage:
-        on_stage(f"ingest: {cfg.clips} synthetic clips")
+    stage = on_stage or (lambda s: None)
+    out = {}
+    stage(f"ingest: {cfg.clips} synthetic clips")
     ds, _ = ingest_synthetic(cfg.name, cfg.clips, seed, workers=2)
-    if on_stage:
-        on_stage(f"pretrain on {ds.ref}")
+    out["dataset"] = ds.ref
+    stage(f"pretrain on {ds.ref}")
     pcfg = PretrainConfig(epochs=cfg.epochs, max_steps=cfg.max_steps, val_clips=cfg.val_clips)
     prun = pretrain(ds.ref, pcfg, seed=seed, on_event=on_event)
-    if on_stage:
-        on_stage(f"eval of {prun}")
+    out["pretrain"] = prun
+    stage(f"eval of {prun}")
     erun, ol, cl = evaluate(prun, ds.ref, clips=cfg.eval_clips, cfg=EvalConfig(candidates=cfg.candidates), seed=seed,
-                            on_status=on_stage)
-    return ds.ref, prun, erun, ol, cl
+                            on_status=stage)
+    out.update(eval=erun, open_loop=ol, closed_loop=cl)
+    if "curate" not in cfg.stages:
+        return out
+    from rad2cli.curate import CurateConfig, curate
+
+    stage(f"curate {ds.ref} with {prun}")
+    crun, cds, _, rep = curate(ds.ref, prun, CurateConfig(rollouts=cfg.curate_rollouts, candidates=cfg.curate_candidates,
+                                                          eval_clips=cfg.curate_eval_clips), seed=seed)
+    out.update(curate=crun, curated=cds.ref, curation=rep)
+    if "rl" not in cfg.stages:
+        return out
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.train import train_rl
+
+    stage(f"rl on {cds.ref}")
+    rrun, _, head = train_rl(cds.version_ref, prun, RLConfig(batches=cfg.rl_batches, candidates=cfg.candidates,
+                                                              clips_per_batch=cfg.rl_clips_per_batch,
+                                                              eval_every=max(cfg.rl_batches // 3, 1)),
+                             seed=seed, on_event=lambda kind, info: stage(info) if kind == "status" else None)
+    out.update(rl=rrun, rl_headline=head)
+    if "ablate" not in cfg.stages or not cfg.ablate_M:
+        return out
+    from rad2cli.ablate import AblateConfig, ablate
+
+    stage(f"ablate: {rrun} at M = {', '.join(map(str, cfg.ablate_M))}")
+    arun, table, _ = ablate(AblateConfig(base=rrun, grid=(("candidates", tuple(map(str, cfg.ablate_M))),),
+                                         dataset=f"{cds.version_ref}:eval", seed=seed,
+                                         eval_set=("baselines=", "record=0")), on_status=stage)
+    out.update(ablate=arun, ablation=table)
+    return out

@@ -43,14 +43,38 @@ class EvalConfig:
     """Environments simulated at once."""
     record: int = 8
     """Generator rollouts recorded for the viewer."""
+    backend: str = "local"
+    """Where closed-loop chunks run: "local" or "ray" (open loop stays in this process)."""
+    ray_address: str | None = None
+    """Ray cluster to join; None: a local Ray instance."""
+    workers: int | None = None
+    """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
+
+    def __post_init__(self):
+        from rad2cli.simulate import check_backend
+
+        check_backend(self.backend, self.ray_address, self.workers)
 
 
 def _checkpoint(info: dict) -> Path:
+    """The generator checkpoint of a pretrain run (best, else last) or of an rl run."""
     ck = Path(info["path"]) / "checkpoints"
-    for name in ("best.safetensors", "last.safetensors"):
+    for name in ("best.safetensors", "last.safetensors", "generator_best.safetensors", "generator_last.safetensors"):
         if (ck / name).is_file():
             return ck / name
     raise Rad2InputError(f"run {info['id']} has no generator checkpoint", file=ck, field="checkpoints")
+
+
+def _discriminator(info: dict, gen_ckpt: Path):
+    """The discriminator saved beside an rl run's generator checkpoint (None for pretrain runs)."""
+    if info.get("command") != "rl":
+        return None
+    from rad2cli.models.checkpoint import load_discriminator
+
+    path = gen_ckpt.with_name(gen_ckpt.name.replace("generator_", "discriminator_"))
+    if not path.is_file():
+        raise Rad2InputError(f"rl run {info['id']} has no discriminator checkpoint", file=path, field="checkpoints")
+    return load_discriminator(path).eval()
 
 
 def eval_clip_ids(info: dict, ds, clips: int | None, seed: int) -> list[str]:
@@ -118,42 +142,67 @@ def open_loop(gen, clips, cfg: EvalConfig, seed: int) -> pd.DataFrame:
 
 
 def evaluate(run_id: str, dataset: str | None = None, *, clips: int | None = None, cfg: EvalConfig = EvalConfig(),
-             seed: int = 0, on_status=None, argv=None):
-    """Evaluate the generator of run ``run_id``; returns (eval run id, open-loop table, closed-loop table)."""
+             seed: int = 0, on_status=None, argv=None, parent_runs: tuple[str, ...] = (), extra_config: dict | None = None):
+    """Evaluate the generator of run ``run_id``; returns (eval run id, open-loop table, closed-loop table).
+
+    ``parent_runs``: further runs named as parents before ``run_id`` (e.g. the ablation that
+    asked for this eval); ``extra_config``: merged into the eval run's config (e.g. the cell key)."""
     from rad2cli.data.store import open_dataset
     from rad2cli.models.checkpoint import load_generator
     from rad2cli.models.planner import GeneratorPlanner
     from rad2cli.sim.env import EnvConfig
     from rad2cli.sim.planners import make_planner
     from rad2cli.sim.results import metrics_table, write_tables
-    from rad2cli.simulate import closed_loop, record_traces
+    from rad2cli.backends import make_backend
+    from rad2cli.simulate import PlannerSpec, closed_loop, record_traces
     from rad2cli.tracking.runs import find_run, start_run
 
     info = find_run(run_id)
     ckpt = _checkpoint(info)
     gen = load_generator(ckpt)
     gen.check_sampling_args(cfg.candidates, cfg.sample_steps)
+    disc = _discriminator(info, ckpt)
     baselines = [make_planner(b) for b in cfg.baselines]
     dataset = dataset or (info.get("config") or {}).get("dataset")
+    if disc is not None and dataset and ":" not in dataset and not (info.get("config") or {}).get("eval_on_all"):
+        dataset = dataset + ":eval"  # an rl run is evaluated on its dataset's eval subsets
     if dataset is None:
         raise Rad2InputError("name the dataset to evaluate on with --dataset", field="dataset")
     ds = open_dataset(dataset)
     env_cfg = EnvConfig(h_reuse=cfg.h_reuse, agents=cfg.agents, replan_ttc_s=cfg.replan_ttc_s, plan=gen.plan_cfg,
                         obs=gen.obs_cfg, bev=gen.bev_cfg)
     ids = eval_clip_ids(info, ds, clips, seed)
-    config = {"run": info["id"], "checkpoint": str(ckpt), "dataset": ds.ref, "clips": len(ids), **asdict(cfg)}
-    with start_run("eval", config=config, seed=seed, parents={"datasets": [ds.version_ref], "runs": [info["id"]]},
+    config = {"run": info["id"], "checkpoint": str(ckpt), "dataset": ds.ref, "clips": len(ids), **asdict(cfg),
+              **(extra_config or {})}
+    backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
+    with backend, start_run("eval", config=config, seed=seed, parents={"datasets": [ds.version_ref], "runs": [*parent_runs, info["id"]]},
                    argv=argv) as run:
         (run.path / "clips.json").write_text(json.dumps(ids))
         clips_all = ds.clips(ids)
         if on_status:
             on_status(f"open loop on {len(ids)} clips")
         ol = open_loop(gen, clips_all, cfg, seed)
-        planner = GeneratorPlanner(gen, cfg.candidates, cfg.sample_steps, seed=seed)
+        planner = GeneratorPlanner(gen, cfg.candidates, cfg.sample_steps, seed=seed, discriminator=disc,
+                                   name="rad2" if disc is not None else None)
+        extra = []
+        if disc is not None:  # the imitation baseline RL started from, on the same clips
+            il = load_generator(_checkpoint(find_run(info["config"]["generator_run"])))
+            extra = [(GeneratorPlanner(il, cfg.candidates, cfg.sample_steps, seed=seed, name="IL (random candidate)"),
+                      "uniform", False)]
+            if backend.name != "local":
+                raise Rad2InputError("rl runs are evaluated on the local backend", field="backend")
         if on_status:
             on_status(f"closed loop: {', '.join([planner.name] + [b.name for b in baselines])}")
-        rollouts, traces, _ = closed_loop(clips_all, [(planner, "uniform", True)] + [(b, "argmax", False) for b in baselines],
-                                          env_cfg, seed=seed, record=cfg.record, batch=cfg.batch, groups=ds.objectives())
+        if backend.name == "local":
+            work = {"clips": clips_all, "planners": [(planner, "argmax" if disc is not None else "uniform", True)] + extra
+                    + [(b, "argmax", False) for b in baselines]}
+        else:  # workers read the clips and the checkpoint themselves
+            work = {"clips": None, "dataset": ds, "clip_ids": ids,
+                    "planners": [PlannerSpec("generator", "uniform", True, checkpoint=str(Path(ckpt).resolve()),
+                                             candidates=cfg.candidates, steps=cfg.sample_steps)]
+                    + [PlannerSpec(b) for b in cfg.baselines]}
+        rollouts, traces, _ = closed_loop(work.pop("clips"), work.pop("planners"), env_cfg, **work, backend=backend,
+                                          seed=seed, record=cfg.record, batch=cfg.batch, groups=ds.objectives())
         cl = metrics_table(rollouts)
         write_tables(run.path / "results", {"open_loop": ol, "closed_loop": cl, "rollouts": rollouts})
         for r in ol.itertuples(index=False):

@@ -15,11 +15,15 @@ def demo(
     eval_clips: Optional[int] = typer.Option(None, "--eval-clips", help="Evaluate on this many held-out clips."),
     candidates: int = typer.Option(32, "--candidates", "-M"),
     name: str = typer.Option("demo", "--name", help="Dataset name."),
+    rl_batches: int = typer.Option(24, "--rl-batches", help="RL batches (16 clips x 4 rollouts each)."),
+    quick: bool = typer.Option(False, "--quick", help="A few-minute smoke version of the whole chain."),
     seed: int = typer.Option(0, "--seed"),
 ):
-    """Run the whole chain (ingest, pretrain, eval) on synthetic logs.
+    """Run the whole chain on synthetic logs, from ingest to RL.
 
-    ingest synthetic → pretrain → eval; prints the open- and closed-loop tables."""
+    ingest synthetic → pretrain → eval → curate → rl → inference-scaling ablation; prints
+    the open- and closed-loop tables and the headline table: IL baseline vs RAD-2 on the
+    curated eval subsets."""
     import time
 
     from rad2cli.cli.common import console
@@ -29,28 +33,47 @@ def demo(
 
     if clips < 2 or not 1 <= val_clips < clips:
         raise Rad2InputError("need --clips ≥ 2 and 1 ≤ --val-clips < --clips", field="val_clips")
-    err = console(stderr=True)
+    from rad2cli.cli.progress import progress
+
     t0 = time.perf_counter()
-
-    def stage(s):
-        err.print(f"[{time.perf_counter() - t0:6.0f} s] {s}")
-
-    def event(kind, info):
-        if kind == "status":
-            stage(info)
-        elif kind == "start":
-            stage(f"training {info['total']} steps on {info['train_samples']} samples")
-        elif kind == "epoch":
-            stage(f"epoch {info['epoch']}: val ADE {info['val/ade']:.3f} m, FDE {info['val/fde']:.3f} m")
-
     cfg = DemoConfig(clips=clips, val_clips=val_clips, epochs=epochs, max_steps=max_steps, eval_clips=eval_clips,
-                     candidates=candidates, name=name)
-    ds, prun, erun, ol, cl = run_demo(cfg, seed=seed, on_stage=stage, on_event=event)
+                     candidates=candidates, name=name, rl_batches=rl_batches)
+    if quick:  # every stage, on a budget of minutes
+        from dataclasses import replace
+
+        cfg = replace(cfg, clips=96, val_clips=16, epochs=1, max_steps=60, eval_clips=16, candidates=8,
+                      curate_rollouts=3, curate_candidates=8, curate_eval_clips=12, rl_batches=3, rl_clips_per_batch=4,
+                      ablate_M=(4, 8))
+    with progress("demo", transient=False) as prog:
+        def event(kind, info):
+            if kind == "status":
+                prog.stage(info)
+            elif kind == "start":
+                prog.update(total=info["total"], completed=info.get("done", 0),
+                            description=f"pretrain: {info['total']} steps on {info['train_samples']} samples")
+            elif kind == "step":
+                prog.update(completed=info["step"], info=f"loss {info['loss']:.3f}")
+            elif kind == "epoch":
+                prog.print(f"epoch {info['epoch']}: val ADE {info['val/ade']:.3f} m, FDE {info['val/fde']:.3f} m")
+
+        def stage(s):  # a new stage: the step counter of the previous one no longer applies
+            prog.reset()
+            prog.stage(s)
+
+        out = run_demo(cfg, seed=seed, on_stage=stage, on_event=event)
     con = console()
-    print_table(ol, title="open loop (held-out clips)", console=con)
-    print_table(cl, title="closed loop in BEV-Warp (held-out clips)", console=con)
-    con.print(f"dataset {ds}; pretrain run {prun}; eval run {erun}; {time.perf_counter() - t0:.0f} s in all")
-    con.print(f"see a rollout: rad2 view {erun} --screenshot rollout.png   (or --web)")
+    print_table(out["open_loop"], title="open loop (held-out clips)", console=con)
+    print_table(out["closed_loop"], title="closed loop in BEV-Warp (held-out clips)", console=con)
+    if "curation" in out:
+        print_table(out["curation"], title=f"curation → {out['curated']}", console=con)
+    if "rl_headline" in out:
+        print_table(out["rl_headline"], title="IL baseline vs RAD-2 (safety/eval | efficiency/eval)", console=con)
+    runs = ", ".join(f"{k} {out[k]}" for k in ("pretrain", "eval", "curate", "rl", "ablate") if k in out)
+    con.print(f"dataset {out['dataset']}; runs: {runs}; {time.perf_counter() - t0:.0f} s in all (runs/ under "
+              f"$RAD2_HOME or the current folder)")
+    con.print(f"see a rollout: rad2 view {out['eval']} --screenshot rollout.png   (or --web)")
+    if "rl" in out:
+        con.print(f"see RL training: rad2 view {out['rl']}")
 
 
 def register(root: typer.Typer) -> None:

@@ -23,25 +23,28 @@ def eval_cmd(
     baseline: List[str] = typer.Option(["log_replay", "constant_velocity", "pdm"], "--baseline", help="Baseline planners (repeatable)."),
     record: int = typer.Option(8, "--record", help="Generator rollouts recorded for the viewer."),
     seed: int = typer.Option(0, "--seed"),
+    backend: str = typer.Option("local", "--backend", help="Where closed-loop chunks run: local or ray (Ray workers)."),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", metavar="ADDR",
+                                              help="Ray cluster to join (auto, HOST:6379, ray://HOST:10001); default a local Ray instance."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Ray workers, one CPU each (default: all CPUs Ray offers)."),
 ):
     """Score a generator closed- and open-loop against baselines.
 
     Tables on screen and in the eval run (Parquet + Markdown)."""
     import sys
 
-    from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
-
     from rad2cli.cli.common import console
     from rad2cli.evaluate import EvalConfig, evaluate
     from rad2cli.sim.results import print_table
 
     cfg = EvalConfig(candidates=candidates, sample_steps=steps, h_reuse=h_reuse, agents=agents, replan_ttc_s=replan_ttc,
-                     baselines=tuple(baseline), record=record, batch=batch)
-    with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
-                  console=console(stderr=True), transient=True) as prog:
-        task = prog.add_task("evaluating", total=None)
+                     baselines=tuple(baseline), record=record, batch=batch,
+                     backend=backend, ray_address=ray_address, workers=workers)
+    from rad2cli.cli.progress import progress
+
+    with progress("evaluating") as prog:
         run_id, ol, cl = evaluate(run, dataset, clips=clips, cfg=cfg, seed=seed, argv=sys.argv,
-                                  on_status=lambda s: prog.update(task, description=s))
+                                  on_status=prog.stage)
     con = console()
     print_table(ol, title=f"open loop — eval run {run_id}", console=con)
     print_table(cl, title=f"closed loop — eval run {run_id}", console=con)

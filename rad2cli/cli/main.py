@@ -6,7 +6,7 @@ from __future__ import annotations
 import typer
 
 from rad2cli import __version__
-from rad2cli.cli import curate, datasets, demo, evaluate, ingest, pretrain, runs, sim, view
+from rad2cli.cli import ablate, curate, datasets, demo, evaluate, ingest, pretrain, rl, runs, sim, view
 from rad2cli.cli.common import Rad2Group
 
 app = typer.Typer(
@@ -36,7 +36,7 @@ app.add_typer(ingest.app, name="ingest")
 app.add_typer(datasets.app, name="datasets")
 app.add_typer(runs.app, name="runs")
 
-for _mod in (sim, pretrain, curate, evaluate, view, demo):
+for _mod in (sim, pretrain, curate, rl, evaluate, ablate, view, demo):
     _mod.register(app)
 
 

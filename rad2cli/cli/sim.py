@@ -24,10 +24,12 @@ def run(
     seed: int = typer.Option(0, "--seed"),
     record: int = typer.Option(8, "--record", help="Rollouts recorded for the viewer (0: none)."),
     batch: int = typer.Option(64, "--batch", help="Environments simulated at once."),
+    backend: str = typer.Option("local", "--backend", help="Where chunks run: local (this process) or ray (Ray workers)."),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", metavar="ADDR",
+                                              help="Ray cluster to join (auto, HOST:6379, ray://HOST:10001); default a local Ray instance."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Ray workers, one CPU each (default: all CPUs Ray offers)."),
 ):
     """Drive the dataset's clips with baseline planners; metrics table on screen and in the run."""
-    from rich.progress import Progress
-
     import sys
 
     from rad2cli.cli.common import console
@@ -36,10 +38,12 @@ def run(
     from rad2cli.simulate import SimConfig, simulate
 
     cfg = SimConfig(planners=tuple(planner), clips=clips, scenario=scenario, record=record, batch=batch,
-                    env=EnvConfig(h_reuse=h_reuse, agents=agents, replan_ttc_s=replan_ttc))
-    with Progress(console=console(stderr=True), transient=True) as prog:
-        task = prog.add_task("simulating", total=None)
-        run_id, metrics, _ = simulate(dataset, cfg, seed=seed, argv=sys.argv, on_progress=lambda n: prog.advance(task, n))
+                    env=EnvConfig(h_reuse=h_reuse, agents=agents, replan_ttc_s=replan_ttc),
+                    backend=backend, ray_address=ray_address, workers=workers)
+    from rad2cli.cli.progress import progress
+
+    with progress("simulating (rollouts)") as prog:
+        run_id, metrics, _ = simulate(dataset, cfg, seed=seed, argv=sys.argv, on_progress=prog.advance)
     print_table(metrics, title=f"closed loop — run {run_id}", console=console())
 
 

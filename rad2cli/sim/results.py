@@ -66,8 +66,8 @@ def metrics_table(rollouts: pd.DataFrame, by: tuple[str, ...] = ("planner",)) ->
     for key, df in groups:
         key = key if isinstance(key, tuple) else (key,)
         for part, sub in [("all", df)] + [(g, df[df.group == g]) for g in GROUPS]:
-            if len(sub) == 0 or (part != "all" and len(sub) == len(df)):
-                continue
+            if len(sub) == 0 or (part == "other" and len(sub) == len(df)):
+                continue  # objective rows whenever present (tables by objective line up); "other" only as a part
             out = {
                 "min_ttc": sub.min_ttc.to_numpy(), "collided": sub.collided.to_numpy(),
                 "at_fault": sub.at_fault.to_numpy(), "off_road": sub.off_road.to_numpy(), "rho": sub.rho.to_numpy(),

@@ -1,0 +1,56 @@
+"""RAD-2 against its baselines over seeds (the headline numbers of ``rad2 rl``).
+
+Runs ``rad2 rl`` once per seed on a curated dataset from one pretrain run and prints JSON:
+per method (RAD-2 best/last, IL, G + untrained D, G + supervised scorer, PDM) the mean ±
+std over seeds of the paper's Tab. 1 columns (safety metrics on safety/eval, efficiency
+metrics on efficiency/eval), and the relative CR cut of RAD-2 against IL.
+
+    RAD2_HOME=... python benchmarks/rl_results.py --dataset demo-curated --generator PRETRAIN_RUN \
+        --seeds 0 1 2 --batches 30 [--set key=value ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import pandas as pd
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--dataset", required=True)
+    ap.add_argument("--generator", required=True)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--batches", type=int, default=30)
+    ap.add_argument("--set", action="append", default=[], help="RLConfig override key=value")
+    a = ap.parse_args()
+
+    from rad2cli.overrides import apply_overrides
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.train import train_rl
+
+    cfg = apply_overrides(RLConfig(batches=a.batches), a.set, option="--set")
+    heads, runs = [], []
+    t0 = time.perf_counter()
+    for s in a.seeds:
+        run_id, _, head = train_rl(a.dataset, a.generator, cfg, seed=s)
+        head = head.assign(seed=s)
+        heads.append(head)
+        runs.append(run_id)
+    allh = pd.concat(heads, ignore_index=True)
+    cols = [c for c in allh.columns if c not in ("method", "seed")]
+    g = allh.groupby("method", sort=False)[cols]
+    out = {"runs": runs, "seeds": a.seeds, "batches": a.batches, "seconds": time.perf_counter() - t0,
+           "mean": g.mean().round(4).to_dict(orient="index"), "std": g.std(ddof=0).round(4).to_dict(orient="index")}
+    per_seed = allh.pivot(index="seed", columns="method", values="safety CR")
+    for m in ("rad2 (best)", "rad2 (last)"):
+        if m in per_seed and "IL (random candidate)" in per_seed:
+            cut = 1 - per_seed[m] / per_seed["IL (random candidate)"]
+            out[f"CR cut vs IL, {m}"] = {"mean": round(float(cut.mean()), 4), "std": round(float(cut.std(ddof=0)), 4)}
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

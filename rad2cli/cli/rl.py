@@ -1,0 +1,120 @@
+"""``rad2 rl``: joint TC-GRPO (discriminator) + OGO (generator) in BEV-Warp."""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import typer
+
+from rad2cli.sim import defaults
+
+
+def rl_cmd(
+    ctx: typer.Context,
+    dataset: Optional[str] = typer.Option(None, "--dataset", help="Curated dataset NAME[@VERSION] (rad2 curate)."),
+    generator: Optional[str] = typer.Option(None, "--generator", help="Pretrain run whose generator RL starts from."),
+    group_size: int = typer.Option(4, "--group-size", help="G: rollouts per clip (the advantage group)."),
+    h_reuse: int = typer.Option(defaults.H_REUSE, "--h-reuse", help="Latched execution steps."),
+    candidates: int = typer.Option(32, "--candidates", "-M", help="Candidates per decision."),
+    steps: Optional[int] = typer.Option(None, "--steps", "-K", help="DDIM steps (default the model's)."),
+    clips_per_batch: int = typer.Option(16, "--clips-per-batch", help="C: clips per batch (B = C x G)."),
+    batches: Optional[int] = typer.Option(None, "--batches", help="Batches to train (default 40 unless --minutes)."),
+    minutes: Optional[float] = typer.Option(None, "--minutes", help="Stop collecting after this many minutes."),
+    temperature: float = typer.Option(0.05, "--temperature", help="Exploration: p ~ exp(score / temperature)."),
+    clip_eps: float = typer.Option(0.2, "--clip-eps", help="PPO clip range epsilon."),
+    filter_std: float = typer.Option(0.02, "--filter-std", help="Clip filtering: drop groups with reward std under this."),
+    entropy_target: float = typer.Option(0.45, "--entropy-target", help="Target mean Bernoulli entropy (nats)."),
+    disc_lr: float = typer.Option(3e-4, "--disc-lr", help="Discriminator learning rate."),
+    disc_steps: int = typer.Option(4, "--disc-steps", help="Discriminator steps per batch."),
+    gamma_safe: float = typer.Option(2.0, "--gamma-safe", help="OGO: compress decisions with TTC under this (s)."),
+    rho_compress: float = typer.Option(0.8, "--rho-compress", help="OGO travel scale when compressing (< 1)."),
+    rho_extend: float = typer.Option(1.15, "--rho-extend", help="OGO travel scale when extending (> 1)."),
+    gen_lr: float = typer.Option(5e-5, "--gen-lr", help="Generator learning rate."),
+    eval_every: int = typer.Option(10, "--eval-every", help="Evaluate every N batches."),
+    eval_clips: Optional[int] = typer.Option(None, "--eval-clips", help="Eval clips per objective (default all)."),
+    val_clips: int = typer.Option(24, "--val-clips", help="Validation clips per objective (from train)."),
+    agents: str = typer.Option(defaults.AGENTS, "--agents", help="Other road users: log or idm."),
+    no_disc_rl: bool = typer.Option(False, "--no-disc-rl", help="Do not train the discriminator."),
+    no_ogo: bool = typer.Option(False, "--no-ogo", help="Do not fine-tune the generator (OGO)."),
+    no_il_mix: bool = typer.Option(False, "--no-il-mix", help="OGO without the imitation loss."),
+    no_filter: bool = typer.Option(False, "--no-filter", help="Keep every group (no clip filtering)."),
+    no_entropy: bool = typer.Option(False, "--no-entropy", help="No adaptive entropy bonus."),
+    no_baselines: bool = typer.Option(False, "--no-baselines", help="Skip the baseline evaluations at the end."),
+    disc_init: str = typer.Option("head", "--disc-init", help="Discriminator init: head (from G) or random."),
+    seed: int = typer.Option(0, "--seed"),
+    resume: Optional[str] = typer.Option(None, "--resume", help="Continue an rl run from its last state."),
+):
+    """Train the planner in closed loop: TC-GRPO for D, OGO for G.
+
+    Prints the paper's Tab. 1 layout (safety metrics on safety/eval, efficiency on
+    efficiency/eval) for RAD-2 against IL, an untrained and a supervised scorer, and PDM."""
+    import sys
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from rad2cli.cli.common import console
+    from rad2cli.errors import Rad2InputError
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.train import train_rl
+    from rad2cli.sim.results import print_table
+
+    if resume is None and (dataset is None or generator is None):
+        raise Rad2InputError("give --dataset and --generator (or --resume RUN)", field="dataset")
+    cfg = _config(group_size=group_size, h_reuse=h_reuse, candidates=candidates, sample_steps=steps,
+                   clips_per_batch=clips_per_batch, batches=batches if (batches or minutes) else 40, minutes=minutes,
+                   temperature=temperature, clip_eps=clip_eps, filter_std=filter_std, entropy_target=entropy_target,
+                   disc_lr=disc_lr, disc_steps=disc_steps, gamma_safe_s=gamma_safe, rho_compress=rho_compress,
+                   rho_extend=rho_extend, gen_lr=gen_lr, eval_every=eval_every, eval_clips=eval_clips,
+                   val_clips=val_clips, agents=agents, disc_rl=not no_disc_rl, ogo=not no_ogo, il_mix=not no_il_mix,
+                   filter=not no_filter, entropy=not no_entropy, baselines=not no_baselines, disc_init=disc_init)
+    if resume is not None:  # the resumed run's settings, except those given on this command line
+        from dataclasses import fields, replace
+
+        from typer._click.core import ParameterSource
+
+        from rad2cli.tracking.runs import find_run
+
+        old = find_run(resume).get("config") or {}
+        given = {p for p in ctx.params if ctx.get_parameter_source(p) == ParameterSource.COMMANDLINE}
+        names = {f.name for f in fields(RLConfig)}
+        keep = {k: (tuple(v) if isinstance(v, list) else v) for k, v in old.items() if k in names}
+        cfg = replace(RLConfig(**keep), **{k: getattr(cfg, k) for k in _FLAG_FIELDS if _FLAG_FIELDS[k] in given})
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                  TimeElapsedColumn(), console=console(stderr=True), transient=True) as prog:
+        task = prog.add_task("rl", total=None, info="")
+
+        def on_event(kind, info):
+            if kind == "status":
+                prog.update(task, description=str(info))
+            elif kind == "start":
+                prog.update(task, description="rl", total=info["total"], completed=info["done"])
+            elif kind == "batch":
+                prog.update(task, description="rl", completed=info["batch"],
+                            info=f"reward {info['rollout/reward_mean']:.2f} CR {info['rollout/collision_rate']:.2f}")
+
+        run_id, table, head = train_rl(dataset, generator, cfg, seed=seed, resume=resume, on_event=on_event,
+                                       argv=sys.argv)
+    con = console()
+    print_table(head, title=f"RL — run {run_id} (safety/eval | efficiency/eval)", console=con)
+    con.print(f"view: rad2 view {run_id}")
+
+
+_FLAG_FIELDS = {  # RLConfig field -> the CLI parameter that sets it
+    "group_size": "group_size", "h_reuse": "h_reuse", "candidates": "candidates", "sample_steps": "steps",
+    "clips_per_batch": "clips_per_batch", "batches": "batches", "minutes": "minutes", "temperature": "temperature",
+    "clip_eps": "clip_eps", "filter_std": "filter_std", "entropy_target": "entropy_target", "disc_lr": "disc_lr",
+    "disc_steps": "disc_steps", "gamma_safe_s": "gamma_safe", "rho_compress": "rho_compress",
+    "rho_extend": "rho_extend", "gen_lr": "gen_lr", "eval_every": "eval_every", "eval_clips": "eval_clips",
+    "val_clips": "val_clips", "agents": "agents", "disc_rl": "no_disc_rl", "ogo": "no_ogo", "il_mix": "no_il_mix",
+    "filter": "no_filter", "entropy": "no_entropy", "baselines": "no_baselines", "disc_init": "disc_init",
+}
+
+
+def _config(**kw):
+    from rad2cli.rl.config import RLConfig
+
+    return RLConfig(**kw)
+
+
+def register(root: typer.Typer) -> None:
+    root.command("rl")(rl_cmd)

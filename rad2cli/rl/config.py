@@ -1,0 +1,129 @@
+"""``RLConfig``: every knob of ``rad2 rl`` as a documented field (after TRL's GRPOConfig).
+
+Values the paper leaves open were chosen from measurements on the embedded benchmark
+(README, "Joint RL"); each is a flag.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from rad2cli.errors import Rad2InputError
+from rad2cli.sim.defaults import AGENTS, H_REUSE
+
+DISC_INITS = ("head", "random")
+
+
+@dataclass(frozen=True)
+class RLConfig:
+    """Joint TC-GRPO + OGO settings."""
+
+    # -- collection --------------------------------------------------------------
+    group_size: int = 4
+    """G: rollouts per clip from the same initial state (the advantage group)."""
+    clips_per_batch: int = 16
+    """C: clips per batch (balanced between safety and efficiency); B = C × G environments."""
+    h_reuse: int = H_REUSE
+    """Latched execution steps."""
+    candidates: int = 32
+    """M candidates per decision."""
+    sample_steps: int | None = None
+    """DDIM steps K (None: the model's default)."""
+    agents: str = AGENTS
+    """Other road users ("log" or "idm")."""
+    temperature: float = 0.05
+    """Exploration: candidates are drawn with p ∝ exp(D score / τ) (score units)."""
+    batches: int | None = 40
+    """Stop after this many batches (None: only the --minutes budget)."""
+    minutes: float | None = None
+    """Stop collecting after this many minutes (None: only --batches)."""
+    buffer_batches: int = 8
+    """FIFO buffer capacity (batches); the generator updates once per full turnover."""
+    # -- TC-GRPO (discriminator) --------------------------------------------------
+    disc_rl: bool = True
+    """Train the discriminator with TC-GRPO (False: keep its initial weights)."""
+    disc_init: str = "head"
+    """"head": the discriminator's encoders start from the generator's; "random": from scratch."""
+    clip_eps: float = 0.2
+    """ε of the clipped ratio."""
+    filter: bool = True
+    """Drop groups whose reward std is under ``filter_std`` (clip filtering)."""
+    filter_std: float = 0.02
+    """Reward std threshold of clip filtering (reward units)."""
+    disc_lr: float = 3e-4
+    """AdamW learning rate of the discriminator."""
+    disc_minibatch: int = 256
+    """Decisions per discriminator step."""
+    disc_steps: int = 4
+    """Discriminator steps per batch, each on a fresh balanced sample of the whole buffer."""
+    entropy: bool = True
+    """Adaptive entropy bonus β = exp(λ)·1[H̄ < target]."""
+    entropy_target: float = 0.45
+    """Target mean Bernoulli entropy of the chosen scores (nats; max ln 2 ≈ 0.693)."""
+    entropy_lambda0: float = -2.0
+    """Initial λ."""
+    entropy_lr: float = 0.5
+    """Learning rate of λ."""
+    # -- OGO (generator) --------------------------------------------------------------
+    ogo: bool = True
+    """Fine-tune the generator on retimed targets once per buffer turnover."""
+    gamma_safe_s: float = 2.0
+    """γ_safe: a decision whose latched interval's min TTC is under this is compressed (s)."""
+    rho_compress: float = 0.8
+    """ρ < 1: travel over the horizon is scaled by this for safety-driven deceleration."""
+    rho_extend: float = 1.15
+    """ρ' > 1: travel scale for efficiency-driven acceleration."""
+    lag_m: float = 1.0
+    """A decision lags the expert when its progress trails the log by more than this (m)."""
+    il_mix: bool = True
+    """Mix the imitation loss on expert samples into OGO fine-tuning."""
+    il_weight: float = 1.0
+    """Weight of the imitation loss in the mix."""
+    gen_lr: float = 5e-5
+    """AdamW learning rate of the generator."""
+    gen_minibatch: int = 32
+    """Targets per generator step."""
+    gen_steps: int = 16
+    """Generator steps per turnover."""
+    # -- evaluation ----------------------------------------------------------------------
+    eval_every: int = 10
+    """Evaluate every this many batches (and at the end)."""
+    val_clips: int = 24
+    """Validation clips per objective held out of the train subsets (model selection)."""
+    eval_clips: int | None = None
+    """Eval clips per objective (None: the whole eval subsets)."""
+    baselines: bool = True
+    """Also evaluate IL, the untrained discriminator, the supervised scorer and PDM."""
+    scorer_clips: int = 64
+    """Train clips rolled out to train the supervised (rule-based) scorer baseline."""
+    scorer_steps: int = 60
+    """Optimiser steps of the supervised scorer."""
+    env_batch: int = 64
+    """Environments simulated at once in evaluation."""
+
+    def __post_init__(self):
+        def bad(msg, f):
+            raise Rad2InputError(msg, field=f)
+
+        if self.group_size < 2:
+            bad("--group-size must be at least 2 (advantages are relative to a group)", "group_size")
+        if self.candidates < self.group_size:
+            bad(f"-M {self.candidates} must be at least the group size {self.group_size}", "candidates")
+        if self.clips_per_batch < 1:
+            bad("--clips-per-batch must be at least 1", "clips_per_batch")
+        if self.batches is None and self.minutes is None:
+            bad("give --batches or --minutes", "batches")
+        if self.batches is not None and self.batches < 1:
+            bad("--batches must be at least 1", "batches")
+        if self.minutes is not None and not self.minutes > 0:
+            bad("--minutes must be positive", "minutes")
+        if self.disc_init not in DISC_INITS:
+            bad(f"--disc-init must be one of {', '.join(DISC_INITS)}", "disc_init")
+        if not 0 < self.clip_eps < 1:
+            bad("--clip-eps must be in (0, 1)", "clip_eps")
+        if not 0 < self.rho_compress < 1 or not self.rho_extend > 1:
+            bad("need 0 < --rho-compress < 1 < --rho-extend", "rho_compress")
+        if not self.temperature > 0:
+            bad("--temperature must be positive", "temperature")
+        if self.buffer_batches < 1 or self.eval_every < 1:
+            bad("--buffer-batches and --eval-every must be at least 1", "buffer_batches")

@@ -1,0 +1,52 @@
+"""TC-GRPO's clipped objective for the discriminator at its decision points (paper Eq. L, J_RL).
+
+For decision d of rollout i, chosen trajectory τ* with score s_new = D_φ(τ*|o) and the
+score s_old it had when it was collected, ratio ρ = s_new / s_old and
+
+    L_d = min(ρ A_i, clip(ρ, 1 − ε, 1 + ε) A_i),
+    J = Σ_d w_d (L_d + β H_d) / Σ_d w_d,   w_d = 1 / Σ_i |K_i| of d's group,
+
+so every group counts once and its decisions share its weight (the paper's 1/Σ|K_i|
+normalisation). The loss minimised is −J.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from rad2cli.rl.entropy import bernoulli_entropy
+
+
+class ClippedLoss(NamedTuple):
+    loss: torch.Tensor
+    """Scalar −J (differentiable)."""
+    objective: float
+    """J without the entropy bonus."""
+    ratio_mean: float
+    clip_fraction: float
+    """Share of decisions whose ratio lies outside [1 − ε, 1 + ε]."""
+    approx_kl: float
+    """Mean of (ρ − 1) − ln ρ ≥ 0 (the k3 estimator)."""
+    entropy: float
+    """Weighted mean Bernoulli entropy H̄ of the new scores."""
+
+
+def clipped_objective(new_scores: torch.Tensor, old_scores: torch.Tensor, advantages: torch.Tensor,
+                      weights: torch.Tensor | None = None, clip_eps: float = 0.2, beta: float = 0.0) -> ClippedLoss:
+    """All inputs (D,); scores in (0, 1]."""
+    w = torch.ones_like(new_scores) if weights is None else weights.to(new_scores.dtype)
+    w = w / w.sum().clamp_min(1e-12)
+    ratio = new_scores / old_scores.clamp_min(1e-6)
+    adv = advantages.to(new_scores.dtype)
+    surr = torch.minimum(ratio * adv, ratio.clamp(1 - clip_eps, 1 + clip_eps) * adv)
+    ent = bernoulli_entropy(new_scores)
+    obj = (w * surr).sum()
+    loss = -(obj + beta * (w * ent).sum())
+    with torch.no_grad():
+        r = ratio.detach()
+        clipped = ((r < 1 - clip_eps) | (r > 1 + clip_eps)).to(r.dtype)
+        kl = ((r - 1) - r.clamp_min(1e-12).log())
+    return ClippedLoss(loss, float(obj.detach()), float((w * r).sum()), float((w * clipped).sum()),
+                       float((w * kl).sum()), float((w * ent.detach()).sum()))

@@ -1,0 +1,76 @@
+"""On-policy generator optimisation: longitudinal retiming targets (paper Sec. 3.3.3).
+
+A planned trajectory τ (Tp waypoints at t_k = k·Δt, ego frame, starting from the origin)
+keeps its spatial path; only how far along it the ego is at each time changes. With
+s(t) the travel along the path and T = t_Tp the horizon, a constant acceleration offset
+δa re-integrated over the horizon gives
+
+    s'(t) = s(t) + ½ δa t²,    δa = 2 (ρ − 1) s(T) / T²    ⇒  s'(T) = ρ · s(T),
+
+so travel over the horizon is scaled by ρ: compression (ρ < 1, δa ≤ 0: safety-driven
+deceleration) or extension (ρ' > 1, δa ≥ 0: efficiency-driven acceleration). Sign-aware:
+a decelerating profile stops rather than reverses (s' is kept non-decreasing and ≥ 0).
+Past the path's end it is extended straight along its last segment. A stationary
+trajectory (s(T) ≈ 0) stays put.
+
+Which decisions get a target (:func:`ogo_labels`): the latched interval's minimum TTC
+under γ_safe → compress; otherwise, when the ego lags the expert by more than
+``lag_m`` → extend; others get none.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def path_arclength(traj: np.ndarray) -> np.ndarray:
+    """Travel (D, Tp) along each path from the origin through its waypoints (D, Tp, 2)."""
+    pts = np.concatenate([np.zeros(traj.shape[:1] + (1, 2)), traj], 1)
+    return np.cumsum(np.linalg.norm(np.diff(pts, axis=1), axis=-1), 1)
+
+
+def points_at(traj: np.ndarray, s: np.ndarray, s_query: np.ndarray) -> np.ndarray:
+    """Points (D, Q, 2) at travel s_query (D, Q) along paths (D, Tp, 2) with travel s (D, Tp);
+    beyond the end, straight on along the last segment."""
+    D, Tp, _ = traj.shape
+    pts = np.concatenate([np.zeros((D, 1, 2)), traj], 1)  # (D, Tp+1, 2)
+    sp = np.concatenate([np.zeros((D, 1)), s], 1)
+    out = np.empty(s_query.shape + (2,))
+    for d in range(D):  # np.interp is 1-D; D is a minibatch of decisions (not a hot path)
+        seg = np.diff(pts[d], axis=0)
+        L = np.linalg.norm(seg, axis=-1)
+        if sp[d, -1] < 1e-9:
+            out[d] = 0.0
+            continue
+        keep = np.concatenate([[True], L > 1e-9])
+        ss, pp = sp[d][keep], pts[d][keep]
+        q = s_query[d]
+        out[d, :, 0] = np.interp(q, ss, pp[:, 0])
+        out[d, :, 1] = np.interp(q, ss, pp[:, 1])
+        beyond = q > ss[-1]
+        if beyond.any():
+            last = pp[-1] - pp[-2] if len(pp) >= 2 else np.array([1.0, 0.0])
+            u = last / max(np.linalg.norm(last), 1e-9)
+            out[d, beyond] = pp[-1] + (q[beyond] - ss[-1])[:, None] * u
+    return out
+
+
+def retime(traj: np.ndarray, ratio: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Retimed trajectories (D, Tp, 2) with travel over the horizon scaled by ratio (D,),
+    and the acceleration offsets δa (D,) m/s² used."""
+    traj = np.asarray(traj, np.float64)
+    ratio = np.broadcast_to(np.asarray(ratio, np.float64), traj.shape[:1])
+    Tp = traj.shape[1]
+    t = dt_s * np.arange(1, Tp + 1)
+    s = path_arclength(traj)
+    dA = 2.0 * (ratio - 1.0) * s[:, -1] / t[-1] ** 2
+    s_new = s + 0.5 * dA[:, None] * t[None] ** 2
+    s_new = np.maximum.accumulate(np.maximum(s_new, 0.0), axis=1)  # stop, never reverse
+    return points_at(traj, s, s_new), dA
+
+
+def ogo_labels(min_ttc_s: np.ndarray, lag_m: np.ndarray, gamma_safe_s: float, lag_threshold_m: float) -> np.ndarray:
+    """(D,) int8: −1 compress (TTC under γ_safe), +1 extend (lagging, no risk), 0 none."""
+    risky = np.asarray(min_ttc_s) < gamma_safe_s
+    lag = (np.asarray(lag_m) > lag_threshold_m) & ~risky
+    return np.where(risky, -1, np.where(lag, 1, 0)).astype(np.int8)

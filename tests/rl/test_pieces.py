@@ -1,0 +1,127 @@
+"""RL pieces with known answers: advantages, the clipped objective, the entropy coefficient,
+the FIFO buffer, the OGO retiming."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from rad2cli.rl.advantages import group_advantages
+from rad2cli.rl.buffer import DecisionBuffer
+from rad2cli.rl.entropy import bernoulli_entropy, entropy_coefficient, lambda_step
+from rad2cli.rl.losses import clipped_objective
+from rad2cli.rl.ogo import ogo_labels, path_arclength, retime
+
+
+def test_group_advantages_hand_computed_and_degenerate_groups():
+    r = np.array([1.0, 3.0, 2.0, 2.0, 5.0, 5.0])
+    g = np.array([0, 0, 1, 1, 2, 2])
+    out = group_advantages(r, g, min_std=0.5)
+    # group 0: mean 2, std 1 -> -1, +1; groups 1 and 2 have zero std -> 0 and dropped
+    np.testing.assert_allclose(out.advantages, [-1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(out.group_std, [1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(out.keep, [True, True, False, False, False, False])
+    r2 = np.array([0.0, 0.3, 0.6, 0.0])
+    a = group_advantages(r2, np.zeros(4))
+    assert a.advantages.mean() == pytest.approx(0.0) and a.advantages.std() == pytest.approx(1.0)
+    assert not group_advantages(r2, np.zeros(4), min_std=0.5).keep.any()
+
+
+@pytest.mark.parametrize("adv, old, new, expect", [
+    (1.0, 0.5, 0.55, 1.1),     # inside the clip range, A > 0: rho A
+    (1.0, 0.5, 0.75, 1.2),     # above 1 + eps, A > 0: clipped at 1.2
+    (1.0, 0.5, 0.25, 0.5),     # below 1 - eps, A > 0: the min keeps rho A = 0.5 (no clipping benefit)
+    (-1.0, 0.5, 0.75, -1.5),   # A < 0, rho above the range: min picks rho A = -1.5
+    (-1.0, 0.5, 0.25, -0.8),   # A < 0, rho below the range: clipped at (1 - eps) A = -0.8
+])
+def test_clipped_objective_both_signs(adv, old, new, expect):
+    out = clipped_objective(torch.tensor([new]), torch.tensor([old]), torch.tensor([adv]), clip_eps=0.2)
+    assert out.objective == pytest.approx(expect)
+    assert float(out.loss) == pytest.approx(-expect)
+    assert out.clip_fraction == (0.0 if abs(new / old - 1) <= 0.2 else 1.0)
+
+
+def test_clipped_objective_weights_and_gradients():
+    new = torch.tensor([0.5, 0.5, 0.5], requires_grad=True)
+    out = clipped_objective(new, torch.tensor([0.5, 0.5, 0.5]), torch.tensor([1.0, -1.0, 3.0]),
+                            torch.tensor([0.5, 0.5, 1.0]), clip_eps=0.2, beta=0.0)
+    assert out.objective == pytest.approx((0.5 * 1 - 0.5 * 1 + 1.0 * 3) / 2.0)
+    out.loss.backward()
+    # d(-J)/ds_new = -w A / s_old / sum(w)
+    np.testing.assert_allclose(new.grad.numpy(), [-0.5, 0.5, -3.0], atol=1e-6)
+    assert out.approx_kl == pytest.approx(0.0, abs=1e-9)
+    ent = clipped_objective(torch.tensor([0.5]), torch.tensor([0.5]), torch.tensor([0.0]), beta=2.0)
+    assert float(ent.loss) == pytest.approx(-2.0 * math.log(2))
+
+
+def test_entropy_coefficient_only_below_target():
+    assert float(bernoulli_entropy(torch.tensor(0.5))) == pytest.approx(math.log(2))
+    assert entropy_coefficient(0.0, 0.6, 0.45) == 0.0
+    assert entropy_coefficient(math.log(0.1), 0.3, 0.45) == pytest.approx(0.1)
+    assert lambda_step(-1.0, 0.6, 0.45, lr=0.5) == -1.0  # above target: λ untouched
+    new = lambda_step(0.0, 0.25, 0.45, lr=0.5)  # deficit 0.2: λ ← 0 − 0.5·e^0·(0.25 − 0.45) = 0.1
+    assert new == pytest.approx(0.1)
+
+
+def test_fifo_order_and_balance():
+    buf = DecisionBuffer(capacity=3)
+    for i in range(5):
+        obj = np.array([0, 0, 0, 1] if i % 2 == 0 else [1, 1, 0, 0])
+        buf.push({"batch": np.full(4, i), "objective": obj})
+    assert [int(b["batch"][0]) for b in buf.batches] == [2, 3, 4]  # oldest dropped first
+    assert len(buf) == 12 and not buf.full_turnover
+    buf.push({"batch": np.full(4, 5), "objective": np.array([0, 1, 0, 1])})
+    assert buf.full_turnover  # the 6th push completes a second circulation of 3
+    rows = buf.sample(8, np.random.default_rng(0))
+    data = buf.all()
+    assert (data["objective"][rows] == 0).sum() == 4 and (data["objective"][rows] == 1).sum() == 4
+    with pytest.raises(ValueError):
+        buf.push({"a": np.zeros(2), "objective": np.zeros(3)})
+
+
+def test_ogo_retiming_keeps_the_path_and_scales_travel():
+    dt = 0.5
+    t = dt * np.arange(1, 9)
+    # a quarter circle of radius 20 m at 8 m/s, and a straight line with acceleration
+    ang = 8.0 * t / 20.0
+    arc = np.stack([20 * np.sin(ang), 20 * (1 - np.cos(ang))], -1)
+    line = np.stack([5 * t + 0.5 * t**2, np.zeros(8)], -1)
+    traj = np.stack([arc, line])
+    from rad2cli.geometry import project_to_polylines
+
+    poly = np.concatenate([np.zeros((2, 1, 2)), traj], 1)
+    s = path_arclength(traj)
+    for rho in (0.8, 1.2):
+        new, dA = retime(traj, np.array([rho, rho]), dt)
+        along, lat = project_to_polylines(new, poly)
+        inside = along <= s[:, -1:] - 1e-9
+        assert np.abs(lat[inside]).max() < 0.01  # the same spatial path (within 1 cm)
+        np.testing.assert_allclose(along[:, -1], np.minimum(rho * s[:, -1], s[:, -1]), rtol=1e-6)
+        expect = s + 0.5 * dA[:, None] * t[None] ** 2  # constant acceleration offset re-integrated
+        np.testing.assert_allclose(along[inside], expect[inside], atol=1e-6)
+        assert np.sign(dA).tolist() == [np.sign(rho - 1)] * 2
+        np.testing.assert_allclose(dA, 2 * (rho - 1) * s[:, -1] / t[-1] ** 2)
+        # extension beyond the end goes straight on along the last segment
+        if rho > 1:
+            last = traj[:, -1] - traj[:, -2]
+            u = last / np.linalg.norm(last, axis=-1, keepdims=True)
+            np.testing.assert_allclose(new[:, -1], traj[:, -1] + (rho - 1) * s[:, -1:] * u, atol=1e-6)
+
+
+def test_ogo_compression_stops_rather_than_reverses_and_a_stationary_plan_stays():
+    dt = 0.5
+    t = dt * np.arange(1, 9)
+    slow = np.stack([np.minimum(2.0 * t, 4.0), np.zeros(8)], -1)[None]  # stops after 2 m... then holds
+    new, _ = retime(slow, np.array([0.2]), dt)
+    assert np.all(np.diff(new[0, :, 0]) >= -1e-12) and np.all(new[0, :, 0] >= 0)
+    still = np.zeros((1, 8, 2))
+    for rho in (0.5, 1.5):
+        np.testing.assert_allclose(retime(still, np.array([rho]), dt)[0], 0.0)
+
+
+def test_ogo_labels():
+    lab = ogo_labels(np.array([0.5, 3.0, 3.0, 1.0]), np.array([5.0, 5.0, 0.2, 5.0]), gamma_safe_s=2.0, lag_threshold_m=1.0)
+    assert lab.tolist() == [-1, 1, 0, -1]

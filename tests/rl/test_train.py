@@ -1,0 +1,142 @@
+"""The RL recipe: a discriminator update on a toy batch, the CLI end to end on a tiny budget,
+``--resume`` continuing exactly, and bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from rad2cli.cli.main import app
+from rad2cli.rl.losses import clipped_objective
+
+runner = CliRunner()
+
+
+def test_a_discriminator_update_raises_the_score_of_positive_advantage_choices(clip_factory):
+    from rad2cli.models.discriminator import Discriminator
+    from rad2cli.models.encoders import ModelConfig
+    from rad2cli.sim.bev import RasterProvider
+    from rad2cli.sim.env import EnvConfig, observe_at
+    from rad2cli.sim.scene import ego_motion_from_log, pack_scenes
+
+    torch.manual_seed(0)
+    scene = pack_scenes([clip_factory("toy")])
+    cfg = EnvConfig()
+    s, t = np.zeros(4, np.int64), np.array([0, 8, 16, 24])
+    obs = observe_at(scene, RasterProvider(cfg.bev), s, t, scene.ego_log[s, t], ego_motion_from_log(scene, s, t), cfg.obs)
+    disc = Discriminator(ModelConfig(d_model=32, num_heads=4, bev_stem_channels=(8, 16)))
+    tp = np.arange(1, 9) * 0.5
+    fast = np.stack([10.0 * tp, np.zeros(8)], -1)
+    slow = np.stack([2.0 * tp, np.zeros(8)], -1)
+    traj = torch.from_numpy(np.stack([fast, slow, fast, slow])[:, None].astype(np.float32))
+    adv = torch.tensor([1.0, -1.0, 1.0, -1.0])
+    with torch.no_grad():
+        before = disc(obs, traj)[:, 0]
+    opt = torch.optim.AdamW(disc.parameters(), lr=1e-3)
+    for _ in range(5):
+        new = disc(obs, traj)[:, 0]
+        out = clipped_objective(new, before, adv, clip_eps=0.2)
+        opt.zero_grad()
+        out.loss.backward()
+        opt.step()
+    with torch.no_grad():
+        after = disc(obs, traj)[:, 0]
+    assert torch.all(after[adv > 0] > before[adv > 0]) and torch.all(after[adv < 0] < before[adv < 0])
+
+
+@pytest.fixture(scope="module")
+def curated(tiny_chain):
+    import os
+
+    home = tiny_chain["home"]
+    old = os.environ.get("RAD2_HOME")
+    os.environ["RAD2_HOME"] = str(home)
+    try:
+        res = runner.invoke(app, ["curate", "--dataset", "tiny", "--generator", tiny_chain["pretrain"], "--rollouts", "3",
+                                  "-M", "6", "-K", "2", "--eval-clips", "2", "--std-threshold", "0", "--rho-min",
+                                  "0.999", "--rho-max", "1.001", "--name", "rlcur"])
+        assert res.exit_code == 0, res.output
+    finally:
+        if old is None:
+            os.environ.pop("RAD2_HOME")
+        else:
+            os.environ["RAD2_HOME"] = old
+    return {**tiny_chain, "curated": "rlcur"}
+
+
+TINY = ["--group-size", 2, "-M", 4, "-K", 1, "--clips-per-batch", 2, "--val-clips", 1, "--eval-every", 2,
+        "--disc-steps", 1, "--no-baselines", "--filter-std", 0]
+
+
+def _rl(curated, monkeypatch, *args):
+    monkeypatch.setenv("RAD2_HOME", str(curated["home"]))
+    return runner.invoke(app, ["rl", *[str(a) for a in args]])
+
+
+def _runs(home, kind="-rl-"):
+    return sorted(p for p in (home / "runs").iterdir() if kind in p.name)
+
+
+def _weights(run):
+    from safetensors.torch import load_file
+
+    return {k: v for k, v in load_file(run / "checkpoints" / "discriminator_last.safetensors").items()}
+
+
+def test_rl_end_to_end_and_resume_is_exact(curated, monkeypatch):
+    home = curated["home"]
+    base = ["--dataset", curated["curated"], "--generator", curated["pretrain"], *TINY]
+    res = _rl(curated, monkeypatch, *base, "--batches", 3)
+    assert res.exit_code == 0, res.output
+    full = _runs(home)[-1]
+    for f in ("checkpoints/generator_last.safetensors", "checkpoints/discriminator_best.safetensors",
+              "checkpoints/training_state.pt", "results/headline.md", "results/closed_loop.parquet",
+              "learning_curves.png", "recording.rrd"):
+        assert (full / f).exists(), f
+    from rad2cli.tracking.runs import read_metrics
+
+    names = set(read_metrics(full).name)
+    for k in ("rollout/reward_mean", "rollout/filtered_share", "adv/abs_mean", "disc/ratio_mean", "disc/clip_fraction",
+              "disc/approx_kl", "disc/entropy", "disc/beta", "disc/lambda", "rollout/env_steps_per_s",
+              "time/collect_s", "val/composite", "eval/all/CR"):
+        assert k in names, k
+    # the same run cut after 2 batches and resumed for the third ends with the same weights
+    res = _rl(curated, monkeypatch, *base, "--batches", 2)
+    assert res.exit_code == 0, res.output
+    cut = _runs(home)[-1]
+    res = _rl(curated, monkeypatch, "--resume", cut.name, "--batches", 3)
+    assert res.exit_code == 0, res.output
+    resumed = _runs(home)[-1]
+    import json
+
+    info = json.loads((resumed / "run.json").read_text())
+    assert info["config"]["group_size"] == 2 and info["config"]["batches"] == 3  # kept / overridden
+    a, b = _weights(full), _weights(resumed)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # rad2 eval works on an rl run (generator + discriminator, argmax) on the eval subsets
+    monkeypatch.setenv("RAD2_HOME", str(home))
+    res = runner.invoke(app, ["eval", full.name, "-M", "4", "-K", "1", "--record", "0", "--baseline", "pdm"])
+    assert res.exit_code == 0, res.output
+    assert "rad2" in res.output and "IL (random candidate)" in res.output
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--dataset", "tiny"], "no curated subsets"),
+    (["--group-size", 1], "group-size"),
+    (["-M", 2, "--group-size", 4], "at least the group size"),
+])
+def test_bad_input(curated, monkeypatch, args, needle):
+    base = {"--dataset": curated["curated"], "--generator": curated["pretrain"], "--batches": 1}
+    for k, v in zip(args[::2], args[1::2]):
+        base[k] = v
+    res = _rl(curated, monkeypatch, *[x for kv in base.items() for x in kv])
+    assert res.exit_code == 2 and needle in res.stderr, res.output
+    assert len([l for l in res.stderr.splitlines() if l.strip()]) == 1
+
+
+def test_generator_must_be_a_pretrain_run(curated, monkeypatch):
+    ingest = _runs(curated["home"], "-ingest-")[0].name
+    res = _rl(curated, monkeypatch, "--dataset", curated["curated"], "--generator", ingest, "--batches", 1)
+    assert res.exit_code == 2 and "not a pretrain run" in res.stderr
