@@ -14,7 +14,7 @@ class DemoConfig:
     """Synthetic clips generated (training + held out)."""
     val_clips: int = 200
     """Held-out clips for validation and evaluation of pretraining."""
-    epochs: int = 3
+    epochs: int = 2
     """Pretraining epochs."""
     max_steps: int | None = None
     """Cap on pretraining optimiser steps."""
@@ -30,7 +30,9 @@ class DemoConfig:
     """M in curation (one drawn at random per decision)."""
     curate_eval_clips: int = 128
     """Eval clips per objective."""
-    rl_batches: int = 24
+    rl_eval_clips: int | None = 64
+    """RL evaluation clips per objective (None: the whole eval subsets)."""
+    rl_batches: int = 12
     """RL batches (C = 16 clips × G = 4 rollouts each)."""
     rl_clips_per_batch: int = 16
     ablate_M: tuple[int, ...] = (8, 32)
@@ -74,7 +76,8 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_stage=None, on_ev
     stage(f"rl on {cds.ref}")
     rrun, _, head = train_rl(cds.version_ref, prun, RLConfig(batches=cfg.rl_batches, candidates=cfg.candidates,
                                                               clips_per_batch=cfg.rl_clips_per_batch,
-                                                              eval_every=max(cfg.rl_batches // 3, 1)),
+                                                              eval_every=max(cfg.rl_batches // 2, 1),
+                                                              eval_clips=cfg.rl_eval_clips),
                              seed=seed, on_event=lambda kind, info: stage(info) if kind == "status" else None)
     out.update(rl=rrun, rl_headline=head)
     if "ablate" not in cfg.stages or not cfg.ablate_M:

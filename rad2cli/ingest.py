@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -50,8 +51,30 @@ def _generate_parallel(num_clips: int, seed: int, workers: int) -> Iterator[Clip
 
     from rad2cli.data.sources.synthetic import generate_clip
 
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
         yield from pool.map(generate_clip, range(num_clips), [seed] * num_clips, chunksize=16)
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Pool-worker initializer: the worker gets SIGKILL when its parent dies (``kill -9`` of
+    ``rad2 ingest`` included), so no orphan outlives it. Linux: ``prctl(PR_SET_PDEATHSIG)``;
+    elsewhere a no-op. If the parent already died before the call, exit now."""
+    import ctypes
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent_pid:  # the parent died between fork and prctl
+        os._exit(1)
 
 
 def ingest_path(source: str, path: Path, name: str, *, root_runs=None, root_datasets=None,

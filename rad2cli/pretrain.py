@@ -337,6 +337,9 @@ def pretrain(dataset: str | None, cfg: PretrainConfig | None = None, *, seed: in
             recipe.setup(train, val)
             if parent is not None:
                 recipe.resume(Path(parent["path"]) / "checkpoints")
+                if recipe.epoch >= cfg.epochs or recipe.step >= recipe.total:  # e.g. killed after its last checkpoint
+                    raise Rad2InputError(f"run {parent['id']} has trained all its {recipe.step} steps (its checkpoints"
+                                         " are final); nothing to resume (raise --epochs to train on)", field="resume")
             run.update(parameters=sum(p.numel() for p in recipe.gen.parameters()))
             recipe.train()
         finally:

@@ -10,12 +10,12 @@ import typer
 def demo(
     clips: int = typer.Option(1200, "--clips", help="Synthetic clips (training + held out)."),
     val_clips: int = typer.Option(200, "--val-clips", help="Held-out clips."),
-    epochs: int = typer.Option(3, "--epochs", help="Pretraining epochs."),
+    epochs: int = typer.Option(2, "--epochs", help="Pretraining epochs."),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Cap on pretraining steps (quick runs)."),
     eval_clips: Optional[int] = typer.Option(None, "--eval-clips", help="Evaluate on this many held-out clips."),
     candidates: int = typer.Option(32, "--candidates", "-M"),
     name: str = typer.Option("demo", "--name", help="Dataset name."),
-    rl_batches: int = typer.Option(24, "--rl-batches", help="RL batches (16 clips x 4 rollouts each)."),
+    rl_batches: int = typer.Option(12, "--rl-batches", help="RL batches (16 clips x 4 rollouts each)."),
     quick: bool = typer.Option(False, "--quick", help="A few-minute smoke version of the whole chain."),
     seed: int = typer.Option(0, "--seed"),
 ):
@@ -43,7 +43,7 @@ def demo(
 
         cfg = replace(cfg, clips=96, val_clips=16, epochs=1, max_steps=60, eval_clips=16, candidates=8,
                       curate_rollouts=3, curate_candidates=8, curate_eval_clips=12, rl_batches=3, rl_clips_per_batch=4,
-                      ablate_M=(4, 8))
+                      rl_eval_clips=None, ablate_M=(4, 8))
     with progress("demo", transient=False) as prog:
         def event(kind, info):
             if kind == "status":

@@ -402,6 +402,37 @@ class Dataset:
             self._files[table] = f
         return f
 
+    def verify(self) -> None:
+        """Recompute the content hashes (each clip table's row groups, as written by
+        :func:`write_dataset`, then the version over them, the subsets and the extra
+        tables); raise :class:`Rad2InputError` naming the first file that does not match."""
+        top = hashlib.sha256()
+        want = self.manifest.get("table_hashes") or {}
+        for t in TABLES:
+            f = self._file(t)
+            h = hashlib.sha256()
+            for i in range(f.metadata.num_row_groups):
+                _hash_table(h, self._read_group(t, i).cast(SCHEMAS[t]))
+            if h.hexdigest() != want.get(t):
+                raise Rad2InputError(f"{t} table does not match its hash in the manifest",
+                                     file=self.path / f"{t}.parquet", field="table_hashes")
+            top.update(h.digest())
+        subsets = self.subsets
+        if subsets:
+            top.update(json.dumps(subsets, sort_keys=True).encode())
+        for tname in sorted(self.manifest.get("extra_tables") or []):
+            check_name(tname, "table")
+            p = self.path / f"{tname}.parquet"
+            try:
+                table = pq.read_table(p)
+            except (pa.ArrowException, OSError) as e:
+                raise Rad2InputError(f"corrupt Parquet: {e}".splitlines()[0], file=p) from None
+            h = hashlib.sha256()
+            _hash_table(h, table)
+            top.update(h.digest())
+        if top.hexdigest()[:12] != self.version:
+            raise Rad2InputError("content does not match the version hash", file=self.path / MANIFEST, field="version")
+
     def _read_group(self, table: str, i: int) -> pa.Table:
         p = self.path / f"{table}.parquet"
         try:
