@@ -30,6 +30,8 @@ def rl_cmd(
     rho_compress: float = typer.Option(0.8, "--rho-compress", help="OGO travel scale when compressing (< 1)."),
     rho_extend: float = typer.Option(1.15, "--rho-extend", help="OGO travel scale when extending (> 1)."),
     gen_lr: float = typer.Option(5e-5, "--gen-lr", help="Generator learning rate."),
+    lag_m: float = typer.Option(1.0, "--lag-m", help="OGO: extend decisions lagging the log by more than this (m)."),
+    il_weight: float = typer.Option(1.0, "--il-weight", help="Weight of the imitation loss mixed into OGO."),
     eval_every: int = typer.Option(10, "--eval-every", help="Evaluate every N batches."),
     eval_clips: Optional[int] = typer.Option(None, "--eval-clips", help="Eval clips per objective (default all)."),
     val_clips: int = typer.Option(24, "--val-clips", help="Validation clips per objective (from train)."),
@@ -64,7 +66,7 @@ def rl_cmd(
                    clips_per_batch=clips_per_batch, batches=batches if (batches or minutes) else 40, minutes=minutes,
                    temperature=temperature, clip_eps=clip_eps, filter_std=filter_std, entropy_target=entropy_target,
                    disc_lr=disc_lr, disc_steps=disc_steps, gamma_safe_s=gamma_safe, rho_compress=rho_compress,
-                   rho_extend=rho_extend, gen_lr=gen_lr, eval_every=eval_every, eval_clips=eval_clips,
+                   rho_extend=rho_extend, gen_lr=gen_lr, lag_m=lag_m, il_weight=il_weight, eval_every=eval_every, eval_clips=eval_clips,
                    val_clips=val_clips, agents=agents, disc_rl=not no_disc_rl, ogo=not no_ogo, il_mix=not no_il_mix,
                    filter=not no_filter, entropy=not no_entropy, baselines=not no_baselines, disc_init=disc_init)
     if resume is not None:  # the resumed run's settings, except those given on this command line
@@ -104,7 +106,7 @@ _FLAG_FIELDS = {  # RLConfig field -> the CLI parameter that sets it
     "clips_per_batch": "clips_per_batch", "batches": "batches", "minutes": "minutes", "temperature": "temperature",
     "clip_eps": "clip_eps", "filter_std": "filter_std", "entropy_target": "entropy_target", "disc_lr": "disc_lr",
     "disc_steps": "disc_steps", "gamma_safe_s": "gamma_safe", "rho_compress": "rho_compress",
-    "rho_extend": "rho_extend", "gen_lr": "gen_lr", "eval_every": "eval_every", "eval_clips": "eval_clips",
+    "rho_extend": "rho_extend", "gen_lr": "gen_lr", "lag_m": "lag_m", "il_weight": "il_weight", "eval_every": "eval_every", "eval_clips": "eval_clips",
     "val_clips": "val_clips", "agents": "agents", "disc_rl": "no_disc_rl", "ogo": "no_ogo", "il_mix": "no_il_mix",
     "filter": "no_filter", "entropy": "no_entropy", "baselines": "no_baselines", "disc_init": "disc_init",
 }

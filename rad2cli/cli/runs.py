@@ -69,18 +69,21 @@ def show(run_id: str = typer.Argument(..., help="Run id (or a unique prefix)."))
     for k in ("command", "status", "start", "end", "seed", "error"):
         if info.get(k) is not None:
             con.print(f"{k}: {info[k]}", markup=False)
-    con.print(f"argv: {' '.join(info.get('argv') or [])}", markup=False)
-    g = info.get("git") or {}
+    argv = info.get("argv")
+    con.print(f"argv: {' '.join(map(str, argv)) if isinstance(argv, list) else argv or ''}", markup=False)
+    g = info.get("git") if isinstance(info.get("git"), dict) else {}
     con.print(f"git: {g.get('commit')} {'(dirty)' if g.get('dirty') else ''}")
     con.print(f"parents: {json.dumps(info.get('parents'))}", markup=False)
     if info.get("outputs"):
         con.print(f"outputs: {json.dumps(info['outputs'])}", markup=False)
-    if info.get("tags"):
+    if isinstance(info.get("tags"), dict) and info["tags"]:
         con.print("tags: " + " ".join(f"{k}={v}" for k, v in sorted(info["tags"].items())), markup=False)
-    for n in info.get("notes") or []:
-        con.print(f"note ({n.get('time')}): {n.get('text')}", markup=False)
+    for n in info.get("notes") if isinstance(info.get("notes"), list) else []:
+        if isinstance(n, dict):
+            con.print(f"note ({n.get('time')}): {n.get('text')}", markup=False)
     con.print(f"config: {json.dumps(info.get('config'), default=str)}", markup=False)
-    con.print("packages: " + ", ".join(f"{k} {v}" for k, v in (info.get("packages") or {}).items() if v))
+    pk = info.get("packages") if isinstance(info.get("packages"), dict) else {}
+    con.print("packages: " + ", ".join(f"{k} {v}" for k, v in pk.items() if v), markup=False)
     m = read_metrics(path)
     con.print(f"metrics: {len(m)} row(s) in {len(metric_files(path))} file(s)")
     if len(m):

@@ -121,7 +121,10 @@ class RLRecipe:
         self.train_obj = np.array([0] * len(data["safety/train"]) + [1] * len(data["efficiency/train"]))
         self.val_scene = pack_scenes([clips[i] for i in data["safety/val"] + data["efficiency/val"]])
         self.eval_scene = pack_scenes([clips[i] for i in data["safety/eval"] + data["efficiency/eval"]])
-        self.providers = {k: RasterProvider(gen.bev_cfg) for k in ("train", "val", "eval")}
+        # reference-raster caches: the train set is re-observed every update, val/eval only at evaluations
+        # (3 × the 2 GB default cache made an RL run peak near 8 GB)
+        self.providers = {k: RasterProvider(gen.bev_cfg, cache_bytes=b)
+                          for k, b in (("train", 1536 << 20), ("val", 256 << 20), ("eval", 512 << 20))}
         from rad2cli.rl.buffer import DecisionBuffer
 
         self.buffer = DecisionBuffer(c.buffer_batches)
@@ -352,7 +355,9 @@ class RLRecipe:
     def save_state(self) -> None:
         ck = self.run.checkpoints_dir
         buf = self.buffer.state()
-        state = {"disc_opt": self.disc_opt.state_dict(), "gen_opt": self.gen_opt.state_dict(), "lam": self.lam,
+        # weights travel inside the one atomic state file: a kill between two writes cannot tear a checkpoint
+        state = {"gen": self.gen.state_dict(), "disc": self.disc.state_dict(),
+                 "disc_opt": self.disc_opt.state_dict(), "gen_opt": self.gen_opt.state_dict(), "lam": self.lam,
                  "batch": self.batch, "best": float(self.best), "pushed": buf["pushed"],
                  "buffer": [{k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in b.items()} for b in buf["batches"]],
                  "history": json.dumps(self.history)}
@@ -365,8 +370,12 @@ class RLRecipe:
         from rad2cli.models.checkpoint import load_discriminator, load_generator
 
         st = torch.load(folder / "training_state.pt", weights_only=True)
-        self.gen.load_state_dict(load_generator(folder / "generator_last.safetensors").state_dict())
-        self.disc.load_state_dict(load_discriminator(folder / "discriminator_last.safetensors").state_dict())
+        if "gen" in st:
+            self.gen.load_state_dict(st["gen"])
+            self.disc.load_state_dict(st["disc"])
+        else:  # states written before the weights moved into them
+            self.gen.load_state_dict(load_generator(folder / "generator_last.safetensors").state_dict())
+            self.disc.load_state_dict(load_discriminator(folder / "discriminator_last.safetensors").state_dict())
         self.disc_opt.load_state_dict(st["disc_opt"])
         self.gen_opt.load_state_dict(st["gen_opt"])
         self.lam, self.batch, self.best = float(st["lam"]), int(st["batch"]), float(st["best"])

@@ -109,7 +109,7 @@ def read_map(map_json: Path, clip_id: str) -> list[MapElement]:
     try:
         with open(map_json, "rb") as fh:
             data = json.load(fh)
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError, RecursionError) as err:
         raise Rad2InputError(f"av2: unreadable map JSON: {_first_line(err)}", file=map_json, clip=clip_id) from None
     if not isinstance(data, dict):
         raise Rad2InputError("av2: map JSON is not an object", file=map_json, clip=clip_id)
