@@ -86,11 +86,11 @@ def _run_once(scene, provider, idx, cfg, steps: int) -> tuple[float, float]:
     return done_steps / wall, done_steps / cpu
 
 
-def env_steps_per_s(scene, provider, B: int, h_reuse: int, steps: int, runs: int = 5) -> dict:
-    cfg = EnvConfig(h_reuse=h_reuse)
+def env_steps_per_s(scene, provider, B: int, h_reuse: int, steps: int, runs: int = 5, agents: str = "log") -> dict:
+    cfg = EnvConfig(h_reuse=h_reuse, agents=agents)
     idx = np.arange(B) % scene.num_clips
     rates, cpu_rates = zip(*[_run_once(scene, provider, idx, cfg, steps) for _ in range(runs)])
-    return {"B": B, "h_reuse": h_reuse, "env_steps_per_s": round(float(np.median(rates)), 1),
+    return {"B": B, "h_reuse": h_reuse, "agents": agents, "env_steps_per_s": round(float(np.median(rates)), 1),
             "min": round(min(rates), 1), "max": round(max(rates), 1),
             "env_steps_per_cpu_s": round(float(np.median(cpu_rates)), 1), "runs": runs}
 
@@ -151,6 +151,7 @@ def main() -> None:
     ap.add_argument("--clips", type=int, default=16)
     ap.add_argument("--warm-start", action="store_true", help="wire the iLQR warm start into commit (see docstring)")
     ap.add_argument("--no-warp", action="store_true", help="skip the warp bandwidth rows")
+    ap.add_argument("--agents", nargs="*", default=["log"], help="log and/or idm (reactive agents' cost)")
     a = ap.parse_args()
     clips = list(generate(a.clips, seed=1))
     scene = pack_scenes(clips)
@@ -161,9 +162,10 @@ def main() -> None:
     _run_once(scene, warm.provider, np.arange(scene.num_clips), EnvConfig(), 2)
     rows = []
     with warm_started_commits() if a.warm_start else contextlib.nullcontext():
-        for h in a.h_reuse:
-            for B in a.batches:
-                rows.append(env_steps_per_s(scene, warm.provider, B, h, a.steps, a.runs))
+        for agents in a.agents:
+            for h in a.h_reuse:
+                for B in a.batches:
+                    rows.append(env_steps_per_s(scene, warm.provider, B, h, a.steps, a.runs, agents))
     out = {"benchmark": "sim_throughput", "ilqr_backend": tracker_backend(), "warm_start": a.warm_start,
            "load_average_1min": round(os.getloadavg()[0], 2), "cpus": os.cpu_count(), "env_steps": rows}
     if not a.no_warp:
