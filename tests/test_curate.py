@@ -119,3 +119,19 @@ def test_unknown_subset_and_non_generator_run(tiny_chain, monkeypatch):
     ingest = sorted(p.name for p in (home / "runs").iterdir() if "-ingest-" in p.name)[0]
     res = _rad2(home, monkeypatch, "curate", "--dataset", "tiny", "--generator", ingest)
     assert res.exit_code == 2 and "no generator checkpoint" in res.stderr
+
+
+def test_view_of_a_curated_clip_carries_its_statistics(tiny_chain, monkeypatch, tmp_path):
+    from rad2cli.data.store import open_dataset
+
+    home = tiny_chain["home"]
+    monkeypatch.setenv("RAD2_HOME", str(home))
+    res = runner.invoke(app, ["curate", "--dataset", "tiny", "--generator", tiny_chain["pretrain"], "--rollouts", "2",
+                              "-M", "4", "-K", "1", "--eval-clips", "1", "--std-threshold", "0", "--rho-min", "0.999",
+                              "--rho-max", "1.001", "--name", "curv"])
+    assert res.exit_code == 0, res.output
+    ds = open_dataset("curv")
+    cid = ds.clip_ids[0]
+    st = ds.clip_statistics(cid)
+    assert st["clip_id"] == cid and st["rollouts"] == 2 and st["objective"] in ("safety", "efficiency")
+    assert open_dataset("tiny").clip_statistics(cid) == {}

@@ -54,8 +54,16 @@ def view(
             from rad2cli.viz.scene import log_clip
 
             rrd = Path(tmp) / "clip.rrd"
+            stats = ds.clip_statistics(c.clip_id)
             with Recorder(rrd, f"{ds.ref}/{c.clip_id}", "dataset") as rec:
                 log_clip(rec, c)
+                if stats:  # a curated dataset: the clip's rollout statistics beside it
+                    import rerun as rr
+
+                    text = "\n".join(f"- **{k}**: {v:.3f}" if isinstance(v, float) else f"- **{k}**: {v}"
+                                     for k, v in stats.items())
+                    rec.stream.log("curation/clip", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN),
+                                   static=True)
         if web:
             console(stderr=True).print(f"web viewer on http://127.0.0.1:{port} (Ctrl-C to stop)")
         code = open_viewer(rrd, web=web, port=port, screenshot=screenshot, at_s=at)

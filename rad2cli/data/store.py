@@ -358,6 +358,18 @@ class Dataset:
                     out.append(c)
         return out
 
+    def clip_statistics(self, clip_id: str) -> dict:
+        """A curated dataset's per-clip statistics row (``curation.parquet``) as a dict; {} otherwise."""
+        p = self.path / "curation.parquet"
+        if not p.is_file():
+            return {}
+        try:
+            t = pq.read_table(p).to_pandas()
+        except (pa.ArrowInvalid, OSError) as e:
+            raise Rad2InputError(f"corrupt Parquet: {e}".splitlines()[0], file=p) from None
+        rows = t[t["clip_id"] == clip_id] if "clip_id" in t else t.iloc[:0]
+        return {k: (v.item() if hasattr(v, "item") else v) for k, v in rows.iloc[0].items()} if len(rows) else {}
+
     def objectives(self) -> dict[str, str]:
         """Clip id → objective (a subset's first part, e.g. "safety"), for curated datasets."""
         out = {}
