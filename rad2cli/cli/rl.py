@@ -62,7 +62,7 @@ def rl_cmd(
 
     if resume is None and (dataset is None or generator is None):
         raise Rad2InputError("give --dataset and --generator (or --resume RUN)", field="dataset")
-    cfg = _config(group_size=group_size, h_reuse=h_reuse, candidates=candidates, sample_steps=steps,
+    cfg = RLConfig(group_size=group_size, h_reuse=h_reuse, candidates=candidates, sample_steps=steps,
                    clips_per_batch=clips_per_batch, batches=batches if (batches or minutes) else 40, minutes=minutes,
                    temperature=temperature, clip_eps=clip_eps, filter_std=filter_std, entropy_target=entropy_target,
                    disc_lr=disc_lr, disc_steps=disc_steps, gamma_safe_s=gamma_safe, rho_compress=rho_compress,
@@ -110,12 +110,6 @@ _FLAG_FIELDS = {  # RLConfig field -> the CLI parameter that sets it
     "val_clips": "val_clips", "agents": "agents", "disc_rl": "no_disc_rl", "ogo": "no_ogo", "il_mix": "no_il_mix",
     "filter": "no_filter", "entropy": "no_entropy", "baselines": "no_baselines", "disc_init": "disc_init",
 }
-
-
-def _config(**kw):
-    from rad2cli.rl.config import RLConfig
-
-    return RLConfig(**kw)
 
 
 def register(root: typer.Typer) -> None:

@@ -121,6 +121,7 @@ class RLRecipe:
         self.train_obj = np.array([0] * len(data["safety/train"]) + [1] * len(data["efficiency/train"]))
         self.val_scene = pack_scenes([clips[i] for i in data["safety/val"] + data["efficiency/val"]])
         self.eval_scene = pack_scenes([clips[i] for i in data["safety/eval"] + data["efficiency/eval"]])
+        self.scenes = {"train": self.train_scene, "val": self.val_scene, "eval": self.eval_scene}
         # reference-raster caches: the train set is re-observed every update, val/eval only at evaluations
         # (3 × the 2 GB default cache made an RL run peak near 8 GB)
         self.providers = {k: RasterProvider(gen.bev_cfg, cache_bytes=b)
@@ -209,13 +210,12 @@ class RLRecipe:
     def observe(self, scene_key: str, data, rows):
         from rad2cli.sim.env import observe_at
 
-        scene = {"train": self.train_scene}[scene_key]
-        return observe_at(scene, self.providers[scene_key], data["scene_idx"][rows], data["step"][rows],
+        return observe_at(self.scenes[scene_key], self.providers[scene_key], data["scene_idx"][rows], data["step"][rows],
                           data["pose"][rows], data["motion"][rows], self.env_cfg.obs)
 
     # ------------------------------------------------------------------ 3 discriminator
     def update_discriminator(self) -> dict[str, float]:
-        from rad2cli.rl.entropy import entropy_coefficient, lambda_step
+        from rad2cli.rl.entropy import bernoulli_entropy, entropy_coefficient, lambda_step
         from rad2cli.rl.losses import clipped_objective
 
         c = self.cfg
@@ -233,8 +233,6 @@ class RLRecipe:
             traj = torch.from_numpy(data["traj"][rows].astype(np.float32))[:, None]
             s_new = self.disc(obs, traj)[:, 0]
             with torch.no_grad():
-                from rad2cli.rl.entropy import bernoulli_entropy
-
                 h_bar = float(bernoulli_entropy(s_new).mean())
             beta = entropy_coefficient(self.lam, h_bar, c.entropy_target) if c.entropy else 0.0
             out = clipped_objective(s_new, torch.from_numpy(data["old_score"][rows]).float(),
@@ -315,12 +313,7 @@ class RLRecipe:
     def evaluate_policy(self, which: str, gen, disc, name: str, select="argmax", trace=0):
         from rad2cli.sim.results import metrics_table
 
-        scene = {"val": self.val_scene, "eval": self.eval_scene}[which]
-        if disc is None:
-            planner = self.planner(gen, None, name)
-        else:
-            planner = self.planner(gen, disc, name)
-        roll, traces = policy_table(scene, self.providers[which], planner, self.env_cfg, select, self.seed + 1000,
+        roll, traces = policy_table(self.scenes[which], self.providers[which], self.planner(gen, disc, name), self.env_cfg, select, self.seed + 1000,
                                     self.objective, self.cfg.env_batch, trace)
         return metrics_table(roll), roll, traces
 
@@ -391,7 +384,7 @@ class RLRecipe:
         from rad2cli.sim.results import metrics_table
 
         ck = self.run.checkpoints_dir
-        tables, rolls, traces = [], [], []
+        rolls, traces = [], []
         _, r, tr = self.evaluate_policy("eval", self.gen, self.disc, "rad2 (last)", trace=4)
         rolls.append(r)
         traces += tr
@@ -561,7 +554,9 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
             run.log_metrics(rec.batch, {f"final/{r['planner']}/{r['clips']}/{k}": float(r[k])
                                         for k in ("CR", "AF-CR", "Safety@1", "Safety@2", "EP-Mean", "EP@1.0", "EP@0.9")})
         if traces:
-            _record_eval(run.path / "eval_recording.rrd", run.id, traces)
+            from rad2cli.simulate import record_traces
+
+            record_traces(run.path / "eval_recording.rrd", run.id, traces)
         run.update(results={"batches": rec.batch, "best_val_composite": rec.best,
                             "seconds": time.perf_counter() - t_start})
         return run.id, table, head
@@ -586,22 +581,6 @@ def _live(run):
             rec.close()
 
     return Live()
-
-
-def _record_eval(path, run_id, traces):
-    try:
-        from rad2cli.viz.recording import Recorder
-        from rad2cli.viz.scene import log_rollout
-    except ImportError:
-        return
-    with Recorder(path, run_id, "sim") as rec:
-        for tr in traces:
-            log_rollout(rec, tr)
-
-
-def with_overrides(cfg: RLConfig, **kw) -> RLConfig:
-    """Replace the given fields (None values are ignored)."""
-    return replace(cfg, **{k: v for k, v in kw.items() if v is not None})
 
 
 def run_ablation_cell(job) -> str:
