@@ -7,6 +7,10 @@ metrics on efficiency/eval), and the relative CR cut of RAD-2 against IL.
 
     RAD2_HOME=... python benchmarks/rl_results.py --dataset demo-curated --generator PRETRAIN_RUN \
         --seeds 0 1 2 --batches 30 [--set key=value ...]
+
+or, to aggregate ``rad2 rl`` runs made separately (e.g. one per core, in parallel):
+
+    RAD2_HOME=... python benchmarks/rl_results.py --from-runs RUN0 RUN1 RUN2
 """
 
 from __future__ import annotations
@@ -20,8 +24,9 @@ import pandas as pd
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--dataset", required=True)
-    ap.add_argument("--generator", required=True)
+    ap.add_argument("--dataset")
+    ap.add_argument("--generator")
+    ap.add_argument("--from-runs", nargs="+", default=None, help="aggregate these finished rl runs instead")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--batches", type=int, default=30)
     ap.add_argument("--set", action="append", default=[], help="RLConfig override key=value")
@@ -31,14 +36,27 @@ def main() -> None:
     from rad2cli.rl.config import RLConfig
     from rad2cli.rl.train import train_rl
 
-    cfg = apply_overrides(RLConfig(batches=a.batches), a.set, option="--set")
     heads, runs = [], []
     t0 = time.perf_counter()
-    for s in a.seeds:
-        run_id, _, head = train_rl(a.dataset, a.generator, cfg, seed=s)
-        head = head.assign(seed=s)
-        heads.append(head)
-        runs.append(run_id)
+    if a.from_runs:
+        from pathlib import Path
+
+        from rad2cli.tracking.runs import find_run
+
+        for r in a.from_runs:
+            info = find_run(r)
+            heads.append(pd.read_parquet(Path(info["path"]) / "results" / "headline.parquet").assign(seed=info["seed"]))
+            runs.append(info["id"])
+        a.seeds = [int(h["seed"].iloc[0]) for h in heads]
+        a.batches = find_run(runs[0])["config"].get("batches")
+    else:
+        if not (a.dataset and a.generator):
+            ap.error("give --dataset and --generator, or --from-runs")
+        cfg = apply_overrides(RLConfig(batches=a.batches), a.set, option="--set")
+        for s in a.seeds:
+            run_id, _, head = train_rl(a.dataset, a.generator, cfg, seed=s)
+            heads.append(head.assign(seed=s))
+            runs.append(run_id)
     allh = pd.concat(heads, ignore_index=True)
     cols = [c for c in allh.columns if c not in ("method", "seed")]
     g = allh.groupby("method", sort=False)[cols]

@@ -210,11 +210,20 @@ class PretrainRecipe:
         an older version, re-seeds it)."""
         from rad2cli.models.checkpoint import load_generator, load_training_state
 
-        self.gen.load_state_dict(load_generator(ckpt_dir / "last.safetensors", expect=self.cfg.model).state_dict())
         state_p = ckpt_dir / self.STATE_FILE
         epoch, self.step, self.best = load_training_state(state_p, self.opt, self.rng)
         self.epoch = epoch + 1
         st = torch.load(state_p, weights_only=True, map_location="cpu")
+        weights = st.get("model")
+        if isinstance(weights, dict):  # the weights saved with this very state: a kill between files cannot tear them
+            try:
+                self.gen.load_state_dict(weights)
+            except (RuntimeError, TypeError, KeyError) as err:
+                detail = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
+                raise Rad2InputError(f"training state weights do not fit the model: {detail}", file=state_p,
+                                     field="model") from None
+        else:  # states written before the weights moved into them
+            self.gen.load_state_dict(load_generator(ckpt_dir / "last.safetensors", expect=self.cfg.model).state_dict())
         tg = st.get("torch_rng")
         if isinstance(tg, torch.Tensor) and tg.dtype == torch.uint8 and tg.shape == self.tg.get_state().shape:
             self.tg.set_state(tg)
@@ -261,8 +270,11 @@ class PretrainRecipe:
         if val["val/ade"] < self.best:
             self.best = val["val/ade"]
             save_checkpoint(self.gen, ck / "best.safetensors", extra)
+        # the weights travel inside the one atomically replaced state file, so a kill after
+        # last.safetensors was written but before the state was cannot pair new weights with an old optimiser
         state = {"optimizer": self.opt.state_dict(), "epoch": epoch, "step": self.step, "best_val_ade": self.best,
-                 "rng": json.dumps(self.rng.bit_generator.state), "torch_rng": self.tg.get_state()}
+                 "rng": json.dumps(self.rng.bit_generator.state), "torch_rng": self.tg.get_state(),
+                 "model": self.gen.state_dict()}
         save_training_state(ck / self.STATE_FILE, state)  # atomic; a full disk is a one-line error
 
     def train(self) -> None:

@@ -79,7 +79,8 @@ def _tiny_cfg(**kw) -> PretrainConfig:
 
 def test_resumed_run_matches_an_uninterrupted_one(rad2_home):
     """Killed after epoch 1 of 2, then resumed with only the run id: the same final weights
-    and the same epoch-2 losses as a run that was never interrupted (bit-exact on CPU)."""
+    and the same epoch-2 losses as a run that was never interrupted (bit-exact on CPU), even
+    when last.safetensors was overwritten after the training state (a torn checkpoint)."""
     from safetensors.numpy import load_file
 
     from rad2cli.ingest import ingest_synthetic
@@ -98,6 +99,14 @@ def test_resumed_run_matches_an_uninterrupted_one(rad2_home):
         pretrain(ds.ref, cfg, seed=3, on_event=kill_after_first_epoch)
     killed = [r for r in list_runs(command="pretrain") if r["id"] != whole][0]
     assert killed["status"] == "failed"
+    # a kill between the two checkpoint files: last.safetensors newer than the training state
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    last = rad2_home / "runs" / killed["id"] / "checkpoints" / "last.safetensors"
+    with safe_open(str(last), "pt") as f:
+        meta, torn = f.metadata(), {k: f.get_tensor(k) + 1.0 for k in f.keys()}
+    save_file(torn, str(last), metadata=meta)
     resumed = pretrain(None, resume=killed["id"], seed=None)
     info = find_run(resumed)
     assert info["config"]["epochs"] == 2 and info["config"]["batch_size"] == 4  # the parent's, not the defaults

@@ -20,17 +20,25 @@ def rl_cmd(
     clips_per_batch: int = typer.Option(16, "--clips-per-batch", help="C: clips per batch (B = C x G)."),
     batches: Optional[int] = typer.Option(None, "--batches", help="Batches to train (default 40 unless --minutes)."),
     minutes: Optional[float] = typer.Option(None, "--minutes", help="Stop collecting after this many minutes."),
-    temperature: float = typer.Option(0.05, "--temperature", help="Exploration: p ~ exp(score / temperature)."),
+    segment_s: float = typer.Option(0.0, "--segment-s",
+                                    help="Rollout length (s) from a random logged state of the clip; 0: whole clips."),
+    explore: str = typer.Option("softmax-z", "--explore",
+                                help="Exploration: softmax-z (scores standardised over the M) or softmax."),
+    temperature: float = typer.Option(0.5, "--temperature", help="Exploration: p ~ exp(score / temperature)."),
     clip_eps: float = typer.Option(0.2, "--clip-eps", help="PPO clip range epsilon."),
     filter_std: float = typer.Option(0.02, "--filter-std", help="Clip filtering: drop groups with reward std under this."),
     entropy_target: float = typer.Option(0.45, "--entropy-target", help="Target mean Bernoulli entropy (nats)."),
     disc_lr: float = typer.Option(3e-4, "--disc-lr", help="Discriminator learning rate."),
     disc_steps: int = typer.Option(4, "--disc-steps", help="Discriminator steps per batch."),
+    disc_minibatch: int = typer.Option(256, "--disc-minibatch", help="Decisions per discriminator step."),
+    ratio: str = typer.Option("selection", "--ratio",
+                              help="Clipped ratio of: selection (softmax probability among the M) or score (D's score)."),
     gamma_safe: float = typer.Option(2.0, "--gamma-safe", help="OGO: compress decisions with TTC under this (s)."),
     rho_compress: float = typer.Option(0.8, "--rho-compress", help="OGO travel scale when compressing (< 1)."),
     rho_extend: float = typer.Option(1.15, "--rho-extend", help="OGO travel scale when extending (> 1)."),
     gen_lr: float = typer.Option(5e-5, "--gen-lr", help="Generator learning rate."),
-    lag_m: float = typer.Option(1.0, "--lag-m", help="OGO: extend decisions lagging the log by more than this (m)."),
+    extend_ttc: float = typer.Option(3.0, "--extend-ttc", help="OGO: extend only with min TTC at least this (s)."),
+    lag_m: float = typer.Option(2.0, "--lag-m", help="OGO: extend decisions lagging the log by more than this (m)."),
     il_weight: float = typer.Option(1.0, "--il-weight", help="Weight of the imitation loss mixed into OGO."),
     eval_every: int = typer.Option(10, "--eval-every", help="Evaluate every N batches."),
     eval_clips: Optional[int] = typer.Option(None, "--eval-clips", help="Eval clips per objective (default all)."),
@@ -42,6 +50,8 @@ def rl_cmd(
     no_filter: bool = typer.Option(False, "--no-filter", help="Keep every group (no clip filtering)."),
     no_entropy: bool = typer.Option(False, "--no-entropy", help="No adaptive entropy bonus."),
     no_baselines: bool = typer.Option(False, "--no-baselines", help="Skip the baseline evaluations at the end."),
+    no_disc_pairwise: bool = typer.Option(False, "--no-disc-pairwise",
+                                          help="D without candidate-agent clearance features (the paper's D)."),
     disc_init: str = typer.Option("head", "--disc-init", help="Discriminator init: head (from G) or random."),
     seed: int = typer.Option(0, "--seed"),
     resume: Optional[str] = typer.Option(None, "--resume", help="Continue an rl run from its last state."),
@@ -64,11 +74,12 @@ def rl_cmd(
         raise Rad2InputError("give --dataset and --generator (or --resume RUN)", field="dataset")
     cfg = RLConfig(group_size=group_size, h_reuse=h_reuse, candidates=candidates, sample_steps=steps,
                    clips_per_batch=clips_per_batch, batches=batches if (batches or minutes) else 40, minutes=minutes,
-                   temperature=temperature, clip_eps=clip_eps, filter_std=filter_std, entropy_target=entropy_target,
-                   disc_lr=disc_lr, disc_steps=disc_steps, gamma_safe_s=gamma_safe, rho_compress=rho_compress,
-                   rho_extend=rho_extend, gen_lr=gen_lr, lag_m=lag_m, il_weight=il_weight, eval_every=eval_every, eval_clips=eval_clips,
+                   segment_s=segment_s or None, explore=explore, temperature=temperature, clip_eps=clip_eps, filter_std=filter_std, entropy_target=entropy_target,
+                   disc_lr=disc_lr, disc_steps=disc_steps, disc_minibatch=disc_minibatch, ratio=ratio, gamma_safe_s=gamma_safe, rho_compress=rho_compress,
+                   rho_extend=rho_extend, gen_lr=gen_lr, lag_m=lag_m, extend_ttc_s=extend_ttc, il_weight=il_weight, eval_every=eval_every, eval_clips=eval_clips,
                    val_clips=val_clips, agents=agents, disc_rl=not no_disc_rl, ogo=not no_ogo, il_mix=not no_il_mix,
-                   filter=not no_filter, entropy=not no_entropy, baselines=not no_baselines, disc_init=disc_init)
+                   filter=not no_filter, entropy=not no_entropy, baselines=not no_baselines, disc_init=disc_init,
+                   disc_pairwise=not no_disc_pairwise)
     if resume is not None:  # the resumed run's settings, except those given on this command line
         from dataclasses import fields, replace
 
@@ -103,12 +114,13 @@ def rl_cmd(
 
 _FLAG_FIELDS = {  # RLConfig field -> the CLI parameter that sets it
     "group_size": "group_size", "h_reuse": "h_reuse", "candidates": "candidates", "sample_steps": "steps",
-    "clips_per_batch": "clips_per_batch", "batches": "batches", "minutes": "minutes", "temperature": "temperature",
+    "clips_per_batch": "clips_per_batch", "batches": "batches", "minutes": "minutes", "segment_s": "segment_s",
+    "explore": "explore", "temperature": "temperature",
     "clip_eps": "clip_eps", "filter_std": "filter_std", "entropy_target": "entropy_target", "disc_lr": "disc_lr",
-    "disc_steps": "disc_steps", "gamma_safe_s": "gamma_safe", "rho_compress": "rho_compress",
-    "rho_extend": "rho_extend", "gen_lr": "gen_lr", "lag_m": "lag_m", "il_weight": "il_weight", "eval_every": "eval_every", "eval_clips": "eval_clips",
+    "disc_steps": "disc_steps", "disc_minibatch": "disc_minibatch", "ratio": "ratio", "gamma_safe_s": "gamma_safe", "rho_compress": "rho_compress",
+    "rho_extend": "rho_extend", "gen_lr": "gen_lr", "lag_m": "lag_m", "extend_ttc_s": "extend_ttc", "il_weight": "il_weight", "eval_every": "eval_every", "eval_clips": "eval_clips",
     "val_clips": "val_clips", "agents": "agents", "disc_rl": "no_disc_rl", "ogo": "no_ogo", "il_mix": "no_il_mix",
-    "filter": "no_filter", "entropy": "no_entropy", "baselines": "no_baselines", "disc_init": "disc_init",
+    "filter": "no_filter", "entropy": "no_entropy", "baselines": "no_baselines", "disc_init": "disc_init", "disc_pairwise": "no_disc_pairwise",
 }
 
 

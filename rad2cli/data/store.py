@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import platform
 import shutil
 import tempfile
 import time
@@ -82,7 +83,9 @@ def write_dataset(
     staging_root = root / ".staging"
     try:
         staging_root.mkdir(parents=True, exist_ok=True)
+        sweep_staging(staging_root)
         tmp = Path(tempfile.mkdtemp(prefix=f"{name}-", dir=staging_root))
+        _owner_file(tmp).write_text(json.dumps({"pid": os.getpid(), "host": platform.node()}))
     except OSError as err:
         if is_disk_full(err):
             raise disk_full_error(err, staging_root, f"dataset {name}") from None
@@ -176,6 +179,7 @@ def write_dataset(
         else:
             final.parent.mkdir(parents=True, exist_ok=True)
             os.rename(tmp, final)
+        _owner_file(tmp).unlink(missing_ok=True)
         return Dataset(final)
     except OSError as err:
         _abandon(writers, tmp)
@@ -195,6 +199,40 @@ def _abandon(writers: dict, tmp: Path) -> None:
         except Exception:  # noqa: BLE001 - the write already failed; the folder goes next
             w.is_open = False  # or its __del__ retries the close and prints the error again
     shutil.rmtree(tmp, ignore_errors=True)
+    _owner_file(tmp).unlink(missing_ok=True)
+
+
+def _owner_file(tmp: Path) -> Path:
+    """``.staging/NAME-xxxx.owner`` beside a staging folder: the pid and host writing it."""
+    return tmp.with_name(tmp.name + ".owner")
+
+
+def sweep_staging(staging_root: Path, max_age_s: float = 86400.0) -> list[Path]:
+    """Remove staging folders whose writer is gone (a SIGKILL or power loss skips the
+    cleanup of a failed write): its pid is dead on this host, or, for folders without an
+    owner file, it is older than ``max_age_s``. Returns the folders removed."""
+    from rad2cli.tracking.runs import _pid_alive
+
+    gone = []
+    if not staging_root.is_dir():
+        return gone
+    for d in staging_root.iterdir():
+        if not d.is_dir() or d.is_symlink():
+            continue
+        owner = _owner_file(d)
+        try:
+            o = json.loads(owner.read_text())
+            dead = o.get("host") == platform.node() and not _pid_alive(int(o.get("pid")))
+        except (OSError, ValueError, TypeError, AttributeError):
+            try:
+                dead = time.time() - d.stat().st_mtime > max_age_s
+            except OSError:
+                continue
+        if dead:
+            shutil.rmtree(d, ignore_errors=True)
+            owner.unlink(missing_ok=True)
+            gone.append(d)
+    return gone
 
 
 @dataclass

@@ -151,8 +151,12 @@ def read_checkpoint(path: str | os.PathLike) -> tuple[dict[str, str], dict[str, 
     if not path.is_file():
         raise Rad2InputError("checkpoint file does not exist", file=path)
     with open(path, "rb") as f:
-        head = f.read(8)
-    if head.startswith(_PICKLE_MAGIC):
+        head = f.read(9)
+    # a safetensors file opens with its header length (u64 little-endian) and "{": a length
+    # whose low byte is 0x80 must not read as a pickle's protocol byte
+    n = int.from_bytes(head[:8], "little")
+    is_safetensors = len(head) == 9 and head[8:9] == b"{" and 0 < n <= path.stat().st_size - 8
+    if not is_safetensors and head.startswith(_PICKLE_MAGIC):
         raise Rad2InputError("checkpoint is a pickle/torch.save file; only safetensors checkpoints are loaded "
                              "(pickles can run arbitrary code)", file=path)
     try:

@@ -11,6 +11,13 @@
 - Interaction: Ψ = cross-attention block (residual, pre-norm, MLP).
   O_m = Ψ(Q_τ, T*_m), O_b = Ψ(Q_τ, T_b), O_a = Ψ(Q_τ, T*_a), T_a∩m = Ψ(T*_a, T*_m),
   O_a∩m = Ψ(Q_τ, T_a∩m); score = σ(MLP([O_m; O_b; O_a; O_a∩m])).
+- Pairwise clearance (``ModelConfig.disc_pairwise``, deviation): for every candidate and
+  every agent observed now, the candidate's waypoints relative to the agent's
+  constant-velocity forecast at the same times (offsets and distances, plus the agent's
+  size) go through an MLP and are max-pooled over the agents into Q_τ. Cross-attention
+  from one [cls] token must otherwise discover from scratch that a waypoint and an
+  agent meeting at the same time is what matters; measured on the embedded benchmark, a
+  scorer fitted to rule labels for 200 steps without this barely beat a random choice.
 - Every key set gets one learned always-valid "null" token, so a scene without map
   elements or agents still attends to something (no NaN from an all-masked row).
 
@@ -26,6 +33,7 @@ from torch import nn
 from rad2cli.models.encoders import (
     NUM_FOURIER,
     POS_SCALE_M,
+    SIZE_SCALE_M,
     AgentEncoder,
     BEVEncoder,
     EgoEncoder,
@@ -36,7 +44,7 @@ from rad2cli.models.encoders import (
     fourier_xy,
     mlp,
 )
-from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig
+from rad2cli.sim.types import AGENT_FEATURES, BEVConfig, Observation, ObsConfig, PlanConfig
 
 SCENE_SETS = ("map", "bev", "agent", "agent_map")
 
@@ -80,6 +88,7 @@ class Discriminator(nn.Module):
         self.agent_map = TransformerLayer(d, h, r, cfg.dropout)  # T_a∩m = Ψ(T*_a, T*_m)
         self.psi = nn.ModuleDict({k: TransformerLayer(d, h, r, cfg.dropout) for k in SCENE_SETS})
         self.head = mlp(len(SCENE_SETS) * d, cfg.disc_fusion_hidden, 1, cfg.dropout)
+        self.pair_mlp = mlp(3 * tp + 2, d, d) if cfg.disc_pairwise else None
         self.register_buffer("t_s", torch.arange(1, tp + 1, dtype=torch.float32) * plan.waypoint_dt_s, persistent=False)
 
     @torch.no_grad()
@@ -123,6 +132,25 @@ class Discriminator(nn.Module):
             x = layer(x, num_queries=1 if i == n - 1 else None)  # last layer: only [cls] is read
         return self.traj_norm(x[:, 0]).view(B, M, -1)
 
+    _AX = [AGENT_FEATURES.index(f) for f in ("x", "y")]
+    _AV = [AGENT_FEATURES.index(f) for f in ("vx", "vy")]
+    _AS = [AGENT_FEATURES.index(f) for f in ("length", "width")]
+
+    def pair_clearance(self, obs: Observation, traj: torch.Tensor) -> torch.Tensor:
+        """(B, M, d): per candidate, the max over agents observed now of an MLP of the
+        waypoints (B, M, Tp, 2) relative to each agent's constant-velocity forecast."""
+        now = obs.agents[:, :, -1]  # (B, N, F), ego frame
+        valid = obs.agent_mask[:, :, -1]  # (B, N)
+        fut = now[..., None, self._AX] + now[..., None, self._AV] * self.t_s[None, None, :, None]  # (B, N, Tp, 2)
+        rel = traj[:, :, None] - fut[:, None]  # (B, M, N, Tp, 2)
+        dist = rel.norm(dim=-1, keepdim=True)
+        B, M, N = rel.shape[:3]
+        size = (now[..., self._AS] / SIZE_SCALE_M)[:, None].expand(B, M, N, 2)
+        feat = torch.cat([(torch.cat([rel, dist], -1) / POS_SCALE_M).flatten(-2), size], -1)
+        e = self.pair_mlp(feat)  # (B, M, N, d)
+        e = e.masked_fill(~valid[:, None, :, None], float("-inf")).amax(2)
+        return torch.where(torch.isfinite(e), e, torch.zeros_like(e))
+
     def logits_from_scene(self, scene: DiscriminatorScene, obs: Observation, traj: torch.Tensor) -> torch.Tensor:
         """Pre-sigmoid scores (B, M) for an already encoded scene."""
         if traj.ndim != 4 or traj.shape[0] != obs.batch_size or traj.shape[2:] != (self.num_waypoints, 2):
@@ -130,6 +158,8 @@ class Discriminator(nn.Module):
                 f"traj: trajectory shape {tuple(traj.shape)} is not (B, M, {self.num_waypoints}, 2)"
             )
         q = self.encode_trajectories(traj, obs.ego)
+        if self.pair_mlp is not None:
+            q = q + self.pair_clearance(obs, traj)
         outs = [self.psi[k](q, scene.sets[k][1], keys=scene.sets[k][0]) for k in SCENE_SETS]
         return self.head(torch.cat(outs, -1)).squeeze(-1)
 

@@ -87,6 +87,9 @@ class ModelConfig:
     """Transformer layers over [cls] + trajectory points (Q_τ encoder)."""
     disc_fusion_hidden: int = 256
     """Hidden width of the score MLP Φ over [O_m; O_b; O_a; O_a∩m]."""
+    disc_pairwise: bool = False
+    """Add candidate–agent clearance features to Q_τ (see rad2cli.models.discriminator);
+    False for checkpoints written before they existed. ``rad2 rl`` turns it on."""
 
     def __post_init__(self) -> None:
         if self.d_model < 8 or self.d_model % self.num_heads != 0:

@@ -12,6 +12,7 @@ from rad2cli.errors import Rad2InputError
 from rad2cli.sim.defaults import AGENTS, H_REUSE
 
 DISC_INITS = ("head", "random")
+RATIOS = ("selection", "score")
 
 
 @dataclass(frozen=True)
@@ -31,8 +32,17 @@ class RLConfig:
     """DDIM steps K (None: the model's default)."""
     agents: str = AGENTS
     """Other road users ("log" or "idm")."""
-    temperature: float = 0.05
-    """Exploration: candidates are drawn with p ∝ exp(D score / τ) (score units)."""
+    segment_s: float | None = None
+    """Rollout length (s): a group's G rollouts start together from one logged state drawn
+    uniformly from the clip and run this long; None: whole clips from their first step.
+    Measured: 4 s segments rarely hold a conflict (rollout collision rate 0.01–0.1 against
+    0.2–0.4 for whole clips; the policy's collisions come late, from its own drift), so
+    whole clips are the default."""
+    explore: str = "softmax-z"
+    """Exploration rule: "softmax-z" (p ∝ exp(z/τ), z = D's scores standardised over the
+    M candidates: near-greedy however small the score gaps) or "softmax" (p ∝ exp(s/τ))."""
+    temperature: float = 0.5
+    """τ of the exploration rule (z units for softmax-z, score units for softmax)."""
     batches: int | None = 40
     """Stop after this many batches (None: only the --minutes budget)."""
     minutes: float | None = None
@@ -42,10 +52,18 @@ class RLConfig:
     # -- TC-GRPO (discriminator) --------------------------------------------------
     disc_rl: bool = True
     """Train the discriminator with TC-GRPO (False: keep its initial weights)."""
+    disc_pairwise: bool = True
+    """Give D candidate–agent clearance features (``ModelConfig.disc_pairwise``; a deviation
+    from the paper's D, measured to learn many times faster here)."""
     disc_init: str = "head"
     """"head": the discriminator's encoders start from the generator's; "random": from scratch."""
     clip_eps: float = 0.2
     """ε of the clipped ratio."""
+    ratio: str = "selection"
+    """What the clipped ratio is taken of: "selection", the probability softmax(s/τ) gave
+    the chosen candidate among the decision's M (a ranking signal); "score", D's score of
+    the chosen candidate alone (the paper's literal D_φ/D_φold, which measured here learns
+    a state value instead of a ranking; see rad2cli.rl.losses)."""
     filter: bool = True
     """Drop groups whose reward std is under ``filter_std`` (clip filtering)."""
     filter_std: float = 0.02
@@ -73,8 +91,11 @@ class RLConfig:
     """ρ < 1: travel over the horizon is scaled by this for safety-driven deceleration."""
     rho_extend: float = 1.15
     """ρ' > 1: travel scale for efficiency-driven acceleration."""
-    lag_m: float = 1.0
+    lag_m: float = 2.0
     """A decision lags the expert when its progress trails the log by more than this (m)."""
+    extend_ttc_s: float = 3.0
+    """A lagging decision is extended only when its latched interval's min TTC is at
+    least this (s; 3.0 = T_max: nothing in conflict within the TTC horizon)."""
     il_mix: bool = True
     """Mix the imitation loss on expert samples into OGO fine-tuning."""
     il_weight: float = 1.0
@@ -94,10 +115,13 @@ class RLConfig:
     """Eval clips per objective (None: the whole eval subsets)."""
     baselines: bool = True
     """Also evaluate IL, the untrained discriminator, the supervised scorer and PDM."""
-    scorer_clips: int = 64
-    """Train clips rolled out to train the supervised (rule-based) scorer baseline."""
-    scorer_steps: int = 60
-    """Optimiser steps of the supervised scorer."""
+    scorer_clips: int = 128
+    """Train clips rolled out (random candidate) to train the supervised (rule-based) scorer baseline."""
+    scorer_steps: int = 200
+    """Optimiser steps of the supervised scorer (200 × 32 decisions × M candidates: a gradient
+    budget of the order of the RL discriminator's)."""
+    scorer_batch: int = 32
+    """Decisions per supervised-scorer step."""
     env_batch: int = 64
     """Environments simulated at once in evaluation."""
 
@@ -117,13 +141,19 @@ class RLConfig:
             bad("--batches must be at least 1", "batches")
         if self.minutes is not None and not self.minutes > 0:
             bad("--minutes must be positive", "minutes")
+        if self.ratio not in RATIOS:
+            bad(f"--ratio must be one of {', '.join(RATIOS)}", "ratio")
         if self.disc_init not in DISC_INITS:
             bad(f"--disc-init must be one of {', '.join(DISC_INITS)}", "disc_init")
         if not 0 < self.clip_eps < 1:
             bad("--clip-eps must be in (0, 1)", "clip_eps")
         if not 0 < self.rho_compress < 1 or not self.rho_extend > 1:
             bad("need 0 < --rho-compress < 1 < --rho-extend", "rho_compress")
+        if self.explore not in ("softmax", "softmax-z"):
+            bad("--explore must be softmax or softmax-z", "explore")
         if not self.temperature > 0:
             bad("--temperature must be positive", "temperature")
+        if self.segment_s is not None and not self.segment_s >= 0.5:
+            bad("--segment-s must be at least 0.5 s", "segment_s")
         if self.buffer_batches < 1 or self.eval_every < 1:
             bad("--buffer-batches and --eval-every must be at least 1", "buffer_batches")

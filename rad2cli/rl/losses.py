@@ -8,6 +8,14 @@ score s_old it had when it was collected, ratio ρ = s_new / s_old and
 
 so every group counts once and its decisions share its weight (the paper's 1/Σ|K_i|
 normalisation). The loss minimised is −J.
+
+``rad2 rl --ratio score`` takes ρ of D's scores as the paper writes it. Measured on the
+embedded benchmark, that ratio lets D raise or lower the scores of all M candidates of a
+state together: it learns a state value (the behaviour probability of the chosen
+candidate stayed at 1/M for 12 batches while the scores spread 0.38–0.90 across states)
+and argmax gains nothing. ``--ratio selection`` (default) takes ρ of the selection
+probability π(τ*|o) = softmax(s/τ)[τ*] the rollout drew τ* with, the policy that
+actually acted, so only a candidate's score relative to its rivals is trained.
 """
 
 from __future__ import annotations
@@ -34,14 +42,20 @@ class ClippedLoss(NamedTuple):
 
 
 def clipped_objective(new_scores: torch.Tensor, old_scores: torch.Tensor, advantages: torch.Tensor,
-                      weights: torch.Tensor | None = None, clip_eps: float = 0.2, beta: float = 0.0) -> ClippedLoss:
-    """All inputs (D,); scores in (0, 1]."""
+                      weights: torch.Tensor | None = None, clip_eps: float = 0.2, beta: float = 0.0,
+                      entropy_scores: torch.Tensor | None = None) -> ClippedLoss:
+    """All inputs (D,); scores in (0, 1]. ``new_scores``/``old_scores`` are whatever the
+    ratio is taken of (D's scores, or the selection probabilities of the chosen
+    candidates, see :func:`selection_probability`); the entropy bonus is taken of
+    ``entropy_scores`` (D's sigmoid scores, any shape with D rows; default ``new_scores``)."""
     w = torch.ones_like(new_scores) if weights is None else weights.to(new_scores.dtype)
     w = w / w.sum().clamp_min(1e-12)
     ratio = new_scores / old_scores.clamp_min(1e-6)
     adv = advantages.to(new_scores.dtype)
     surr = torch.minimum(ratio * adv, ratio.clamp(1 - clip_eps, 1 + clip_eps) * adv)
-    ent = bernoulli_entropy(new_scores)
+    ent = bernoulli_entropy(new_scores if entropy_scores is None else entropy_scores)
+    if ent.ndim > 1:
+        ent = ent.flatten(1).mean(1)
     obj = (w * surr).sum()
     loss = -(obj + beta * (w * ent).sum())
     with torch.no_grad():
@@ -50,3 +64,18 @@ def clipped_objective(new_scores: torch.Tensor, old_scores: torch.Tensor, advant
         kl = ((r - 1) - r.clamp_min(1e-12).log())
     return ClippedLoss(loss, float(obj.detach()), float((w * r).sum()), float((w * clipped).sum()),
                        float((w * kl).sum()), float((w * ent.detach()).sum()))
+
+
+def selection_probability(scores: torch.Tensor, chosen: torch.Tensor, temperature: float,
+                          standardized: bool = False) -> torch.Tensor:
+    """π(τ*|o) (D,) of the chosen candidates under the softmax selection rule
+    p_m ∝ exp(s_m / τ) over all M scores (D, M) of a decision — the probability the
+    exploring rollout drew τ* with. A ratio of these compares a candidate with its rivals,
+    so a score shift shared by all M candidates (a state value) cancels out.
+    ``standardized``: the softmax of the scores standardised over the M (``softmax-z``)."""
+    if standardized:
+        from rad2cli.sim.selection import standardize
+
+        scores = standardize(scores)
+    logp = torch.log_softmax(scores / temperature, 1)
+    return logp.gather(1, chosen[:, None].long())[:, 0].exp()

@@ -103,7 +103,7 @@ class RLRecipe:
         self.pretrained = copy.deepcopy(gen).eval()
         self.env_cfg = EnvConfig(h_reuse=c.h_reuse, agents=c.agents, plan=gen.plan_cfg, obs=gen.obs_cfg, bev=gen.bev_cfg)
         torch.manual_seed(self.seed)
-        disc = Discriminator(gen.cfg, gen.plan_cfg, gen.obs_cfg, gen.bev_cfg)
+        disc = Discriminator(replace(gen.cfg, disc_pairwise=c.disc_pairwise), gen.plan_cfg, gen.obs_cfg, gen.bev_cfg)
         if c.disc_init == "head":
             disc.init_from_generator(gen)
         self.disc = disc.eval()
@@ -165,9 +165,15 @@ class RLRecipe:
         rollout_idx = np.tile(np.arange(G), len(rows)) + self.batch * G
         group = np.repeat(np.arange(len(rows)), G)
         planner = self.planner(self.gen, self.disc, "rad2")
-        res, _ = run_closed_loop(self.train_scene, planner, self.env_cfg, scene_idx=scene_idx, rollout_idx=rollout_idx,
-                                 select=Selector("softmax", c.temperature), seed=self.seed,
-                                 provider=self.providers["train"], record_candidates=True)
+        env_cfg, start = self.env_cfg, 0
+        if c.segment_s is not None:  # one logged start state per group, drawn uniformly over the clip
+            seg = max(int(round(c.segment_s / self.train_scene.dt)), 1)
+            last = np.maximum(self.train_scene.num_steps[rows] - 1 - seg, 0)
+            start = np.repeat(np.floor(rng.random(len(rows)) * (last + 1)).astype(np.int64), G)
+            env_cfg = replace(self.env_cfg, max_steps=seg)
+        res, _ = run_closed_loop(self.train_scene, planner, env_cfg, scene_idx=scene_idx, rollout_idx=rollout_idx,
+                                 select=Selector(c.explore, c.temperature), seed=self.seed,
+                                 provider=self.providers["train"], record_candidates=True, start_step=start)
         t1 = time.perf_counter()
         rw = rollout_rewards(res)
         ga = group_advantages(rw["total"], group, c.filter_std if c.filter else 0.0)
@@ -185,6 +191,8 @@ class RLRecipe:
         batch = {
             "scene_idx": log.scene_idx, "step": log.step, "pose": log.pose, "motion": log.motion,
             "traj": log.candidates[np.arange(len(log)), log.chosen], "old_score": log.chosen_score.astype(np.float64),
+            "candidates": log.candidates.astype(np.float32), "chosen": log.chosen.astype(np.int64),
+            "old_prob": log.prob.astype(np.float64),
             "advantage": ga.advantages[env], "weight": 1.0 / n_dec_group[group[env]],
             "objective": self.train_obj[log.scene_idx].astype(np.int64), "min_ttc": min_ttc,
             "lag": np.nan_to_num(lag), "batch": np.full(len(log), self.batch),
@@ -216,7 +224,7 @@ class RLRecipe:
     # ------------------------------------------------------------------ 3 discriminator
     def update_discriminator(self) -> dict[str, float]:
         from rad2cli.rl.entropy import bernoulli_entropy, entropy_coefficient, lambda_step
-        from rad2cli.rl.losses import clipped_objective
+        from rad2cli.rl.losses import clipped_objective, selection_probability
 
         c = self.cfg
         if not c.disc_rl or len(self.buffer) == 0:
@@ -230,14 +238,19 @@ class RLRecipe:
         for _ in range(c.disc_steps):
             rows = self.buffer.sample(c.disc_minibatch, rng)
             obs = self.observe("train", data, rows)
-            traj = torch.from_numpy(data["traj"][rows].astype(np.float32))[:, None]
-            s_new = self.disc(obs, traj)[:, 0]
+            if c.ratio == "selection":  # all M candidates: the chosen one's probability among its rivals
+                s_all = self.disc(obs, torch.from_numpy(data["candidates"][rows]))
+                new = selection_probability(s_all, torch.from_numpy(data["chosen"][rows]), c.temperature,
+                                            standardized=c.explore == "softmax-z")
+                old, s_ent = data["old_prob"][rows], s_all
+            else:
+                s_ent = new = self.disc(obs, torch.from_numpy(data["traj"][rows].astype(np.float32))[:, None])[:, 0]
+                old = data["old_score"][rows]
             with torch.no_grad():
-                h_bar = float(bernoulli_entropy(s_new).mean())
+                h_bar = float(bernoulli_entropy(s_ent).mean())
             beta = entropy_coefficient(self.lam, h_bar, c.entropy_target) if c.entropy else 0.0
-            out = clipped_objective(s_new, torch.from_numpy(data["old_score"][rows]).float(),
-                                    torch.from_numpy(data["advantage"][rows]).float(),
-                                    torch.from_numpy(data["weight"][rows]).float(), c.clip_eps, beta)
+            out = clipped_objective(new, torch.from_numpy(old).float(), torch.from_numpy(data["advantage"][rows]).float(),
+                                    torch.from_numpy(data["weight"][rows]).float(), c.clip_eps, beta, entropy_scores=s_ent)
             self.disc_opt.zero_grad(set_to_none=True)
             out.loss.backward()
             gn = torch.nn.utils.clip_grad_norm_(self.disc.parameters(), 1.0)
@@ -277,7 +290,7 @@ class RLRecipe:
             return {}
         t0 = time.perf_counter()
         data = self.buffer.all()
-        labels = ogo_labels(data["min_ttc"], data["lag"], c.gamma_safe_s, c.lag_m)
+        labels = ogo_labels(data["min_ttc"], data["lag"], c.gamma_safe_s, c.lag_m, c.extend_ttc_s)
         rows = np.flatnonzero(labels != 0)
         m = {"ogo/compressed_share": float((labels < 0).mean()), "ogo/extended_share": float((labels > 0).mean())}
         if len(rows) == 0:
@@ -323,6 +336,11 @@ class RLRecipe:
         score = composite(mv, "rad2")
         me, _, _ = self.evaluate_policy("eval", self.gen, self.disc, "rad2")
         m = {"val/composite": score}
+        for part in ("safety", "efficiency"):
+            r = mv[(mv.planner == "rad2") & (mv.clips == part)]
+            if len(r):
+                for k in ("CR", "Safety@1", "EP-Mean", "EP@1.0"):
+                    m[f"val/{part}/{k}"] = float(r[k].iloc[0])
         for part in ("all", "safety", "efficiency"):
             r = me[(me.planner == "rad2") & (me.clips == part)]
             if len(r):
@@ -420,7 +438,7 @@ class RLRecipe:
         scorer = copy.deepcopy(self.untrained)
         data = {"scene_idx": log.scene_idx, "step": log.step, "pose": log.pose, "motion": log.motion}
         losses = train_scorer(scorer, lambda r: self.observe("train", data, r), log, labels, c.scorer_steps,
-                              c.disc_lr, rng)
+                              c.disc_lr, rng, batch=c.scorer_batch)
         self.run.log_metrics(self.batch, {"scorer/loss_first": losses[0], "scorer/loss_last": losses[-1],
                                           "scorer/label_mean": float(labels.mean())})
         return scorer

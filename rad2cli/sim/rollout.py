@@ -45,6 +45,7 @@ def run_closed_loop(
     observers=(),
     record_candidates: bool = True,
     bev_every: int | None = None,
+    start_step: int | np.ndarray = 0,
 ) -> tuple[RolloutResult, list]:
     """Roll ``planner`` out on environments ``scene_idx`` (default: one per clip).
 
@@ -53,6 +54,8 @@ def run_closed_loop(
     select: a Selector or rule name ("argmax", "uniform"/"random", "softmax").
     trace_envs: environment indices recorded as viewer traces (with BEVs every
     ``bev_every`` steps, default ``cfg.h_reuse``); observers: extra loop observers.
+    start_step (B,) or scalar: the logged step each environment starts from (its logged
+    state there); ``cfg.max_steps`` bounds how far it runs.
     Returns (result with ``decision_log``, traces).
     """
     from rad2cli.sim.trace import TraceRecorder
@@ -60,7 +63,7 @@ def run_closed_loop(
     selector = as_selector(select)
     scene_idx = np.arange(scene.num_clips) if scene_idx is None else np.asarray(scene_idx, np.int64)
     rollout_idx = np.zeros(len(scene_idx), np.int64) if rollout_idx is None else np.asarray(rollout_idx, np.int64)
-    env = BEVWarpEnv(scene, scene_idx, cfg, provider=provider)
+    env = BEVWarpEnv(scene, scene_idx, cfg, provider=provider, start_step=start_step)
     rngs = env_rngs(seed, [scene.clips[i].clip_id for i in scene_idx], rollout_idx)
     Tp = cfg.plan.num_waypoints
     decisions = DecisionRecorder(rollout_idx, candidates=record_candidates)

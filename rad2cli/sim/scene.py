@@ -110,35 +110,39 @@ class SceneBatch:
 
     def drivable(self, s: int) -> tuple[np.ndarray, np.ndarray]:
         """World drivable raster of clip s: (Hd, Wd) uint8 (row = y, col = x) and the world
-        (x, y) of pixel (0, 0). Built on first use (pretraining never needs it)."""
-        g = self._drivable.get(int(s))
-        if g is None:
-            g = self._drivable[int(s)] = drivable_raster(self.clips[int(s)], self.config)
-        return g
+        (x, y) of pixel (0, 0), built afresh (lookups use the packed copy of
+        :meth:`on_drivable`)."""
+        return drivable_raster(self.clips[int(s)], self.config)
 
     def _drivable_flat(self):
-        """All clips' drivable rasters in one flat buffer (built once, on the first query),
-        so a batch of points from many clips is looked up without a per-clip loop."""
+        """All clips' drivable rasters as one flat bit buffer (built once, on the first
+        query), so a batch of points from many clips is looked up without a per-clip loop.
+        Packed 8 pixels to a byte: at 0.25 m a clip's raster is a few MB as bytes, and 800
+        clips held 2.5 GB twice over (the grids and their concatenation)."""
         if "flat" not in self._drivable:
-            grids = [self.drivable(k) for k in range(self.num_clips)]
-            shapes = np.array([g.shape for g, _ in grids], np.int64)  # (S, 2) rows, cols
-            offsets = np.concatenate([[0], np.cumsum(shapes[:, 0] * shapes[:, 1])[:-1]])
-            buf = np.concatenate([g.ravel() for g, _ in grids])
-            origins = np.stack([o for _, o in grids])
-            self._drivable["flat"] = (buf, offsets, shapes, origins)
+            packed, shapes, origins = [], [], []
+            for k in range(self.num_clips):
+                g, o = self.drivable(k)
+                packed.append(np.packbits(g.ravel() > 0))
+                shapes.append(g.shape)
+                origins.append(o)
+            shapes = np.array(shapes, np.int64)  # (S, 2) rows, cols
+            starts = np.concatenate([[0], np.cumsum([len(p) for p in packed])[:-1]]) * 8  # bit offset of each clip
+            self._drivable["flat"] = (np.concatenate(packed), starts.astype(np.int64), shapes, np.stack(origins))
         return self._drivable["flat"]
 
     def on_drivable(self, scene_idx: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """Whether world points xy (B, 2) of scenes scene_idx (B,) lie on the drivable area."""
         scene_idx = np.asarray(scene_idx, np.int64)
-        buf, offsets, shapes, origins = self._drivable_flat()
+        bits, starts, shapes, origins = self._drivable_flat()
         px = np.floor((np.asarray(xy, np.float64) - origins[scene_idx]) / self.config.drivable_resolution_m)
         px = px.astype(np.int64)
         c, r = px[:, 0], px[:, 1]
         rows, cols = shapes[scene_idx, 0], shapes[scene_idx, 1]
         inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
         out = np.zeros(len(scene_idx), dtype=bool)
-        out[inside] = buf[offsets[scene_idx[inside]] + r[inside] * cols[inside] + c[inside]] > 0
+        bit = starts[scene_idx[inside]] + r[inside] * cols[inside] + c[inside]
+        out[inside] = (bits[bit >> 3] >> (7 - (bit & 7))) & 1 > 0
         return out
 
 

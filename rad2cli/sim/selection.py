@@ -12,6 +12,10 @@ the others and of the batching.
 - ``softmax``: p_m ∝ exp((s_m − max s) / τ) — exploration around the scorer's
   preference; τ → 0 is argmax, τ → ∞ uniform. For discriminator scores in [0, 1], τ =
   0.1 makes a 0.1 score gap an e-fold preference.
+- ``softmax-z``: p_m ∝ exp(z_m / τ) with z the scores standardised over the decision's
+  M candidates (z = (s − mean) / std): the same greediness whatever the scores' spread,
+  so exploration stays close to the argmax rule that is evaluated even while D's scores
+  still differ by hundredths (τ = 0.5: the best of 32 is drawn about 15 % of the time).
 """
 
 from __future__ import annotations
@@ -20,7 +24,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-SELECTORS = ("argmax", "uniform", "softmax")
+SELECTORS = ("argmax", "uniform", "softmax", "softmax-z")
+
+
+def standardize(scores, eps: float = 1e-6):
+    """Scores (K, M) standardised per row: (s − mean) / (std + eps) (numpy or torch)."""
+    mean = scores.mean(1, keepdims=True) if isinstance(scores, np.ndarray) else scores.mean(1, keepdim=True)
+    std = scores.std(1, keepdims=True) if isinstance(scores, np.ndarray) else scores.std(1, unbiased=False, keepdim=True)
+    return (scores - mean) / (std + eps)
 
 
 def _sample(p: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -54,6 +65,8 @@ class Selector:
             p = np.zeros((K, M))
             p[np.arange(K), np.argmax(scores, 1)] = 1.0
             return p
+        if self.rule == "softmax-z":
+            scores = standardize(scores)
         z = np.exp((scores - scores.max(1, keepdims=True)) / self.temperature)
         return z / z.sum(1, keepdims=True)
 

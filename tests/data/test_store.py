@@ -91,3 +91,24 @@ def test_corrupt_tables_refused(tmp_path, clip_factory):
     (ds2.path / "manifest.json").write_text("{not json")
     with pytest.raises(Rad2InputError, match="corrupt manifest"):
         open_dataset("e", tmp_path)
+
+
+def test_staging_left_by_a_killed_writer_is_swept_by_the_next_write(tmp_path, clip_factory):
+    """A SIGKILL skips the cleanup of a half-written version; the next write removes
+    folders whose writer died, and keeps those of a live one."""
+    import os
+    import platform
+    import subprocess
+    import sys
+
+    st = tmp_path / ".staging"
+    st.mkdir()
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    for name, pid in (("ds-dead", int(dead.stdout)), ("ds-live", os.getpid())):
+        (st / name).mkdir()
+        (st / name / "clips.parquet").write_bytes(b"half")
+        (st / f"{name}.owner").write_text(json.dumps({"pid": pid, "host": platform.node()}))
+    (st / "ds-old").mkdir()  # written before owner files existed, two days ago
+    os.utime(st / "ds-old", (0, 0))
+    write_dataset("ds", [clip_factory("a")], source="test", root=tmp_path)
+    assert sorted(p.name for p in st.iterdir()) == ["ds-live", "ds-live.owner"]

@@ -140,3 +140,16 @@ def test_pickle_files_refused(tmp_path, gen):
     for p in (p1, p2):
         with pytest.raises(Rad2InputError, match="pickle"):
             load_generator(p)
+
+
+def test_a_safetensors_header_length_ending_in_0x80_is_not_taken_for_a_pickle(tmp_path, gen):
+    """The header length is the file's first 8 bytes (little-endian): one in 256 valid
+    checkpoints starts with byte 0x80, a pickle's protocol byte (found by an RL run)."""
+    path = tmp_path / "g.safetensors"
+    for pad in range(300):
+        save_checkpoint(gen, path, {"pad": "x" * pad})
+        if path.read_bytes()[0] == 0x80:
+            break
+    else:
+        pytest.fail("no padding gave a header length ending in 0x80")
+    assert load_generator(path).state_dict().keys() == gen.state_dict().keys()

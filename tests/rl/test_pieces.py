@@ -125,3 +125,47 @@ def test_ogo_compression_stops_rather_than_reverses_and_a_stationary_plan_stays(
 def test_ogo_labels():
     lab = ogo_labels(np.array([0.5, 3.0, 3.0, 1.0]), np.array([5.0, 5.0, 0.2, 5.0]), gamma_safe_s=2.0, lag_threshold_m=1.0)
     assert lab.tolist() == [-1, 1, 0, -1]
+    # extension only with nothing in conflict up to extend_ttc_s: TTC 2.5 is safe enough not to compress, not to speed up
+    lab = ogo_labels(np.array([2.5, 3.0, 1.0]), np.array([5.0, 5.0, 5.0]), gamma_safe_s=2.0, lag_threshold_m=1.0,
+                     extend_ttc_s=3.0)
+    assert lab.tolist() == [0, 1, -1]
+
+
+def test_selection_probability_is_the_softmax_of_the_chosen_and_ignores_a_shared_shift():
+    from rad2cli.rl.losses import selection_probability
+
+    s = torch.tensor([[0.2, 0.4, 0.6], [0.5, 0.5, 0.5]])
+    p = selection_probability(s, torch.tensor([2, 0]), temperature=0.1)
+    e = np.exp(np.array([0.2, 0.4, 0.6]) / 0.1)
+    np.testing.assert_allclose(p.numpy(), [e[2] / e.sum(), 1 / 3], rtol=1e-6)
+    # a state value (the same shift for all M candidates) leaves the policy unchanged
+    np.testing.assert_allclose(selection_probability(s + 0.3, torch.tensor([2, 0]), 0.1).numpy(), p.numpy(), rtol=1e-5)
+    # and gets no gradient: d pi / d s sums to zero over a decision's candidates
+    x = s.clone().requires_grad_(True)
+    selection_probability(x, torch.tensor([2, 0]), 0.1).sum().backward()
+    np.testing.assert_allclose(x.grad.sum(1).numpy(), [0.0, 0.0], atol=1e-6)
+    assert x.grad[0, 2] > 0 > x.grad[0, 0]
+
+
+def test_entropy_bonus_of_all_candidates_scores():
+    s = torch.full((2, 4), 0.5)
+    out = clipped_objective(torch.tensor([0.25, 0.25]), torch.tensor([0.25, 0.25]), torch.zeros(2), beta=1.0,
+                            entropy_scores=s)
+    assert out.entropy == pytest.approx(math.log(2))
+    assert float(out.loss) == pytest.approx(-math.log(2))
+
+
+def test_softmax_z_exploration_is_scale_free_and_matches_its_training_probability():
+    from rad2cli.rl.losses import selection_probability
+    from rad2cli.sim.selection import Selector
+
+    s = np.array([[0.50, 0.51, 0.52, 0.53]])
+    sel = Selector("softmax-z", 0.5)
+    z = (s - s.mean()) / s.std()
+    want = np.exp(z / 0.5) / np.exp(z / 0.5).sum()
+    np.testing.assert_allclose(sel.probabilities(s), want, rtol=1e-3)  # eps in the std
+    # hundredths or tenths apart: the same preference (plain softmax would differ by e^(0.27/τ))
+    np.testing.assert_allclose(sel.probabilities(0.1 + 10 * (s - 0.5)), want, rtol=1e-3)
+    assert want[0, 3] > 0.5  # near-greedy at τ = 0.5 with four candidates
+    p = selection_probability(torch.from_numpy(s).float(), torch.tensor([3]), 0.5, standardized=True)
+    assert float(p) == pytest.approx(want[0, 3], rel=1e-3)

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -140,3 +142,40 @@ def test_generator_must_be_a_pretrain_run(curated, monkeypatch):
     ingest = _runs(curated["home"], "-ingest-")[0].name
     res = _rl(curated, monkeypatch, "--dataset", curated["curated"], "--generator", ingest, "--batches", 1)
     assert res.exit_code == 2 and "not a pretrain run" in res.stderr
+
+
+def test_a_selection_ratio_update_ranks_the_positive_advantage_candidate_first(clip_factory):
+    """--ratio selection: D learns which of a decision's candidates was the better choice."""
+    from rad2cli.models.discriminator import Discriminator
+    from rad2cli.models.encoders import ModelConfig
+    from rad2cli.rl.losses import selection_probability
+    from rad2cli.sim.bev import RasterProvider
+    from rad2cli.sim.env import EnvConfig, observe_at
+    from rad2cli.sim.scene import ego_motion_from_log, pack_scenes
+
+    torch.manual_seed(0)
+    scene = pack_scenes([clip_factory("toy")])
+    cfg = EnvConfig()
+    s, t = np.zeros(4, np.int64), np.array([0, 8, 16, 24])
+    obs = observe_at(scene, RasterProvider(cfg.bev), s, t, scene.ego_log[s, t], ego_motion_from_log(scene, s, t), cfg.obs)
+    disc = Discriminator(ModelConfig(d_model=32, num_heads=4, bev_stem_channels=(8, 16)))
+    tp = np.arange(1, 9) * 0.5
+    fast = np.stack([10.0 * tp, np.zeros(8)], -1)
+    slow = np.stack([2.0 * tp, np.zeros(8)], -1)
+    cand = torch.from_numpy(np.stack([np.stack([fast, slow])] * 4).astype(np.float32))  # (4, 2, Tp, 2)
+    chosen = torch.tensor([0, 1, 1, 0])
+    base = copy.deepcopy(disc.state_dict())
+    for sign in (1.0, -1.0):  # +: fast was chosen and failed, slow succeeded; −: the other way round
+        disc.load_state_dict(base)
+        adv = sign * torch.tensor([-1.0, 1.0, 1.0, -1.0])
+        with torch.no_grad():
+            old = selection_probability(disc(obs, cand), chosen, 0.05)
+        opt = torch.optim.AdamW(disc.parameters(), lr=1e-3)
+        for _ in range(20):
+            out = clipped_objective(selection_probability(disc(obs, cand), chosen, 0.05), old, adv, clip_eps=0.2)
+            opt.zero_grad()
+            out.loss.backward()
+            opt.step()
+        with torch.no_grad():
+            after = disc(obs, cand)
+        assert torch.all(sign * (after[:, 1] - after[:, 0]) > 0)  # the better candidate outranks the other everywhere

@@ -34,3 +34,14 @@ def test_route_projection_and_points(scene):
     pts, head = scene.route_points(np.array([0]), np.array([[0.0, 10.0, 400.0]]))
     np.testing.assert_allclose(pts[0], [[0, 0], [10, 0], [400, 0]], atol=1e-9)  # beyond the end: straight on
     np.testing.assert_allclose(head, 0.0, atol=1e-12)
+
+
+def test_packed_drivable_lookup_matches_the_raster_pixel_for_pixel(scene):
+    """The bit-packed lookup reads exactly the pixels of each clip's raster."""
+    rng = np.random.default_rng(0)
+    res = scene.config.drivable_resolution_m
+    for s in range(scene.num_clips):
+        g, origin = scene.drivable(s)
+        r, c = rng.integers(0, g.shape[0], 500), rng.integers(0, g.shape[1], 500)
+        xy = origin + (np.stack([c, r], -1) + 0.5) * res
+        assert scene.on_drivable(np.full(500, s), xy).tolist() == (g[r, c] > 0).tolist()
