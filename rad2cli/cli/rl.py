@@ -6,6 +6,7 @@ from typing import Optional
 
 import typer
 
+from rad2cli.rl.config import RLConfig as _D  # light: option defaults come from the config
 from rad2cli.sim import defaults
 
 
@@ -13,46 +14,46 @@ def rl_cmd(
     ctx: typer.Context,
     dataset: Optional[str] = typer.Option(None, "--dataset", help="Curated dataset NAME[@VERSION] (rad2 curate)."),
     generator: Optional[str] = typer.Option(None, "--generator", help="Pretrain run whose generator RL starts from."),
-    group_size: int = typer.Option(4, "--group-size", help="G: rollouts per clip (the advantage group)."),
-    h_reuse: int = typer.Option(defaults.H_REUSE, "--h-reuse", help="Latched execution steps."),
-    candidates: int = typer.Option(32, "--candidates", "-M", help="Candidates per decision."),
+    group_size: int = typer.Option(_D.group_size, "--group-size", help="G: rollouts per clip (the advantage group)."),
+    h_reuse: int = typer.Option(_D.h_reuse, "--h-reuse", help="Latched execution steps."),
+    candidates: int = typer.Option(_D.candidates, "--candidates", "-M", help="Candidates per decision."),
     steps: Optional[int] = typer.Option(None, "--steps", "-K", help="DDIM steps (default the model's)."),
-    clips_per_batch: int = typer.Option(16, "--clips-per-batch", help="C: clips per batch (B = C x G)."),
+    clips_per_batch: int = typer.Option(_D.clips_per_batch, "--clips-per-batch", help="C: clips per batch (B = C x G)."),
     batches: Optional[int] = typer.Option(None, "--batches", help="Batches to train (default 40 unless --minutes)."),
     minutes: Optional[float] = typer.Option(None, "--minutes", help="Stop collecting after this many minutes."),
     segment_s: float = typer.Option(0.0, "--segment-s",
                                     help="Rollout length (s) from a random logged state of the clip; 0: whole clips."),
-    explore: str = typer.Option("softmax-z", "--explore",
+    explore: str = typer.Option(_D.explore, "--explore",
                                 help="Exploration: softmax-z (scores standardised over the M) or softmax."),
-    temperature: float = typer.Option(0.5, "--temperature", help="Exploration: p ~ exp(score / temperature)."),
-    clip_eps: float = typer.Option(0.2, "--clip-eps", help="PPO clip range epsilon."),
-    filter_std: float = typer.Option(0.02, "--filter-std", help="Clip filtering: drop groups with reward std under this."),
-    entropy_target: float = typer.Option(0.45, "--entropy-target", help="Target mean Bernoulli entropy (nats)."),
-    disc_lr: float = typer.Option(3e-4, "--disc-lr", help="Discriminator learning rate."),
-    disc_steps: int = typer.Option(4, "--disc-steps", help="Discriminator steps per batch."),
-    disc_minibatch: int = typer.Option(256, "--disc-minibatch", help="Decisions per discriminator step."),
-    ratio: str = typer.Option("selection", "--ratio",
+    temperature: float = typer.Option(_D.temperature, "--temperature", help="Exploration: p ~ exp(score / temperature)."),
+    clip_eps: float = typer.Option(_D.clip_eps, "--clip-eps", help="PPO clip range epsilon."),
+    filter_std: float = typer.Option(_D.filter_std, "--filter-std", help="Clip filtering: drop groups with reward std under this."),
+    entropy_target: float = typer.Option(_D.entropy_target, "--entropy-target", help="Target mean Bernoulli entropy (nats)."),
+    disc_lr: float = typer.Option(_D.disc_lr, "--disc-lr", help="Discriminator learning rate."),
+    disc_steps: int = typer.Option(_D.disc_steps, "--disc-steps", help="Discriminator steps per batch."),
+    disc_minibatch: int = typer.Option(_D.disc_minibatch, "--disc-minibatch", help="Decisions per discriminator step."),
+    ratio: str = typer.Option(_D.ratio, "--ratio",
                               help="Clipped ratio of: selection (softmax probability among the M) or score (D's score)."),
-    gamma_safe: float = typer.Option(2.0, "--gamma-safe", help="OGO: compress decisions with TTC under this (s)."),
-    rho_compress: float = typer.Option(0.8, "--rho-compress", help="OGO travel scale when compressing (< 1)."),
-    rho_extend: float = typer.Option(1.15, "--rho-extend", help="OGO travel scale when extending (> 1)."),
-    gen_lr: float = typer.Option(5e-5, "--gen-lr", help="Generator learning rate."),
-    extend_ttc: float = typer.Option(3.0, "--extend-ttc", help="OGO: extend only with min TTC at least this (s)."),
-    lag_m: float = typer.Option(2.0, "--lag-m", help="OGO: extend decisions lagging the log by more than this (m)."),
-    il_weight: float = typer.Option(1.0, "--il-weight", help="Weight of the imitation loss mixed into OGO."),
-    eval_every: int = typer.Option(10, "--eval-every", help="Evaluate every N batches."),
+    gamma_safe: float = typer.Option(_D.gamma_safe_s, "--gamma-safe", help="OGO: compress decisions with TTC under this (s)."),
+    rho_compress: float = typer.Option(_D.rho_compress, "--rho-compress", help="OGO travel scale when compressing (< 1)."),
+    rho_extend: float = typer.Option(_D.rho_extend, "--rho-extend", help="OGO travel scale when extending (> 1)."),
+    gen_lr: float = typer.Option(_D.gen_lr, "--gen-lr", help="Generator learning rate."),
+    extend_ttc: float = typer.Option(_D.extend_ttc_s, "--extend-ttc", help="OGO: extend only with min TTC at least this (s)."),
+    lag_m: float = typer.Option(_D.lag_m, "--lag-m", help="OGO: extend decisions lagging the log by more than this (m)."),
+    il_weight: float = typer.Option(_D.il_weight, "--il-weight", help="Weight of the imitation loss mixed into OGO."),
+    eval_every: int = typer.Option(_D.eval_every, "--eval-every", help="Evaluate every N batches."),
     eval_clips: Optional[int] = typer.Option(None, "--eval-clips", help="Eval clips per objective (default all)."),
-    val_clips: int = typer.Option(24, "--val-clips", help="Validation clips per objective (from train)."),
-    agents: str = typer.Option(defaults.AGENTS, "--agents", help="Other road users: log or idm."),
+    val_clips: int = typer.Option(_D.val_clips, "--val-clips", help="Validation clips per objective (from train)."),
+    agents: str = typer.Option(_D.agents, "--agents", help="Other road users: log or idm."),
     no_disc_rl: bool = typer.Option(False, "--no-disc-rl", help="Do not train the discriminator."),
     no_ogo: bool = typer.Option(False, "--no-ogo", help="Do not fine-tune the generator (OGO)."),
     no_il_mix: bool = typer.Option(False, "--no-il-mix", help="OGO without the imitation loss."),
     no_filter: bool = typer.Option(False, "--no-filter", help="Keep every group (no clip filtering)."),
     no_entropy: bool = typer.Option(False, "--no-entropy", help="No adaptive entropy bonus."),
     no_baselines: bool = typer.Option(False, "--no-baselines", help="Skip the baseline evaluations at the end."),
-    no_disc_pairwise: bool = typer.Option(False, "--no-disc-pairwise",
-                                          help="D without candidate-agent clearance features (the paper's D)."),
-    disc_init: str = typer.Option("head", "--disc-init", help="Discriminator init: head (from G) or random."),
+    disc_pairwise: bool = typer.Option(_D.disc_pairwise, "--disc-pairwise",
+                                       help="Give D candidate-agent clearance features (not in the paper's D)."),
+    disc_init: str = typer.Option(_D.disc_init, "--disc-init", help="Discriminator init: head (from G) or random."),
     seed: int = typer.Option(0, "--seed"),
     resume: Optional[str] = typer.Option(None, "--resume", help="Continue an rl run from its last state."),
 ):
@@ -79,7 +80,7 @@ def rl_cmd(
                    rho_extend=rho_extend, gen_lr=gen_lr, lag_m=lag_m, extend_ttc_s=extend_ttc, il_weight=il_weight, eval_every=eval_every, eval_clips=eval_clips,
                    val_clips=val_clips, agents=agents, disc_rl=not no_disc_rl, ogo=not no_ogo, il_mix=not no_il_mix,
                    filter=not no_filter, entropy=not no_entropy, baselines=not no_baselines, disc_init=disc_init,
-                   disc_pairwise=not no_disc_pairwise)
+                   disc_pairwise=disc_pairwise)
     if resume is not None:  # the resumed run's settings, except those given on this command line
         from dataclasses import fields, replace
 
@@ -120,7 +121,7 @@ _FLAG_FIELDS = {  # RLConfig field -> the CLI parameter that sets it
     "disc_steps": "disc_steps", "disc_minibatch": "disc_minibatch", "ratio": "ratio", "gamma_safe_s": "gamma_safe", "rho_compress": "rho_compress",
     "rho_extend": "rho_extend", "gen_lr": "gen_lr", "lag_m": "lag_m", "extend_ttc_s": "extend_ttc", "il_weight": "il_weight", "eval_every": "eval_every", "eval_clips": "eval_clips",
     "val_clips": "val_clips", "agents": "agents", "disc_rl": "no_disc_rl", "ogo": "no_ogo", "il_mix": "no_il_mix",
-    "filter": "no_filter", "entropy": "no_entropy", "baselines": "no_baselines", "disc_init": "disc_init", "disc_pairwise": "no_disc_pairwise",
+    "filter": "no_filter", "entropy": "no_entropy", "baselines": "no_baselines", "disc_init": "disc_init", "disc_pairwise": "disc_pairwise",
 }
 
 

@@ -16,8 +16,7 @@
   constant-velocity forecast at the same times (offsets and distances, plus the agent's
   size) go through an MLP and are max-pooled over the agents into Q_τ. Cross-attention
   from one [cls] token must otherwise discover from scratch that a waypoint and an
-  agent meeting at the same time is what matters; measured on the embedded benchmark, a
-  scorer fitted to rule labels for 200 steps without this barely beat a random choice.
+  agent meeting at the same time is what matters (measured: see ``RLConfig.disc_pairwise``).
 - Every key set gets one learned always-valid "null" token, so a scene without map
   elements or agents still attends to something (no NaN from an all-masked row).
 

@@ -41,8 +41,9 @@ class RLConfig:
     explore: str = "softmax-z"
     """Exploration rule: "softmax-z" (p ∝ exp(z/τ), z = D's scores standardised over the
     M candidates: near-greedy however small the score gaps) or "softmax" (p ∝ exp(s/τ))."""
-    temperature: float = 0.5
-    """τ of the exploration rule (z units for softmax-z, score units for softmax)."""
+    temperature: float = 0.25
+    """τ of the exploration rule (z units for softmax-z, score units for softmax); 0.25
+    scored best on the validation share of the values tried (0.25, 0.5, 1.0)."""
     batches: int | None = 40
     """Stop after this many batches (None: only the --minutes budget)."""
     minutes: float | None = None
@@ -52,9 +53,12 @@ class RLConfig:
     # -- TC-GRPO (discriminator) --------------------------------------------------
     disc_rl: bool = True
     """Train the discriminator with TC-GRPO (False: keep its initial weights)."""
-    disc_pairwise: bool = True
-    """Give D candidate–agent clearance features (``ModelConfig.disc_pairwise``; a deviation
-    from the paper's D, measured to learn many times faster here)."""
+    disc_pairwise: bool = False
+    """Give D candidate–agent clearance features (``ModelConfig.disc_pairwise``, a deviation
+    from the paper's D). Measured on the validation share: a supervised scorer with them
+    fits its rule labels better (safety CR 0.375 against 0.417 after 200 steps), but
+    TC-GRPO with them drove D faster to the fastest candidates (safety CR 0.625 against
+    0.479 after 8 batches), so the paper's D is the default."""
     disc_init: str = "head"
     """"head": the discriminator's encoders start from the generator's; "random": from scratch."""
     clip_eps: float = 0.2
@@ -70,9 +74,9 @@ class RLConfig:
     """Reward std threshold of clip filtering (reward units)."""
     disc_lr: float = 3e-4
     """AdamW learning rate of the discriminator."""
-    disc_minibatch: int = 256
-    """Decisions per discriminator step."""
-    disc_steps: int = 4
+    disc_minibatch: int = 64
+    """Decisions per discriminator step (all M candidates of each are scored)."""
+    disc_steps: int = 12
     """Discriminator steps per batch, each on a fresh balanced sample of the whole buffer."""
     entropy: bool = True
     """Adaptive entropy bonus β = exp(λ)·1[H̄ < target]."""

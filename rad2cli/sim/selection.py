@@ -15,7 +15,7 @@ the others and of the batching.
 - ``softmax-z``: p_m ∝ exp(z_m / τ) with z the scores standardised over the decision's
   M candidates (z = (s − mean) / std): the same greediness whatever the scores' spread,
   so exploration stays close to the argmax rule that is evaluated even while D's scores
-  still differ by hundredths (τ = 0.5: the best of 32 is drawn about 15 % of the time).
+  still differ by hundredths (τ = 0.25, rad2 rl's default: the chosen candidate had 0.29–0.38 of the mass).
 """
 
 from __future__ import annotations

@@ -94,3 +94,42 @@ def test_trainable_to_separate_two_classes(tiny, make_obs):
         s = disc(obs, traj)
     acc = ((s > 0.5).float() == label).float().mean()
     assert acc > 0.8, float(acc)
+
+
+def test_pairwise_clearance_sees_a_candidate_meeting_an_agent(tiny, make_obs, scramble, tmp_path):
+    """disc_pairwise: the candidate–agent features are masked like the agent tokens, finite
+    without agents, and tell a candidate that meets an agent's forecast from one that
+    stays clear; the setting survives a checkpoint round trip."""
+    from dataclasses import replace
+
+    from rad2cli.models.checkpoint import load_discriminator, save_checkpoint
+    from rad2cli.sim.types import AGENT_FEATURES
+
+    cfg, plan, obs_cfg, bev = tiny
+    torch.manual_seed(0)
+    disc = Discriminator(replace(cfg, disc_pairwise=True), plan, obs_cfg, bev).eval()
+    obs = make_obs(2, keep=0.5)
+    traj = torch.randn(2, 3, disc.num_waypoints, 2) * 10
+    with torch.inference_mode():
+        a, b = disc(obs, traj), disc(scramble(obs), traj)
+        empty = scramble(obs)
+        empty.agent_mask[:] = False
+        assert torch.isfinite(disc.pair_clearance(empty, traj)).all() and (disc.pair_clearance(empty, traj) == 0).all()
+    torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
+    # one agent standing 20 m ahead: a candidate through it and one 10 m to the side differ in clearance features
+    one = scramble(obs)
+    one.agent_mask[:] = False
+    one.agent_mask[:, 0, -1] = True
+    f = {k: AGENT_FEATURES.index(k) for k in AGENT_FEATURES}
+    one.agents[:, 0, -1] = 0.0
+    one.agents[:, 0, -1, f["x"]], one.agents[:, 0, -1, f["length"]], one.agents[:, 0, -1, f["width"]] = 20.0, 4.5, 2.0
+    t = torch.linspace(2.5, 20.0, disc.num_waypoints)
+    through = torch.stack([t, torch.zeros_like(t)], -1)
+    aside = torch.stack([t, torch.full_like(t, 10.0)], -1)
+    cand = torch.stack([through, aside])[None].expand(2, 2, -1, -1)
+    with torch.inference_mode():
+        e = disc.pair_clearance(one, cand)
+    assert not torch.allclose(e[:, 0], e[:, 1])
+    path = tmp_path / "d.safetensors"
+    save_checkpoint(disc, path)
+    assert load_discriminator(path).cfg.disc_pairwise
