@@ -30,6 +30,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--batches", type=int, default=30)
     ap.add_argument("--set", action="append", default=[], help="RLConfig override key=value")
+    ap.add_argument("--plot", default=None, help="PNG of CR (safety/eval) and EP@1.0 (efficiency/eval) against "
+                                                 "batches, mean ± std over the seeds, with IL's level")
     a = ap.parse_args()
 
     from rad2cli.overrides import apply_overrides
@@ -67,7 +69,41 @@ def main() -> None:
         if m in per_seed and "IL (random candidate)" in per_seed:
             cut = 1 - per_seed[m] / per_seed["IL (random candidate)"]
             out[f"CR cut vs IL, {m}"] = {"mean": round(float(cut.mean()), 4), "std": round(float(cut.std(ddof=0)), 4)}
+    if a.plot:
+        _plot(a.plot, runs, allh)
+        out["plot"] = a.plot
     print(json.dumps(out, indent=1))
+
+
+def _plot(path: str, runs: list[str], heads: pd.DataFrame) -> None:
+    from pathlib import Path
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from rad2cli.tracking.runs import find_run
+
+    curves = pd.concat([pd.read_parquet(Path(find_run(r)["path"]) / "results" / "curves.parquet").assign(run=r)
+                        for r in runs])
+    fig = Figure(figsize=(9, 3.4))
+    FigureCanvasAgg(fig)
+    for ax, (key, head, title) in zip(fig.subplots(1, 2), (
+            ("eval/safety/CR", "safety CR", "CR on safety/eval ↓"),
+            ("eval/efficiency/EP@1.0", "efficiency EP@1.0", "EP@1.0 on efficiency/eval ↑"))):
+        g = curves.groupby("batch")[key]
+        m, sd = g.mean(), g.std(ddof=0).fillna(0.0)
+        ax.plot(m.index, m.values, "o-", label=f"RAD-2 (mean ± std, {len(runs)} seeds)")
+        ax.fill_between(m.index, m - sd, m + sd, alpha=0.2)
+        for meth, style in (("IL (random candidate)", "--"), ("G + supervised scorer", ":")):
+            v = heads[heads.method == meth][head]
+            if len(v):
+                ax.axhline(float(v.mean()), ls=style, color="gray", label=meth)
+        ax.set_title(title)
+        ax.set_xlabel("batch")
+        ax.grid(alpha=0.3)
+    fig.axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,8 @@ def rl_cmd(
     minutes: Optional[float] = typer.Option(None, "--minutes", help="Stop collecting after this many minutes."),
     segment_s: float = typer.Option(0.0, "--segment-s",
                                     help="Rollout length (s) from a random logged state of the clip; 0: whole clips."),
+    reward_ttc: str = typer.Option(_D.reward_ttc, "--reward-ttc",
+                                   help="r_coll from the TTC to all agents (paper) or to those in front (at-fault)."),
     explore: str = typer.Option(_D.explore, "--explore",
                                 help="Exploration: softmax-z (scores standardised over the M) or softmax."),
     temperature: float = typer.Option(_D.temperature, "--temperature", help="Exploration: p ~ exp(score / temperature)."),
@@ -38,6 +40,8 @@ def rl_cmd(
     rho_compress: float = typer.Option(_D.rho_compress, "--rho-compress", help="OGO travel scale when compressing (< 1)."),
     rho_extend: float = typer.Option(_D.rho_extend, "--rho-extend", help="OGO travel scale when extending (> 1)."),
     gen_lr: float = typer.Option(_D.gen_lr, "--gen-lr", help="Generator learning rate."),
+    extend_efficiency_only: bool = typer.Option(_D.extend_efficiency_only, "--extend-efficiency-only",
+                                                help="OGO: extend only decisions of efficiency clips."),
     extend_ttc: float = typer.Option(_D.extend_ttc_s, "--extend-ttc", help="OGO: extend only with min TTC at least this (s)."),
     lag_m: float = typer.Option(_D.lag_m, "--lag-m", help="OGO: extend decisions lagging the log by more than this (m)."),
     il_weight: float = typer.Option(_D.il_weight, "--il-weight", help="Weight of the imitation loss mixed into OGO."),
@@ -75,9 +79,9 @@ def rl_cmd(
         raise Rad2InputError("give --dataset and --generator (or --resume RUN)", field="dataset")
     cfg = RLConfig(group_size=group_size, h_reuse=h_reuse, candidates=candidates, sample_steps=steps,
                    clips_per_batch=clips_per_batch, batches=batches if (batches or minutes) else 40, minutes=minutes,
-                   segment_s=segment_s or None, explore=explore, temperature=temperature, clip_eps=clip_eps, filter_std=filter_std, entropy_target=entropy_target,
+                   segment_s=segment_s or None, reward_ttc=reward_ttc, explore=explore, temperature=temperature, clip_eps=clip_eps, filter_std=filter_std, entropy_target=entropy_target,
                    disc_lr=disc_lr, disc_steps=disc_steps, disc_minibatch=disc_minibatch, ratio=ratio, gamma_safe_s=gamma_safe, rho_compress=rho_compress,
-                   rho_extend=rho_extend, gen_lr=gen_lr, lag_m=lag_m, extend_ttc_s=extend_ttc, il_weight=il_weight, eval_every=eval_every, eval_clips=eval_clips,
+                   rho_extend=rho_extend, gen_lr=gen_lr, lag_m=lag_m, extend_ttc_s=extend_ttc, extend_efficiency_only=extend_efficiency_only, il_weight=il_weight, eval_every=eval_every, eval_clips=eval_clips,
                    val_clips=val_clips, agents=agents, disc_rl=not no_disc_rl, ogo=not no_ogo, il_mix=not no_il_mix,
                    filter=not no_filter, entropy=not no_entropy, baselines=not no_baselines, disc_init=disc_init,
                    disc_pairwise=disc_pairwise)
@@ -116,10 +120,10 @@ def rl_cmd(
 _FLAG_FIELDS = {  # RLConfig field -> the CLI parameter that sets it
     "group_size": "group_size", "h_reuse": "h_reuse", "candidates": "candidates", "sample_steps": "steps",
     "clips_per_batch": "clips_per_batch", "batches": "batches", "minutes": "minutes", "segment_s": "segment_s",
-    "explore": "explore", "temperature": "temperature",
+    "explore": "explore", "reward_ttc": "reward_ttc", "temperature": "temperature",
     "clip_eps": "clip_eps", "filter_std": "filter_std", "entropy_target": "entropy_target", "disc_lr": "disc_lr",
     "disc_steps": "disc_steps", "disc_minibatch": "disc_minibatch", "ratio": "ratio", "gamma_safe_s": "gamma_safe", "rho_compress": "rho_compress",
-    "rho_extend": "rho_extend", "gen_lr": "gen_lr", "lag_m": "lag_m", "extend_ttc_s": "extend_ttc", "il_weight": "il_weight", "eval_every": "eval_every", "eval_clips": "eval_clips",
+    "rho_extend": "rho_extend", "gen_lr": "gen_lr", "lag_m": "lag_m", "extend_ttc_s": "extend_ttc", "extend_efficiency_only": "extend_efficiency_only", "il_weight": "il_weight", "eval_every": "eval_every", "eval_clips": "eval_clips",
     "val_clips": "val_clips", "agents": "agents", "disc_rl": "no_disc_rl", "ogo": "no_ogo", "il_mix": "no_il_mix",
     "filter": "no_filter", "entropy": "no_entropy", "baselines": "no_baselines", "disc_init": "disc_init", "disc_pairwise": "disc_pairwise",
 }

@@ -41,6 +41,9 @@ class RLConfig:
     explore: str = "softmax-z"
     """Exploration rule: "softmax-z" (p ∝ exp(z/τ), z = D's scores standardised over the
     M candidates: near-greedy however small the score gaps) or "softmax" (p ∝ exp(s/τ))."""
+    reward_ttc: str = "all"
+    """r_coll from the TTC to "all" agents (the paper) or to those in "front" of the
+    ego's rear axle with only at-fault collisions (see ``RewardConfig.ttc_agents``)."""
     temperature: float = 0.25
     """τ of the exploration rule (z units for softmax-z, score units for softmax); 0.25
     scored best on the validation share of the values tried (0.25, 0.5, 1.0)."""
@@ -97,6 +100,8 @@ class RLConfig:
     """ρ' > 1: travel scale for efficiency-driven acceleration."""
     lag_m: float = 2.0
     """A decision lags the expert when its progress trails the log by more than this (m)."""
+    extend_efficiency_only: bool = False
+    """Extend only decisions of efficiency clips (compression still applies to all)."""
     extend_ttc_s: float = 3.0
     """A lagging decision is extended only when its latched interval's min TTC is at
     least this (s; 3.0 = T_max: nothing in conflict within the TTC horizon)."""
@@ -153,6 +158,8 @@ class RLConfig:
             bad("--clip-eps must be in (0, 1)", "clip_eps")
         if not 0 < self.rho_compress < 1 or not self.rho_extend > 1:
             bad("need 0 < --rho-compress < 1 < --rho-extend", "rho_compress")
+        if self.reward_ttc not in ("all", "front"):
+            bad("--reward-ttc must be all or front", "reward_ttc")
         if self.explore not in ("softmax", "softmax-z"):
             bad("--explore must be softmax or softmax-z", "explore")
         if not self.temperature > 0:

@@ -73,11 +73,13 @@ def retime(traj: np.ndarray, ratio: np.ndarray, dt_s: float) -> tuple[np.ndarray
 
 
 def ogo_labels(min_ttc_s: np.ndarray, lag_m: np.ndarray, gamma_safe_s: float, lag_threshold_m: float,
-               extend_ttc_s: float | None = None) -> np.ndarray:
+               extend_ttc_s: float | None = None, extendable: np.ndarray | None = None) -> np.ndarray:
     """(D,) int8: −1 compress (TTC under γ_safe), +1 extend (lagging, min TTC at least
-    ``extend_ttc_s``, default γ_safe), 0 none."""
+    ``extend_ttc_s``, default γ_safe, and ``extendable`` (D,) where given), 0 none."""
     ttc = np.asarray(min_ttc_s)
     risky = ttc < gamma_safe_s
     clear = ttc >= (gamma_safe_s if extend_ttc_s is None else extend_ttc_s)
     lag = (np.asarray(lag_m) > lag_threshold_m) & ~risky & clear
+    if extendable is not None:
+        lag &= np.asarray(extendable, bool)
     return np.where(risky, -1, np.where(lag, 1, 0)).astype(np.int8)

@@ -146,7 +146,7 @@ class RLRecipe:
     # ------------------------------------------------------------------ 1-2 collect
     def collect(self) -> dict[str, float]:
         from rad2cli.rl.advantages import group_advantages
-        from rad2cli.sim.rewards import rollout_rewards
+        from rad2cli.sim.rewards import RewardConfig, rollout_rewards
         from rad2cli.sim.rollout import run_closed_loop
         from rad2cli.sim.selection import Selector
 
@@ -165,7 +165,7 @@ class RLRecipe:
         rollout_idx = np.tile(np.arange(G), len(rows)) + self.batch * G
         group = np.repeat(np.arange(len(rows)), G)
         planner = self.planner(self.gen, self.disc, "rad2")
-        env_cfg, start = self.env_cfg, 0
+        env_cfg, start = replace(self.env_cfg, ttc_front=c.reward_ttc == "front"), 0
         if c.segment_s is not None:  # one logged start state per group, drawn uniformly over the clip
             seg = max(int(round(c.segment_s / self.train_scene.dt)), 1)
             last = np.maximum(self.train_scene.num_steps[rows] - 1 - seg, 0)
@@ -175,7 +175,7 @@ class RLRecipe:
                                  select=Selector(c.explore, c.temperature), seed=self.seed,
                                  provider=self.providers["train"], record_candidates=True, start_step=start)
         t1 = time.perf_counter()
-        rw = rollout_rewards(res)
+        rw = rollout_rewards(res, RewardConfig(ttc_agents=c.reward_ttc))
         ga = group_advantages(rw["total"], group, c.filter_std if c.filter else 0.0)
         log = res.decision_log
         env = log.env
@@ -290,7 +290,10 @@ class RLRecipe:
             return {}
         t0 = time.perf_counter()
         data = self.buffer.all()
-        labels = ogo_labels(data["min_ttc"], data["lag"], c.gamma_safe_s, c.lag_m, c.extend_ttc_s)
+        from rad2cli.rl.buffer import EFFICIENCY
+
+        labels = ogo_labels(data["min_ttc"], data["lag"], c.gamma_safe_s, c.lag_m, c.extend_ttc_s,
+                            extendable=data["objective"] == EFFICIENCY if c.extend_efficiency_only else None)
         rows = np.flatnonzero(labels != 0)
         m = {"ogo/compressed_share": float((labels < 0).mean()), "ogo/extended_share": float((labels > 0).mean())}
         if len(rows) == 0:

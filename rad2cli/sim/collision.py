@@ -77,6 +77,16 @@ def ego_collisions(ego_box: np.ndarray, agent_boxes: np.ndarray, agent_valid: np
     return boxes_overlap(ego_box[:, None, :], agent_boxes) & agent_valid
 
 
+def ahead_of_rear_axle(ego_state: np.ndarray, agent_xy: np.ndarray, rear_axle_offset_m: float = 1.4) -> np.ndarray:
+    """(B, N) bool: agent centres (B, N, 2) not behind the ego's rear axle line (ego state
+    (B, ≥3) x, y, yaw): the agents a collision with would be the ego's fault by
+    :func:`at_fault`'s geometry (one coming from behind is not)."""
+    c, s = np.cos(ego_state[:, 2]), np.sin(ego_state[:, 2])
+    dx = agent_xy[..., 0] - ego_state[:, None, 0]
+    dy = agent_xy[..., 1] - ego_state[:, None, 1]
+    return c[:, None] * dx + s[:, None] * dy >= -rear_axle_offset_m
+
+
 def at_fault(
     ego_state: np.ndarray,
     agent_boxes: np.ndarray,
@@ -151,7 +161,8 @@ def time_to_collision(
     agent_future_valid: np.ndarray,
     dt_s: float = 0.1,
     t_max_s: float = 3.0,
-) -> np.ndarray:
+    subset: np.ndarray | None = None,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Time-to-collision T_t (B,) in seconds, the paper's definition (Sec. 3.3.2).
 
     ego_state:          (B, 4) x, y, yaw, v now.
@@ -164,6 +175,9 @@ def time_to_collision(
     first min(K, K') steps are compared), and T_t = the first k·dt at which it overlaps
     any valid logged agent box at the same time; ``t_max_s`` when there is none (so an
     overlap only at t_max also reads t_max). A current overlap gives 0.
+
+    subset (B, N) bool: also return the TTC against only those agents, from the same
+    overlap tests: ``(ttc, ttc_subset)``.
     """
     K = min(int(round(t_max_s / dt_s)) + 1, agent_future.shape[2])
     ego = project_ego_boxes(ego_state, ego_yaw_rate, ego_size, K, dt_s)  # (B, K, 5)
@@ -171,6 +185,7 @@ def time_to_collision(
     valid = np.asarray(agent_future_valid, dtype=bool)[:, :, :K]
     B = len(ego)
     hit_k = np.zeros((B, K), dtype=bool)
+    hit_sub = np.zeros((B, K), dtype=bool)
     if fut.size:
         # Only valid pairs within the largest possible sum of circumscribed radii in x and
         # in y can overlap; the exact test runs on those (the same answer as
@@ -184,5 +199,12 @@ def time_to_collision(
         if len(b):
             hit = boxes_overlap(ego[b, k], fut[b, n, k])
             hit_k[b[hit], k[hit]] = True
-    first = np.where(hit_k.any(1), np.argmax(hit_k, 1), K)
-    return np.minimum(np.round(first * dt_s, 9), t_max_s)
+            if subset is not None:
+                sub = hit & np.asarray(subset, bool)[b, n]
+                hit_sub[b[sub], k[sub]] = True
+
+    def first_s(h):
+        first = np.where(h.any(1), np.argmax(h, 1), K)
+        return np.minimum(np.round(first * dt_s, 9), t_max_s)
+
+    return first_s(hit_k) if subset is None else (first_s(hit_k), first_s(hit_sub))

@@ -36,7 +36,7 @@ from rad2cli.errors import Rad2InputError
 from rad2cli.sim import defaults, dynamics, ilqr
 from rad2cli.sim.agents import AGENT_MODES, IDMConfig, make_agents
 from rad2cli.sim.bev import BEVProvider, RasterProvider
-from rad2cli.sim.collision import at_fault, boxes_overlap, time_to_collision
+from rad2cli.sim.collision import ahead_of_rear_axle, at_fault, boxes_overlap, time_to_collision
 from rad2cli.sim.observation import build_observation, logged_future
 from rad2cli.sim.scene import SceneBatch, ego_motion_from_log
 from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig
@@ -65,6 +65,10 @@ class EnvConfig:
     """Stop rollouts after this many steps (None: at the clip's end)."""
     terminate_on_collision: bool = True
     """End a rollout at its first collision."""
+    ttc_front: bool = False
+    """Also record ``ttc_front``: the TTC against agents not behind the ego's rear axle,
+    0 on an at-fault collision step (for rewards that do not blame the ego for being
+    followed; the metrics always use ``ttc``)."""
     stopped_speed_mps: float = 0.5
     """Below this speed the ego counts as stopped (fault attribution)."""
     vehicle: dynamics.VehicleParams = field(default_factory=dynamics.VehicleParams)
@@ -123,6 +127,8 @@ class RolloutResult:
     step_off_road: np.ndarray | None = None
     step_progress: np.ndarray | None = None
     step_expert_progress: np.ndarray | None = None
+    ttc_front: np.ndarray | None = None
+    """(B, T) TTC against agents ahead of the rear axle (``EnvConfig.ttc_front``), else None."""
     decision_log: object | None = None
 
     @property
@@ -189,6 +195,7 @@ class BEVWarpEnv:
         Tm = int(scene.num_steps.max())
         self.agents = make_agents(cfg.agents, scene, self.idx, self.start, cfg.idm)
         self.ttc = np.full((B, Tm), np.nan)
+        self.ttc_front = np.full((B, Tm), np.nan) if cfg.ttc_front else None
         self.step_collided = np.zeros((B, Tm), bool)
         self.step_off_road = np.zeros((B, Tm), bool)
         self.step_progress = np.full((B, Tm), np.nan)
@@ -325,6 +332,7 @@ class BEVWarpEnv:
         ag_box = np.concatenate([ag_pose, sc.agent_size[s]], -1)  # (K, N, 5)
         hit = boxes_overlap(ego_box[:, None], ag_box) & ag_valid  # (K, N)
         any_hit = hit.any(1)
+        fault = np.zeros(len(a), bool)
         if any_hit.any():
             fault = at_fault(ego, ag_box, ag_vel, hit, stopped_speed_mps=self.cfg.stopped_speed_mps).any(1)
             new = any_hit & ~self.collided[a]
@@ -336,7 +344,13 @@ class BEVWarpEnv:
         dt = sc.dt
         K = int(round(self.cfg.t_max_s / dt)) + 1
         fbox, fvalid = self.agents.future(a, t, K)
-        ttc = time_to_collision(ego, self.yaw_rate[a], size, fbox, fvalid, dt_s=dt, t_max_s=self.cfg.t_max_s)
+        if self.cfg.ttc_front:
+            front = ahead_of_rear_axle(ego, ag_pose[..., :2])
+            ttc, ttc_f = time_to_collision(ego, self.yaw_rate[a], size, fbox, fvalid, dt_s=dt,
+                                           t_max_s=self.cfg.t_max_s, subset=front)
+            self.ttc_front[a, t] = np.where(fault, 0.0, ttc_f)
+        else:
+            ttc = time_to_collision(ego, self.yaw_rate[a], size, fbox, fvalid, dt_s=dt, t_max_s=self.cfg.t_max_s)
         ttc = np.where(any_hit, 0.0, ttc)
         self.ttc[a, t] = ttc
         on = sc.on_drivable(s, ego[:, :2])
@@ -374,4 +388,5 @@ class BEVWarpEnv:
             start=self.start.copy(), replans=self.replans.copy(), t_max_s=self.cfg.t_max_s, step_mask=mask,
             step_collided=self.step_collided.copy(), step_off_road=self.step_off_road.copy(),
             step_progress=self.step_progress.copy(), step_expert_progress=self.step_expert_progress.copy(),
+            ttc_front=None if self.ttc_front is None else self.ttc_front.copy(),
         )

@@ -42,8 +42,11 @@ def _times(env) -> np.ndarray:
     return p.waypoint_dt_s * np.arange(1, p.num_waypoints + 1)
 
 
-def extrapolate_invalid(traj: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Fill waypoints past the last valid one (K, Tp, 2) by continuing its last step."""
+def extrapolate_invalid(traj: np.ndarray, mask: np.ndarray, first_step: np.ndarray | None = None) -> np.ndarray:
+    """Fill waypoints past the last valid one (K, Tp, 2) by continuing its last step.
+
+    first_step (K, 2): the step of a row with no valid waypoint (default: none, the row
+    stays at the ego's origin)."""
     traj = traj.copy()
     K, Tp, _ = traj.shape
     nvalid = mask.sum(1)
@@ -53,7 +56,7 @@ def extrapolate_invalid(traj: np.ndarray, mask: np.ndarray) -> np.ndarray:
         rows = np.flatnonzero(nvalid == n)
         last = traj[rows, n - 1] if n >= 1 else np.zeros((len(rows), 2))
         prev = traj[rows, n - 2] if n >= 2 else np.zeros((len(rows), 2))
-        step = last - prev
+        step = last - prev if n >= 1 or first_step is None else np.asarray(first_step, np.float64)[rows]
         for j in range(n, Tp):
             traj[rows, j] = last + step * (j - n + 1)
     return traj
@@ -67,7 +70,10 @@ class LogReplayPlanner:
 
     def plan(self, obs, env, idx, rngs=None):
         traj, mask = env.logged_future(idx)
-        traj = extrapolate_invalid(traj, mask)
+        # within one waypoint interval of the clip's end no waypoint is logged: go on at the
+        # current speed (staying at the origin would brake the expert to a stop)
+        v = env.state[np.asarray(idx, np.int64), 3] * env.cfg.plan.waypoint_dt_s
+        traj = extrapolate_invalid(traj, mask, np.stack([v, np.zeros_like(v)], -1))
         return traj[:, None], np.ones((len(idx), 1))
 
 

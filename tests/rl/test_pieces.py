@@ -129,6 +129,10 @@ def test_ogo_labels():
     lab = ogo_labels(np.array([2.5, 3.0, 1.0]), np.array([5.0, 5.0, 5.0]), gamma_safe_s=2.0, lag_threshold_m=1.0,
                      extend_ttc_s=3.0)
     assert lab.tolist() == [0, 1, -1]
+    # --extend-efficiency-only: a lagging decision of a safety clip gets no target; compression is unaffected
+    lab = ogo_labels(np.array([3.0, 3.0, 1.0]), np.array([5.0, 5.0, 5.0]), gamma_safe_s=2.0, lag_threshold_m=1.0,
+                     extendable=np.array([True, False, False]))
+    assert lab.tolist() == [1, 0, -1]
 
 
 def test_selection_probability_is_the_softmax_of_the_chosen_and_ignores_a_shared_shift():

@@ -16,7 +16,9 @@ from rad2cli.rl.losses import clipped_objective
 runner = CliRunner()
 
 
-def test_a_discriminator_update_raises_the_score_of_positive_advantage_choices(clip_factory):
+@pytest.fixture
+def toy_decisions(clip_factory):
+    """(observations of 4 decisions on one clip, a small D, a fast and a slow plan (Tp, 2))."""
     from rad2cli.models.discriminator import Discriminator
     from rad2cli.models.encoders import ModelConfig
     from rad2cli.sim.bev import RasterProvider
@@ -30,8 +32,11 @@ def test_a_discriminator_update_raises_the_score_of_positive_advantage_choices(c
     obs = observe_at(scene, RasterProvider(cfg.bev), s, t, scene.ego_log[s, t], ego_motion_from_log(scene, s, t), cfg.obs)
     disc = Discriminator(ModelConfig(d_model=32, num_heads=4, bev_stem_channels=(8, 16)))
     tp = np.arange(1, 9) * 0.5
-    fast = np.stack([10.0 * tp, np.zeros(8)], -1)
-    slow = np.stack([2.0 * tp, np.zeros(8)], -1)
+    return obs, disc, np.stack([10.0 * tp, np.zeros(8)], -1), np.stack([2.0 * tp, np.zeros(8)], -1)
+
+
+def test_a_discriminator_update_raises_the_score_of_positive_advantage_choices(toy_decisions):
+    obs, disc, fast, slow = toy_decisions
     traj = torch.from_numpy(np.stack([fast, slow, fast, slow])[:, None].astype(np.float32))
     adv = torch.tensor([1.0, -1.0, 1.0, -1.0])
     with torch.no_grad():
@@ -144,24 +149,11 @@ def test_generator_must_be_a_pretrain_run(curated, monkeypatch):
     assert res.exit_code == 2 and "not a pretrain run" in res.stderr
 
 
-def test_a_selection_ratio_update_ranks_the_positive_advantage_candidate_first(clip_factory):
+def test_a_selection_ratio_update_ranks_the_positive_advantage_candidate_first(toy_decisions):
     """--ratio selection: D learns which of a decision's candidates was the better choice."""
-    from rad2cli.models.discriminator import Discriminator
-    from rad2cli.models.encoders import ModelConfig
     from rad2cli.rl.losses import selection_probability
-    from rad2cli.sim.bev import RasterProvider
-    from rad2cli.sim.env import EnvConfig, observe_at
-    from rad2cli.sim.scene import ego_motion_from_log, pack_scenes
 
-    torch.manual_seed(0)
-    scene = pack_scenes([clip_factory("toy")])
-    cfg = EnvConfig()
-    s, t = np.zeros(4, np.int64), np.array([0, 8, 16, 24])
-    obs = observe_at(scene, RasterProvider(cfg.bev), s, t, scene.ego_log[s, t], ego_motion_from_log(scene, s, t), cfg.obs)
-    disc = Discriminator(ModelConfig(d_model=32, num_heads=4, bev_stem_channels=(8, 16)))
-    tp = np.arange(1, 9) * 0.5
-    fast = np.stack([10.0 * tp, np.zeros(8)], -1)
-    slow = np.stack([2.0 * tp, np.zeros(8)], -1)
+    obs, disc, fast, slow = toy_decisions
     cand = torch.from_numpy(np.stack([np.stack([fast, slow])] * 4).astype(np.float32))  # (4, 2, Tp, 2)
     chosen = torch.tensor([0, 1, 1, 0])
     base = copy.deepcopy(disc.state_dict())

@@ -134,3 +134,22 @@ def test_ttc_equals_first_overlap_of_the_definition():
     ttc = time_to_collision(ego, yaw_rate, size, fut, valid)
     np.testing.assert_allclose(ttc, expect, atol=1e-9)
     assert 0 < (ttc < 3.0).sum() < B  # the case has both answers
+
+
+def test_ttc_of_a_subset_ignores_a_follower_closing_in():
+    """A follower at 15 m/s 12 m behind an ego at 10 m/s and a parked car 30 m ahead: the
+    TTC to all agents is the follower's (gap 8 m at 5 m/s → 1.6 s), the TTC to the agents
+    ahead of the rear axle the parked car's (gap 26 m at 10 m/s → 2.6 s)."""
+    from rad2cli.sim.collision import ahead_of_rear_axle
+
+    ego = np.array([[0.0, 0.0, 0.0, 10.0]])
+    fut = np.stack([_constant_velocity_future(-12.0, 0.0, 0.0, 15.0, 0.0, (4.0, 2.0)),
+                    _constant_velocity_future(30.0, 0.0, 0.0, 0.0, 0.0, (4.0, 2.0))])[None]
+    front = ahead_of_rear_axle(ego, fut[:, :, 0, :2])
+    assert front.tolist() == [[False, True]]
+    ttc, ttc_front = time_to_collision(ego, np.zeros(1), np.array([[4.0, 2.0]]), fut, np.ones((1, 2, 31), bool),
+                                       subset=front)
+    assert abs(ttc[0] - 1.6) <= 0.1 + 1e-9 and abs(ttc_front[0] - 2.6) <= 0.1 + 1e-9
+    # the subset answer is the answer for those agents alone
+    alone = time_to_collision(ego, np.zeros(1), np.array([[4.0, 2.0]]), fut[:, 1:], np.ones((1, 1, 31), bool))
+    assert ttc_front[0] == alone[0]

@@ -173,3 +173,15 @@ def test_results_do_not_depend_on_batching():
     pd.testing.assert_frame_equal(a[cols].reset_index(drop=True), b[cols].reset_index(drop=True))
     c, _, _ = closed_loop(clips, planners(), EnvConfig(), seed=5, batch=12, rollouts=2)
     assert not c[cols].equals(b[cols])  # the seed does matter
+
+
+def test_front_ttc_is_recorded_beside_the_metric_ttc_without_changing_it(clip_factory):
+    scene = pack_scenes([clip_factory("free"), clip_factory("stopped", lead_gap=45, lead_speed=0.0)])
+    plain, _ = run_closed_loop(scene, make_planner("constant_velocity"), EnvConfig())
+    both, _ = run_closed_loop(scene, make_planner("constant_velocity"), EnvConfig(ttc_front=True))
+    assert plain.ttc_front is None
+    np.testing.assert_array_equal(plain.ttc, both.ttc)
+    seen = ~np.isnan(both.ttc)
+    assert (~np.isnan(both.ttc_front) == seen).all()
+    assert (both.ttc_front[seen] >= both.ttc[seen]).all()  # fewer agents: never an earlier conflict
+    assert both.ttc_front[1][seen[1]].min() < 3.0  # the stopped lead ahead is in front
