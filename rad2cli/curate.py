@@ -83,8 +83,17 @@ class CurateConfig:
     record: int = 4
     """Rollouts recorded for the viewer."""
     screen: ScreenConfig = field(default_factory=ScreenConfig)
+    backend: str = "local"
+    """Where the rollout chunks run: "local" or "ray" (Ray workers read clips and the checkpoint themselves)."""
+    ray_address: str | None = None
+    """Ray cluster to join; None: a local Ray instance."""
+    workers: int | None = None
+    """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
 
     def __post_init__(self):
+        from rad2cli.simulate import check_backend
+
+        check_backend(self.backend, self.ray_address, self.workers)
         if self.rollouts < 2:
             raise Rad2InputError("--rollouts must be at least 2 (a reward spread needs a group)", field="rollouts")
         if self.eval_clips < 1:
@@ -229,7 +238,8 @@ def curate(dataset: str, generator_run: str, cfg: CurateConfig = CurateConfig(),
     from rad2cli.paths import check_name
     from rad2cli.sim.env import EnvConfig
     from rad2cli.sim.results import write_tables
-    from rad2cli.simulate import closed_loop, select_clips
+    from rad2cli.backends import make_backend
+    from rad2cli.simulate import PlannerSpec, closed_loop, select_clips
     from rad2cli.tracking.runs import find_run, start_run
 
     info = find_run(generator_run)
@@ -242,12 +252,20 @@ def curate(dataset: str, generator_run: str, cfg: CurateConfig = CurateConfig(),
     env_cfg = EnvConfig(h_reuse=cfg.h_reuse, agents=cfg.agents, plan=gen.plan_cfg, obs=gen.obs_cfg, bev=gen.bev_cfg)
     ids = select_clips(ds, cfg.clips, seed)
     config = {"dataset": ds.ref, "generator_run": info["id"], "checkpoint": str(ckpt), "name": name, **asdict(cfg)}
-    with start_run("curate", config=config, seed=seed, parents={"datasets": [ds.version_ref], "runs": [info["id"]]},
-                   argv=argv) as run:
-        planner = GeneratorPlanner(gen, cfg.candidates, cfg.sample_steps, seed=seed)
+    backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
+    with backend, start_run("curate", config=config, seed=seed, parents={"datasets": [ds.version_ref], "runs": [info["id"]]},
+                            argv=argv) as run:
         clips = ds.clips(ids)
-        rollouts, traces, _ = closed_loop(clips, [(planner, "uniform", True)], env_cfg, seed=seed, record=cfg.record,
-                                          batch=cfg.batch, rollouts=cfg.rollouts, on_chunk=on_progress)
+        if backend.name == "local":
+            work = {"clips": clips, "planners": [(GeneratorPlanner(gen, cfg.candidates, cfg.sample_steps, seed=seed),
+                                                  "uniform", True)]}
+        else:  # workers read the clips and the checkpoint themselves
+            work = {"clips": None, "dataset": ds, "clip_ids": ids,
+                    "planners": [PlannerSpec("generator", "uniform", True, checkpoint=str(Path(ckpt).resolve()),
+                                             candidates=cfg.candidates, steps=cfg.sample_steps)]}
+        rollouts, traces, _ = closed_loop(work.pop("clips"), work.pop("planners"), env_cfg, **work, backend=backend,
+                                          seed=seed, record=cfg.record, batch=cfg.batch, rollouts=cfg.rollouts,
+                                          on_chunk=on_progress)
         table = split(screen(clip_statistics(rollouts), cfg.screen), cfg.eval_clips, seed)
         subsets = subsets_of(table)
         kept_ids = [c for c in ids if c in set(table.clip_id[table.drop_reason == ""])]

@@ -8,17 +8,19 @@ from dataclasses import dataclass, field
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """Sizes of the embedded default run (README: measured time and memory)."""
+    """Sizes of the embedded default run (README: measured time and memory), chosen to fit
+    30 minutes on a 2-core laptop: a demonstration of every stage, not the RL benchmark
+    (README, "Joint RL", has the full-size recipe)."""
 
-    clips: int = 1200
+    clips: int = 800
     """Synthetic clips generated (training + held out)."""
-    val_clips: int = 200
+    val_clips: int = 160
     """Held-out clips for validation and evaluation of pretraining."""
     epochs: int = 2
     """Pretraining epochs."""
     max_steps: int | None = None
     """Cap on pretraining optimiser steps."""
-    eval_clips: int | None = None
+    eval_clips: int | None = 100
     """Evaluate pretraining on this many of the held-out clips (None: all)."""
     candidates: int = 32
     """M at evaluation and in RL."""
@@ -26,15 +28,19 @@ class DemoConfig:
     """Dataset name."""
     curate_rollouts: int = 4
     """Rollouts per clip in curation."""
-    curate_candidates: int = 16
+    curate_candidates: int = 8
     """M in curation (one drawn at random per decision)."""
-    curate_eval_clips: int = 128
+    curate_eval_clips: int = 64
     """Eval clips per objective."""
-    rl_eval_clips: int | None = 64
+    rl_eval_clips: int | None = 32
     """RL evaluation clips per objective (None: the whole eval subsets)."""
-    rl_batches: int = 12
+    rl_batches: int = 8
     """RL batches (C = 16 clips × G = 4 rollouts each)."""
     rl_clips_per_batch: int = 16
+    rl_scorer_clips: int = 64
+    """Train clips rolled out for the supervised-scorer baseline (RLConfig.scorer_clips)."""
+    rl_scorer_steps: int = 100
+    """Its optimiser steps (RLConfig.scorer_steps)."""
     ablate_M: tuple[int, ...] = (8, 32)
     """Inference-time scaling: the RL run evaluated at these M (empty: no ablation)."""
     stages: tuple[str, ...] = field(default=("ingest", "pretrain", "eval", "curate", "rl", "ablate"))
@@ -76,8 +82,10 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_stage=None, on_ev
     stage(f"rl on {cds.ref}")
     rrun, _, head = train_rl(cds.version_ref, prun, RLConfig(batches=cfg.rl_batches, candidates=cfg.candidates,
                                                               clips_per_batch=cfg.rl_clips_per_batch,
-                                                              eval_every=max(cfg.rl_batches // 2, 1),
-                                                              eval_clips=cfg.rl_eval_clips),
+                                                              eval_every=cfg.rl_batches,
+                                                              eval_clips=cfg.rl_eval_clips,
+                                                              scorer_clips=cfg.rl_scorer_clips,
+                                                              scorer_steps=cfg.rl_scorer_steps),
                              seed=seed, on_event=lambda kind, info: stage(info) if kind == "status" else None)
     out.update(rl=rrun, rl_headline=head)
     if "ablate" not in cfg.stages or not cfg.ablate_M:

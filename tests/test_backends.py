@@ -106,9 +106,10 @@ def test_bad_backend_options_are_refused(monkeypatch):
         make_backend("ray")
 
 
-def test_cli_refuses_unknown_backend_with_one_line(tmp_path):
+@pytest.mark.parametrize("cmd", [["sim", "run", "--dataset", "x"], ["curate", "--dataset", "x", "--generator", "y"]])
+def test_cli_refuses_unknown_backend_with_one_line(tmp_path, cmd):
     env = {**os.environ, "RAD2_HOME": str(tmp_path)}
-    out = subprocess.run([sys.executable, "-m", "rad2cli.cli.main", "sim", "run", "--dataset", "x", "--backend", "dask"],
+    out = subprocess.run([sys.executable, "-m", "rad2cli.cli.main", *cmd, "--backend", "dask"],
                          env=env, capture_output=True, text=True)
     assert out.returncode == 2
     assert "--backend must be one of local, ray" in out.stderr and len(out.stderr.strip().splitlines()) == 1
@@ -286,3 +287,18 @@ def test_unreachable_ray_address_is_refused_fast():
     with pytest.raises(Rad2InputError, match=f"cannot reach Ray at ray://127.0.0.1:{port}"):
         check_reachable(f"ray://127.0.0.1:{port}", timeout_s=2)
     check_reachable("auto")  # left to Ray
+
+
+def test_curate_same_on_local_and_ray(ray_session, tiny_chain, monkeypatch):
+    """``rad2 curate --backend ray``: the same curated version (content hash: kept clips,
+    subsets and the per-clip statistics) as the local backend for the same seed."""
+    from rad2cli.curate import CurateConfig, ScreenConfig, curate
+
+    monkeypatch.setenv("RAD2_HOME", str(tiny_chain["home"]))
+    screen = ScreenConfig(std_threshold=0.0, rho_min=0.999, rho_max=1.001)
+    kw = dict(rollouts=2, candidates=4, sample_steps=1, eval_clips=2, batch=5, record=0, screen=screen)
+    _, local, table, _ = curate("tiny", tiny_chain["pretrain"], CurateConfig(**kw), name="cur-bk", seed=3)
+    _, remote, table_r, _ = curate("tiny", tiny_chain["pretrain"], CurateConfig(**kw, backend="ray", workers=2),
+                                   name="cur-bk", seed=3)
+    assert remote.version == local.version
+    pd.testing.assert_frame_equal(table, table_r)

@@ -27,6 +27,10 @@ def curate_cmd(
     batch: int = typer.Option(64, "--batch", help="Environments simulated at once (results do not depend on it)."),
     record: int = typer.Option(4, "--record", help="Rollouts recorded for the viewer."),
     seed: int = typer.Option(0, "--seed"),
+    backend: str = typer.Option("local", "--backend", help="Where rollout chunks run: local or ray (Ray workers)."),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", metavar="ADDR",
+                                              help="Ray cluster to join (default: start a local Ray instance)."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Ray workers, one CPU each (default: all CPUs Ray offers)."),
 ):
     """Keep clips where the pretrained policy's outcome is uncertain.
 
@@ -42,7 +46,8 @@ def curate_cmd(
     from rad2cli.sim.results import print_table
 
     cfg = CurateConfig(rollouts=rollouts, h_reuse=h_reuse, candidates=candidates, sample_steps=steps, agents=agents,
-                       eval_clips=eval_clips, batch=batch, clips=clips, record=record,
+                       eval_clips=eval_clips, batch=batch, clips=clips, record=record, backend=backend,
+                       ray_address=ray_address, workers=workers,
                        screen=ScreenConfig(std_threshold=std_threshold, ttc_margin_s=ttc_margin, rho_min=rho_min,
                                            rho_max=rho_max))
     with Progress(TextColumn("curate"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),

@@ -6,16 +6,18 @@ from typing import Optional
 
 import typer
 
+from rad2cli.demo import DemoConfig as _D  # light: option defaults come from the config
+
 
 def demo(
-    clips: int = typer.Option(1200, "--clips", help="Synthetic clips (training + held out)."),
-    val_clips: int = typer.Option(200, "--val-clips", help="Held-out clips."),
-    epochs: int = typer.Option(2, "--epochs", help="Pretraining epochs."),
+    clips: int = typer.Option(_D.clips, "--clips", help="Synthetic clips (training + held out)."),
+    val_clips: int = typer.Option(_D.val_clips, "--val-clips", help="Held-out clips."),
+    epochs: int = typer.Option(_D.epochs, "--epochs", help="Pretraining epochs."),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Cap on pretraining steps (quick runs)."),
-    eval_clips: Optional[int] = typer.Option(None, "--eval-clips", help="Evaluate on this many held-out clips."),
-    candidates: int = typer.Option(32, "--candidates", "-M"),
+    eval_clips: Optional[int] = typer.Option(_D.eval_clips, "--eval-clips", help="Evaluate on this many held-out clips."),
+    candidates: int = typer.Option(_D.candidates, "--candidates", "-M"),
     name: str = typer.Option("demo", "--name", help="Dataset name."),
-    rl_batches: int = typer.Option(12, "--rl-batches", help="RL batches (16 clips x 4 rollouts each)."),
+    rl_batches: int = typer.Option(_D.rl_batches, "--rl-batches", help="RL batches (16 clips x 4 rollouts each)."),
     quick: bool = typer.Option(False, "--quick", help="A few-minute smoke version of the whole chain."),
     seed: int = typer.Option(0, "--seed"),
 ):
