@@ -54,6 +54,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_stage=None, on_ev
     from rad2cli.pretrain import PretrainConfig, pretrain
 
     stage = on_stage or (lambda s: None)
+    ev = on_event or (lambda kind, info: None)
     out = {}
     stage(f"ingest: {cfg.clips} synthetic clips")
     ds, _ = ingest_synthetic(cfg.name, cfg.clips, seed, workers=2)
@@ -72,7 +73,8 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_stage=None, on_ev
 
     stage(f"curate {ds.ref} with {prun}")
     crun, cds, _, rep = curate(ds.ref, prun, CurateConfig(rollouts=cfg.curate_rollouts, candidates=cfg.curate_candidates,
-                                                          eval_clips=cfg.curate_eval_clips), seed=seed)
+                                                          eval_clips=cfg.curate_eval_clips), seed=seed,
+                                on_progress=lambda n: ev("advance", n))
     out.update(curate=crun, curated=cds.ref, curation=rep)
     if "rl" not in cfg.stages:
         return out
@@ -86,7 +88,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_stage=None, on_ev
                                                               eval_clips=cfg.rl_eval_clips,
                                                               scorer_clips=cfg.rl_scorer_clips,
                                                               scorer_steps=cfg.rl_scorer_steps),
-                             seed=seed, on_event=lambda kind, info: stage(info) if kind == "status" else None)
+                             seed=seed, on_event=lambda kind, info: stage(info) if kind == "status" else ev(kind, info))
     out.update(rl=rrun, rl_headline=head)
     if "ablate" not in cfg.stages or not cfg.ablate_M:
         return out

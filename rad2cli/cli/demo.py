@@ -50,9 +50,15 @@ def demo(
         def event(kind, info):
             if kind == "status":
                 prog.stage(info)
-            elif kind == "start":
+            elif kind == "start" and "train_samples" in info:
                 prog.update(total=info["total"], completed=info.get("done", 0),
                             description=f"pretrain: {info['total']} steps on {info['train_samples']} samples")
+            elif kind == "start":  # rl
+                prog.update(total=info["total"], completed=info.get("done", 0), description="rl batches")
+            elif kind == "batch":
+                prog.update(completed=info["batch"], info=f"rollout CR {info['rollout/collision_rate']:.2f}")
+            elif kind == "advance":  # curation: clips rolled out
+                prog.advance(info)
             elif kind == "step":
                 prog.update(completed=info["step"], info=f"loss {info['loss']:.3f}")
             elif kind == "epoch":

@@ -146,8 +146,8 @@ def observe_at(scene: SceneBatch, provider: BEVProvider, scene_idx, step, pose, 
     pose = np.asarray(pose, np.float64)
     if bev is None:
         ref = provider.reference(scene, scene_idx, step)
-        M = relative_transform(pose, scene.ego_log[scene_idx, step])
-        bev = warp(ref, M, provider.config, border=provider.border_for(ref.dtype))
+        T_rel = relative_transform(pose, scene.ego_log[scene_idx, step])
+        bev = warp(ref, T_rel, provider.config, border=provider.border_for(ref.dtype))
     feats = torch.from_numpy(np.ascontiguousarray(provider.decode(bev), dtype=np.float32))
     return build_observation(scene, scene_idx, step, pose, motion, feats, obs_cfg, agents, agent_rows)
 
@@ -228,9 +228,9 @@ class BEVWarpEnv:
     def warped_bev(self, idx) -> np.ndarray:
         """(K, C, H, W) stored-dtype features warped to the simulated poses."""
         ref = self.reference_bev(idx)
-        M = relative_transform(self.state[idx, :3], self.scene.ego_log[self.idx[idx], self.t[idx]])
+        T_rel = relative_transform(self.state[idx, :3], self.scene.ego_log[self.idx[idx], self.t[idx]])
         border = self.provider.border_for(ref.dtype)
-        return warp(ref, M, self.provider.config, border=border)
+        return warp(ref, T_rel, self.provider.config, border=border)
 
     def observe(self, idx, bev: np.ndarray | None = None) -> Observation:
         """Observation of environments ``idx`` at their current step (``bev``: already warped features)."""

@@ -1,8 +1,8 @@
 """BEV-Warp: reference features re-aligned to the simulated ego pose (RAD-2 Sec. 3.2).
 
-``B_t = W(B_ref_t, M_t)`` with ``M_t = P_t⁻¹ · P_ref_t``: the logged (reference) ego frame
-expressed in the simulated ego frame. A point with reference-frame coordinates q has
-simulated-frame coordinates ``M · q``.
+``B_t = W(B_ref_t, T_t)`` with ``T_t = P_t⁻¹ · P_ref_t`` (the paper's M_t; T here, as M
+counts candidates): the logged (reference) ego frame expressed in the simulated ego frame.
+A point with reference-frame coordinates q has simulated-frame coordinates ``T · q``.
 
 Frames and conventions:
 
@@ -10,14 +10,14 @@ Frames and conventions:
 - pixels are OpenCV ``(u, v) = (col, row)`` with integer values at pixel centres;
   :func:`pixel_matrix` ``K`` maps ego metres to pixels per BEVConfig:
   ``u = ego_col_px - y / res``, ``v = ego_row_px - x / res``;
-- :func:`pose_to_pixel_affine` is ``K · M · K⁻¹``: it maps a reference-view pixel to the
+- :func:`pose_to_pixel_affine` is ``K · T · K⁻¹``: it maps a reference-view pixel to the
   simulated-view pixel showing the same world point. The warp samples the reference at
   the inverse of that map for every output pixel (bilinear), so the warped view equals a
   raster drawn at the simulated pose, up to resampling and what lies outside the
   reference view (filled with per-channel border values: the stored "zero").
 
 Vector-valued channel pairs (the raster's ego-frame agent velocity) are also rotated by
-M's yaw, since moving pixels does not turn the vectors they hold.
+T's yaw, since moving pixels does not turn the vectors they hold.
 
 Layouts (:func:`warp` returns the layout it is given):
 
@@ -52,7 +52,7 @@ LAYOUTS = ("chw", "planar")
 
 
 def relative_transform(pose: np.ndarray, ref_pose: np.ndarray) -> np.ndarray:
-    """``M = P⁻¹ · P_ref`` (B, 3, 3): the reference frame in the simulated frame.
+    """``T = P⁻¹ · P_ref`` (B, 3, 3): the reference frame in the simulated frame.
 
     pose, ref_pose: (B, 3) world simulated and reference (logged) ego poses.
     """
@@ -70,22 +70,22 @@ def _pixel_inverse(cfg: BEVConfig) -> np.ndarray:
     return np.array([[0.0, -res, cfg.ego_row_px * res], [-res, 0.0, cfg.ego_col_px * res], [0.0, 0.0, 1.0]])
 
 
-def pose_to_pixel_affine(M: np.ndarray, cfg: BEVConfig) -> np.ndarray:
-    """Metric relative transforms M (B, 3, 3) -> pixel affines (B, 2, 3), ``K · M · K⁻¹``.
+def pose_to_pixel_affine(T: np.ndarray, cfg: BEVConfig) -> np.ndarray:
+    """Metric relative transforms T (B, 3, 3) -> pixel affines (B, 2, 3), ``K · T · K⁻¹``.
 
     Maps a reference-view pixel (u, v, 1) to the simulated-view pixel of the same world
     point (OpenCV's forward ``warpAffine`` matrix).
     """
-    M = np.asarray(M, np.float64).reshape(-1, 3, 3)
-    return (pixel_matrix(cfg) @ M @ _pixel_inverse(cfg))[:, :2]
+    T = np.asarray(T, np.float64).reshape(-1, 3, 3)
+    return (pixel_matrix(cfg) @ T @ _pixel_inverse(cfg))[:, :2]
 
 
-def _inverse_se2(M: np.ndarray) -> np.ndarray:
-    R = M[:, :2, :2]
+def _inverse_se2(T: np.ndarray) -> np.ndarray:
+    R = T[:, :2, :2]
     Rt = np.swapaxes(R, 1, 2)
-    out = np.zeros_like(M)
+    out = np.zeros_like(T)
     out[:, :2, :2] = Rt
-    out[:, :2, 2] = -(Rt @ M[:, :2, 2:3])[..., 0]
+    out[:, :2, 2] = -(Rt @ T[:, :2, 2:3])[..., 0]
     out[:, 2, 2] = 1.0
     return out
 
@@ -189,18 +189,18 @@ def _warp_planar_range(ref, out, A, cs, rot, identity, bv, pairs, lo, hi):
             cv2.merge(merged[p], ob[p])
 
 
-def warp(ref: np.ndarray, M: np.ndarray, cfg: BEVConfig = BEVConfig(), *,
+def warp(ref: np.ndarray, T: np.ndarray, cfg: BEVConfig = BEVConfig(), *,
          border: np.ndarray | None = None, rotate_vectors: bool | None = None,
          threads: int = 2, layout: str | None = None) -> np.ndarray:
-    """Warp reference features by relative transforms M (B, 3, 3); returns ref's layout.
+    """Warp reference features by relative transforms T (B, 3, 3); returns ref's layout.
 
     ref: classic (B, C, H, W) or planar (B, P, H, W, 4) with P = ⌈C/4⌉, C =
     ``len(cfg.channels)`` (module docstring); ``layout`` ("chw" or "planar") overrides the
     default (planar iff ``ref.ndim == 5``). uint8 or float32 (other dtypes are computed in
-    float32). M: ``P⁻¹ · P_ref`` per environment (:func:`relative_transform`). border: (C,)
+    float32). T: ``P⁻¹ · P_ref`` per environment (:func:`relative_transform`). border: (C,)
     value filled where the output sees outside the reference view; default the stored zero
     of each raster channel (128 for uint8 velocity, else 0); planar pad slots get 0.
-    rotate_vectors: rotate the (agent_vx, agent_vy) channel pair by M's yaw; default True
+    rotate_vectors: rotate the (agent_vx, agent_vy) channel pair by T's yaw; default True
     when both are in ``cfg.channels`` (and, classic, C matches them). Identity transforms
     return the input exactly. Bilinear; ``threads`` pool threads.
     """
@@ -226,16 +226,16 @@ def warp(ref: np.ndarray, M: np.ndarray, cfg: BEVConfig = BEVConfig(), *,
         B, C, H, W = ref.shape
     if (H, W) != (cfg.height_px, cfg.width_px):
         raise ValueError(f"features are {H}x{W}, config says {cfg.height_px}x{cfg.width_px}")
-    M = np.asarray(M, np.float64).reshape(B, 3, 3)
+    T = np.asarray(T, np.float64).reshape(B, 3, 3)
     border = storage_zero(tuple(cfg.channels), ref.dtype) if border is None else np.asarray(border, np.float64)
     if border.shape != (C,):
         raise ValueError(f"border has shape {border.shape}, expected ({C},)")
     if rotate_vectors is None:
         rotate_vectors = len(cfg.channels) == C
     pairs = _vector_pairs(cfg) if rotate_vectors else ()
-    A = pose_to_pixel_affine(_inverse_se2(M), cfg)  # output pixel -> reference pixel
-    identity = (np.abs(M - np.eye(3)).reshape(B, -1).max(-1) < 1e-12).tolist()
-    c, s = M[:, 0, 0], M[:, 1, 0]  # cos, sin of M's yaw (M is a rigid transform)
+    A = pose_to_pixel_affine(_inverse_se2(T), cfg)  # output pixel -> reference pixel
+    identity = (np.abs(T - np.eye(3)).reshape(B, -1).max(-1) < 1e-12).tolist()
+    c, s = T[:, 0, 0], T[:, 1, 0]  # cos, sin of T's yaw (T is a rigid transform)
     rot = _rotation_needed(c, s, ref.dtype, [float(border[i]) for p in pairs for i in p]).tolist()
     cs = np.stack([c, s], -1).tolist()
     out = np.empty_like(ref)

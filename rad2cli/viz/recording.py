@@ -32,7 +32,7 @@ def rerun_version() -> str:
 
 
 @dataclass(frozen=True)
-class Scene:
+class SceneTab:
     """Entity roots of one logged clip or rollout, for the blueprint."""
 
     title: str
@@ -71,7 +71,7 @@ class Recorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.recording_id = str(recording_id)
         self.kind: Kind = kind
-        self.scenes: list[Scene] = []
+        self.scenes: list[SceneTab] = []
         self.has_training = False
         self.plots: list[tuple[str, str]] = []
         self._closed = False
@@ -85,7 +85,7 @@ class Recorder:
         self.stream.send_property("rad2", rr.AnyValues(kind=kind, rerun_version=rerun_version()))
 
     # -- bookkeeping used by scene.py / training.py -------------------------------------
-    def add_scene(self, scene: Scene) -> None:
+    def add_scene(self, scene: SceneTab) -> None:
         self.scenes.append(scene)
 
     def mark_training(self) -> None:
@@ -135,7 +135,7 @@ def _generic_blueprint(rrb, kind: str):
     return rrb.Blueprint(main, collapse_panels=False)
 
 
-def _scene_tab(rrb, s: Scene):
+def _scene_tab(rrb, s: SceneTab):
     # The world view's origin is "/" so the y-flip transform logged at the scene root
     # (world y up on screen) applies; contents restrict it to this scene.
     bounds = None
@@ -174,7 +174,7 @@ def _scene_tab(rrb, s: Scene):
     return rrb.Vertical(upper, rrb.Horizontal(*bottom), row_shares=[3, 1], name=s.title)
 
 
-def build_blueprint(rrb, scenes: list[Scene], has_training: bool, kind: str, plots: list[tuple[str, str]] = ()):
+def build_blueprint(rrb, scenes: list[SceneTab], has_training: bool, kind: str, plots: list[tuple[str, str]] = ()):
     """Plot tabs (``plots``: (origin, name)) first, then one tab per scene (at most
     :data:`MAX_TABS`), an "all scenes" tab past that, training."""
     tabs = [rrb.TimeSeriesView(origin=f"/{o.lstrip('/')}", name=n) for o, n in plots]

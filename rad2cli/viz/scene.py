@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rad2cli.viz.recording import Recorder, Scene
+from rad2cli.viz.recording import Recorder, SceneTab
 
 if TYPE_CHECKING:  # the simulator's modules import torch; the viewer must not
     from rad2cli.data.clip import Clip, MapElement
@@ -301,7 +301,7 @@ def log_clip(rec: Recorder, clip: "Clip", prefix: str = "world") -> None:
         path = np.stack([clip.x[ego][ev], clip.y[ego][ev]], axis=-1).astype(np.float32)
         _rr_log_path(s, f"{prefix}/ego_path", path, EGO_LOG_COLOR, 1.0, 5.0)
     ego_xy = np.stack([clip.x[ego][ev], clip.y[ego][ev]], axis=-1)
-    rec.add_scene(Scene(title=f"clip {clip.clip_id}", world=prefix, bounds=_bounds(ego_xy)))
+    rec.add_scene(SceneTab(title=f"clip {clip.clip_id}", world=prefix, bounds=_bounds(ego_xy)))
 
 
 def _rr_log_path(stream, path: str, pts: np.ndarray, color, radius_pt: float, order: float) -> None:
@@ -416,7 +416,7 @@ def log_rollout(rec: Recorder, trace: "RolloutTrace", prefix: str | None = None)
     _send_scalars(s, f"{metrics_root}/progress", times, trace.progress, "progress (m)", (60, 200, 90))
     _send_events(s, events_root, trace.dt, list(trace.events))
     rec.add_scene(
-        Scene(
+        SceneTab(
             title=f"{trace.clip_id} #{trace.rollout}",
             world=prefix,
             ego_view=f"{prefix}/ego_view",

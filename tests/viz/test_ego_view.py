@@ -70,8 +70,8 @@ def test_rollout_logs_the_ego_frame_and_a_follow_view(tmp_path, make_trace):
 def test_scene_without_ego_view_keeps_the_old_layout():
     import rerun.blueprint as rrb
 
-    from rad2cli.viz.recording import Scene, build_blueprint
+    from rad2cli.viz.recording import SceneTab, build_blueprint
 
-    s = Scene(title="t", world="sim/a/0", bev="bev/a/0")
+    s = SceneTab(title="t", world="sim/a/0", bev="bev/a/0")
     assert dataclasses.replace(s, ego_view=None).ego_view is None
     build_blueprint(rrb, [s, dataclasses.replace(s, ego_view="sim/a/0/ego_view")], False, "sim")  # both lay out
