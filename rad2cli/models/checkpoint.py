@@ -113,23 +113,16 @@ def _config_from_dict(cls, data: Any, path: Path, section: str):
         raise Rad2InputError(f"checkpoint config is invalid: {err}", file=path, field=section) from None
 
 
-def save_checkpoint(model: Generator | Discriminator, path: str | os.PathLike, extra: dict | None = None) -> Path:
-    """Write ``model`` to ``path`` (a .safetensors file) atomically; returns the path."""
-    path = Path(path)
-    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    meta = {
-        "rad2.architecture": model.architecture,
-        "rad2.configs": configs_to_json(model),
-        "rad2.version": __version__,
-        "rad2.sha256": _tensor_hash(tensors),
-        "rad2.extra": json.dumps(extra or {}, sort_keys=True),
-    }
+def _atomic_write(path: Path, write) -> None:
+    """``write(tmp)`` into a temporary file beside ``path``, then rename it into place. A full
+    disk (also as safetensors' own error type) raises :class:`Rad2InputError`; nothing
+    temporary or partial is left either way."""
     tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
         os.close(fd)
-        save_file(tensors, tmp, metadata=meta)
+        write(tmp)
         os.replace(tmp, path)
     except OSError as err:
         if is_disk_full(err) or "No space left" in str(err):
@@ -142,6 +135,20 @@ def save_checkpoint(model: Generator | Discriminator, path: str | os.PathLike, e
     finally:
         if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def save_checkpoint(model: Generator | Discriminator, path: str | os.PathLike, extra: dict | None = None) -> Path:
+    """Write ``model`` to ``path`` (a .safetensors file) atomically; returns the path."""
+    path = Path(path)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    meta = {
+        "rad2.architecture": model.architecture,
+        "rad2.configs": configs_to_json(model),
+        "rad2.version": __version__,
+        "rad2.sha256": _tensor_hash(tensors),
+        "rad2.extra": json.dumps(extra or {}, sort_keys=True),
+    }
+    _atomic_write(path, lambda tmp: save_file(tensors, tmp, metadata=meta))
     return path
 
 
@@ -248,20 +255,12 @@ def save_training_state(path: str | os.PathLike, state: dict) -> Path:
     path = Path(path)
     buf = io.BytesIO()  # serialised in memory first: torch's own writer hides ENOSPC behind a RuntimeError
     torch.save(state, buf)
-    tmp = None
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-        with os.fdopen(fd, "wb") as f:
+
+    def write(tmp):
+        with os.fdopen(os.open(tmp, os.O_WRONLY | os.O_TRUNC), "wb") as f:
             f.write(buf.getbuffer())
-        os.replace(tmp, path)
-    except OSError as err:
-        if is_disk_full(err):
-            raise disk_full_error(err, path) from None
-        raise
-    finally:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
+
+    _atomic_write(path, write)
     return path
 
 

@@ -2,7 +2,7 @@
 
 A batch is a dict of equally long arrays, one row per decision point: keys to re-observe
 it (scene_idx, step, pose, motion), the chosen trajectory and its score at collection
-(old score), the rollout's advantage and group weight, its objective (0 safety,
+(old score), the candidates, the chosen index and its selection probability, the rollout's advantage and group weight, its objective (0 safety,
 1 efficiency) and the OGO signals (min TTC over the latched interval, lag behind the
 expert). Observations are never stored: they are re-warped from the keys.
 """
@@ -52,13 +52,13 @@ class DecisionBuffer:
 
     def sample(self, n: int, rng: np.random.Generator, balance: bool = True) -> np.ndarray:
         """Row indices (≤ n) into :meth:`all`, half from each objective when both are present."""
-        data = self.all()
-        if not data:
+        if not self.batches:
             return np.zeros(0, np.int64)
-        total = len(data["objective"])
+        objective = np.concatenate([b["objective"] for b in self.batches])  # not the whole buffer: only this
+        total = len(objective)
         if not balance:
             return np.sort(rng.choice(total, size=min(n, total), replace=False))
-        groups = [np.flatnonzero(data["objective"] == o) for o in (SAFETY, EFFICIENCY)]
+        groups = [np.flatnonzero(objective == o) for o in (SAFETY, EFFICIENCY)]
         groups = [g for g in groups if len(g)]
         per = [n // len(groups) + (1 if i < n % len(groups) else 0) for i in range(len(groups))]
         picks = [rng.choice(g, size=min(k, len(g)), replace=False) for g, k in zip(groups, per)]

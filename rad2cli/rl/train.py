@@ -190,7 +190,7 @@ class RLRecipe:
         keep = keep_env[env]
         batch = {
             "scene_idx": log.scene_idx, "step": log.step, "pose": log.pose, "motion": log.motion,
-            "traj": log.candidates[np.arange(len(log)), log.chosen], "old_score": log.chosen_score.astype(np.float64),
+            "old_score": log.chosen_score.astype(np.float64),
             "candidates": log.candidates.astype(np.float32), "chosen": log.chosen.astype(np.int64),
             "old_prob": log.prob.astype(np.float64),
             "advantage": ga.advantages[env], "weight": 1.0 / n_dec_group[group[env]],
@@ -244,7 +244,7 @@ class RLRecipe:
                                             standardized=c.explore == "softmax-z")
                 old, s_ent = data["old_prob"][rows], s_all
             else:
-                s_ent = new = self.disc(obs, torch.from_numpy(data["traj"][rows].astype(np.float32))[:, None])[:, 0]
+                s_ent = new = self.disc(obs, torch.from_numpy(_chosen(data, rows))[:, None])[:, 0]
                 old = data["old_score"][rows]
             with torch.no_grad():
                 h_bar = float(bernoulli_entropy(s_ent).mean())
@@ -299,7 +299,7 @@ class RLRecipe:
         if len(rows) == 0:
             return m
         ratio = np.where(labels[rows] < 0, c.rho_compress, c.rho_extend)
-        targets, _ = retime(data["traj"][rows].astype(np.float64), ratio, self.gen.plan_cfg.waypoint_dt_s)
+        targets, _ = retime(_chosen(data, rows).astype(np.float64), ratio, self.gen.plan_cfg.waypoint_dt_s)
         rng = self.rng(3)
         tg = torch.Generator().manual_seed(int(rng.integers(2**31)))
         self.gen.train()
@@ -367,6 +367,8 @@ class RLRecipe:
         save_checkpoint(self.disc, ck / f"discriminator_{tag}.safetensors", extra)
 
     def save_state(self) -> None:
+        from rad2cli.models.checkpoint import save_training_state
+
         ck = self.run.checkpoints_dir
         buf = self.buffer.state()
         # weights travel inside the one atomic state file: a kill between two writes cannot tear a checkpoint
@@ -375,9 +377,7 @@ class RLRecipe:
                  "batch": self.batch, "best": float(self.best), "pushed": buf["pushed"],
                  "buffer": [{k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in b.items()} for b in buf["batches"]],
                  "history": json.dumps(self.history)}
-        tmp = ck / "training_state.pt.tmp"
-        torch.save(state, tmp)
-        tmp.replace(ck / "training_state.pt")
+        save_training_state(ck / "training_state.pt", state)  # atomic; a full disk is a one-line error
         self.save_weights("last")
 
     def load_state(self, folder: Path) -> None:
@@ -445,6 +445,11 @@ class RLRecipe:
         self.run.log_metrics(self.batch, {"scorer/loss_first": losses[0], "scorer/loss_last": losses[-1],
                                           "scorer/label_mean": float(labels.mean())})
         return scorer
+
+
+def _chosen(data: dict, rows: np.ndarray) -> np.ndarray:
+    """The executed trajectories (len(rows), Tp, 2) of buffer decisions ``rows``."""
+    return data["candidates"][rows, data["chosen"][rows]]
 
 
 def load_rl_data(dataset: str, cfg: RLConfig, seed: int):

@@ -115,11 +115,10 @@ def at_fault(
     c, s = np.cos(ego_state[:, 2]), np.sin(ego_state[:, 2])
     dx = agent_boxes[..., 0] - ego_state[:, None, 0]
     dy = agent_boxes[..., 1] - ego_state[:, None, 1]
-    x_local = c[:, None] * dx + s[:, None] * dy
     ego_vel = ego_state[:, 3:4] * np.stack([c, s], -1)  # (B, 2)
     rel = agent_vel - ego_vel[:, None, :]
     approaching = -(rel[..., 0] * dx + rel[..., 1] * dy) > 0.0
-    rear_hit = (x_local < -rear_axle_offset_m) & approaching
+    rear_hit = ~ahead_of_rear_axle(ego_state, agent_boxes[..., :2], rear_axle_offset_m) & approaching
     stopped = ego_state[:, 3] < stopped_speed_mps
     return collided & ~rear_hit & ~stopped[:, None]
 

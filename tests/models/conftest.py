@@ -11,6 +11,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # repo root, if rad2cli isn't installed
 
 from rad2cli.models.encoders import ModelConfig  # noqa: E402
+from rad2cli.models.generator import Generator  # noqa: E402
 from rad2cli.sim.types import AGENT_FEATURES, AGENT_KINDS, MAP_TOKEN_KINDS, BEVConfig, Observation, ObsConfig, PlanConfig  # noqa: E402
 
 TINY_MODEL = ModelConfig(d_model=32, num_heads=2, dit_layers=2, fusion_layers=1, train_steps=50, sample_steps=5,
@@ -97,3 +98,16 @@ def single_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture
+def gen(tiny):
+    """A tiny generator whose zero-initialised (adaLN-Zero) layers are perturbed, in eval mode."""
+    torch.manual_seed(0)
+    g = Generator(*tiny)
+    # adaLN-Zero starts as "predict constant velocity"; perturb so tests see a real network.
+    with torch.no_grad():
+        for p in g.parameters():
+            if p.abs().sum() == 0 and p.ndim == 2:
+                p.normal_(0, 0.05)
+    return g.eval()

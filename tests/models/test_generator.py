@@ -11,18 +11,6 @@ def seeded(seed=0):
     return torch.Generator().manual_seed(seed)
 
 
-@pytest.fixture
-def gen(tiny):
-    torch.manual_seed(0)
-    g = Generator(*tiny)
-    # adaLN-Zero starts as "predict constant velocity"; perturb so tests see a real network.
-    with torch.no_grad():
-        for p in g.parameters():
-            if p.abs().sum() == 0 and p.ndim == 2:
-                p.normal_(0, 0.05)
-    return g.eval()
-
-
 def test_schedule():
     ab = cosine_alpha_bar(100)
     assert ab.shape == (100,) and (ab[1:] < ab[:-1]).all() and ab[-1] < 1e-6 and ab[0] > 0.99

@@ -16,18 +16,6 @@ CLIPS = ["a", "b", "c"]
 
 
 @pytest.fixture
-def gen(tiny):
-    torch.manual_seed(0)
-    g = Generator(*tiny)
-    # adaLN-Zero starts as "predict constant velocity"; perturb so candidates depend on the noise
-    with torch.no_grad():
-        for p in g.parameters():
-            if p.abs().sum() == 0 and p.ndim == 2:
-                p.normal_(0, 0.05)
-    return g
-
-
-@pytest.fixture
 def disc(tiny):
     torch.manual_seed(1)
     return Discriminator(*tiny)
