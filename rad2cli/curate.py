@@ -239,7 +239,7 @@ def curate(dataset: str, generator_run: str, cfg: CurateConfig = CurateConfig(),
     from rad2cli.sim.env import EnvConfig
     from rad2cli.sim.results import write_tables
     from rad2cli.backends import make_backend
-    from rad2cli.simulate import PlannerSpec, closed_loop, select_clips
+    from rad2cli.simulate import PlannerSpec, closed_loop, closed_loop_inputs, select_clips
     from rad2cli.tracking.runs import find_run, start_run
 
     info = find_run(generator_run)
@@ -256,14 +256,12 @@ def curate(dataset: str, generator_run: str, cfg: CurateConfig = CurateConfig(),
     with backend, start_run("curate", config=config, seed=seed, parents={"datasets": [ds.version_ref], "runs": [info["id"]]},
                             argv=argv) as run:
         clips = ds.clips(ids)
-        if backend.name == "local":
-            work = {"clips": clips, "planners": [(GeneratorPlanner(gen, cfg.candidates, cfg.sample_steps, seed=seed),
-                                                  "uniform", True)]}
-        else:  # workers read the clips and the checkpoint themselves
-            work = {"clips": None, "dataset": ds, "clip_ids": ids,
-                    "planners": [PlannerSpec("generator", "uniform", True, checkpoint=str(Path(ckpt).resolve()),
-                                             candidates=cfg.candidates, steps=cfg.sample_steps)]}
-        rollouts, traces, _ = closed_loop(work.pop("clips"), work.pop("planners"), env_cfg, **work, backend=backend,
+        work = closed_loop_inputs(
+            backend, ds, ids, clips,
+            local=[(GeneratorPlanner(gen, cfg.candidates, cfg.sample_steps, seed=seed), "uniform", True)],
+            remote=[PlannerSpec("generator", "uniform", True, checkpoint=str(Path(ckpt).resolve()),
+                                candidates=cfg.candidates, steps=cfg.sample_steps)])
+        rollouts, traces, _ = closed_loop(cfg=env_cfg, **work, backend=backend,
                                           seed=seed, record=cfg.record, batch=cfg.batch, rollouts=cfg.rollouts,
                                           on_chunk=on_progress)
         table = split(screen(clip_statistics(rollouts), cfg.screen), cfg.eval_clips, seed)

@@ -154,7 +154,7 @@ def evaluate(run_id: str, dataset: str | None = None, *, clips: int | None = Non
     from rad2cli.sim.planners import make_planner
     from rad2cli.sim.results import metrics_table, write_tables
     from rad2cli.backends import make_backend
-    from rad2cli.simulate import PlannerSpec, closed_loop, record_traces
+    from rad2cli.simulate import PlannerSpec, closed_loop, closed_loop_inputs, record_traces
     from rad2cli.tracking.runs import find_run, start_run
 
     info = find_run(run_id)
@@ -193,15 +193,14 @@ def evaluate(run_id: str, dataset: str | None = None, *, clips: int | None = Non
                 raise Rad2InputError("rl runs are evaluated on the local backend", field="backend")
         if on_status:
             on_status(f"closed loop: {', '.join([planner.name] + [b.name for b in baselines])}")
-        if backend.name == "local":
-            work = {"clips": clips_all, "planners": [(planner, "argmax" if disc is not None else "uniform", True)] + extra
-                    + [(b, "argmax", False) for b in baselines]}
-        else:  # workers read the clips and the checkpoint themselves
-            work = {"clips": None, "dataset": ds, "clip_ids": ids,
-                    "planners": [PlannerSpec("generator", "uniform", True, checkpoint=str(Path(ckpt).resolve()),
-                                             candidates=cfg.candidates, steps=cfg.sample_steps)]
-                    + [PlannerSpec(b) for b in cfg.baselines]}
-        rollouts, traces, _ = closed_loop(work.pop("clips"), work.pop("planners"), env_cfg, **work, backend=backend,
+        work = closed_loop_inputs(
+            backend, ds, ids, clips_all,
+            local=[(planner, "argmax" if disc is not None else "uniform", True)] + extra
+            + [(b, "argmax", False) for b in baselines],
+            remote=[PlannerSpec("generator", "uniform", True, checkpoint=str(Path(ckpt).resolve()),
+                                candidates=cfg.candidates, steps=cfg.sample_steps)]
+            + [PlannerSpec(b) for b in cfg.baselines])
+        rollouts, traces, _ = closed_loop(cfg=env_cfg, **work, backend=backend,
                                           seed=seed, record=cfg.record, batch=cfg.batch, groups=ds.objectives())
         cl = metrics_table(rollouts)
         write_tables(run.path / "results", {"open_loop": ol, "closed_loop": cl, "rollouts": rollouts})

@@ -255,6 +255,16 @@ def chunk_specs(clip_ids, planners, cfg, *, seed: int = 0, record: int = 0, batc
     return out
 
 
+def closed_loop_inputs(backend, dataset, clip_ids, clips, local: list, remote: list) -> dict:
+    """``clips``/``planners``/``dataset``/``clip_ids`` for :func:`closed_loop` on ``backend``:
+    in this process the loaded clips and the built (planner, select, traced) triples
+    ``local``; elsewhere the dataset reference, the clip ids and the PlannerSpecs
+    ``remote`` (workers read clips and checkpoints themselves)."""
+    if backend.name == "local":
+        return {"clips": clips, "planners": local}
+    return {"clips": None, "planners": remote, "dataset": dataset, "clip_ids": clip_ids}
+
+
 def closed_loop(clips, planners, cfg, *, seed: int = 0, record: int = 0, batch: int = 64, rollouts: int = 1,
                 groups: dict[str, str] | None = None, on_chunk=None, record_candidates: bool = False,
                 keep_results: bool = False, backend=None, dataset=None, clip_ids=None):
@@ -350,12 +360,10 @@ def simulate(dataset: str, cfg: SimConfig = SimConfig(), *, seed: int = 0, on_pr
     backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
     with backend, start_run("sim run", config=config, seed=seed, parents={"datasets": [ds.version_ref]},
                             argv=argv) as run:
-        if backend.name == "local":
-            work = {"clips": ds.clips(ids), "planners": [(p, "argmax", True) for p in planner_objs]}
-        else:
-            work = {"clips": None, "dataset": ds, "clip_ids": ids,
-                    "planners": [PlannerSpec(p, "argmax", True) for p in cfg.planners]}
-        rollouts, traces, _ = closed_loop(work.pop("clips"), work.pop("planners"), cfg.env, **work, backend=backend,
+        work = closed_loop_inputs(backend, ds, ids, ds.clips(ids) if backend.name == "local" else None,
+                                  local=[(p, "argmax", True) for p in planner_objs],
+                                  remote=[PlannerSpec(p, "argmax", True) for p in cfg.planners])
+        rollouts, traces, _ = closed_loop(cfg=cfg.env, **work, backend=backend,
                                           seed=seed, record=cfg.record, batch=cfg.batch, groups=ds.objectives(),
                                           on_chunk=lambda n: on_progress(n * len(planner_objs)) if on_progress else None)
         metrics = metrics_table(rollouts)
