@@ -211,7 +211,7 @@ def sweep_staging(staging_root: Path, max_age_s: float = 86400.0) -> list[Path]:
     """Remove staging folders whose writer is gone (a SIGKILL or power loss skips the
     cleanup of a failed write): its pid is dead on this host, or, for folders without an
     owner file, it is older than ``max_age_s``. Returns the folders removed."""
-    from rad2cli.tracking.runs import _pid_alive
+    from rad2cli.tracking.runs import pid_alive
 
     gone = []
     if not staging_root.is_dir():
@@ -222,7 +222,7 @@ def sweep_staging(staging_root: Path, max_age_s: float = 86400.0) -> list[Path]:
         owner = _owner_file(d)
         try:
             o = json.loads(owner.read_text())
-            dead = o.get("host") == platform.node() and not _pid_alive(int(o.get("pid")))
+            dead = o.get("host") == platform.node() and not pid_alive(int(o.get("pid")))
         except (OSError, ValueError, TypeError, AttributeError):
             try:
                 dead = time.time() - d.stat().st_mtime > max_age_s

@@ -170,7 +170,7 @@ class RLRecipe:
             seg = max(int(round(c.segment_s / self.train_scene.dt)), 1)
             last = np.maximum(self.train_scene.num_steps[rows] - 1 - seg, 0)
             start = np.repeat(np.floor(rng.random(len(rows)) * (last + 1)).astype(np.int64), G)
-            env_cfg = replace(self.env_cfg, max_steps=seg)
+            env_cfg = replace(env_cfg, max_steps=seg)
         res, _ = run_closed_loop(self.train_scene, planner, env_cfg, scene_idx=scene_idx, rollout_idx=rollout_idx,
                                  select=Selector(c.explore, c.temperature), seed=self.seed,
                                  provider=self.providers["train"], record_candidates=True, start_step=start)
@@ -339,16 +339,13 @@ class RLRecipe:
         score = composite(mv, "rad2")
         me, _, _ = self.evaluate_policy("eval", self.gen, self.disc, "rad2")
         m = {"val/composite": score}
-        for part in ("safety", "efficiency"):
-            r = mv[(mv.planner == "rad2") & (mv.clips == part)]
-            if len(r):
-                for k in ("CR", "Safety@1", "EP-Mean", "EP@1.0"):
-                    m[f"val/{part}/{k}"] = float(r[k].iloc[0])
-        for part in ("all", "safety", "efficiency"):
-            r = me[(me.planner == "rad2") & (me.clips == part)]
-            if len(r):
-                for k in ("CR", "AF-CR", "Safety@1", "EP-Mean", "EP@1.0", "reward"):
-                    m[f"eval/{part}/{k}"] = float(r[k].iloc[0])
+        for prefix, table, parts, keys in (
+                ("val", mv, ("safety", "efficiency"), ("CR", "Safety@1", "EP-Mean", "EP@1.0")),
+                ("eval", me, ("all", "safety", "efficiency"), ("CR", "AF-CR", "Safety@1", "EP-Mean", "EP@1.0", "reward"))):
+            for part in parts:
+                r = table[(table.planner == "rad2") & (table.clips == part)]
+                if len(r):
+                    m.update({f"{prefix}/{part}/{k}": float(r[k].iloc[0]) for k in keys})
         if score > self.best:
             self.best = score
             self.save_weights("best")

@@ -65,7 +65,8 @@ def package_versions() -> dict:
     return out
 
 
-def _pid_alive(pid: int | None) -> bool:
+def pid_alive(pid: int | None) -> bool:
+    """Whether process ``pid`` exists on this host (run and dataset-staging owners)."""
     if not pid:
         return False
     try:
@@ -193,7 +194,7 @@ def _load_info(d: Path) -> dict | None:
         return None
     if not isinstance(info, dict) or not isinstance(info.get("id"), str) or not info["id"]:
         return None
-    if info.get("status") == "running" and not _pid_alive(info.get("pid")):
+    if info.get("status") == "running" and not pid_alive(info.get("pid")):
         info["status"] = "killed"
     info["path"] = str(d)
     try:
