@@ -15,6 +15,22 @@ Grid keys are dotted keys of :class:`~rad2cli.evaluate.EvalConfig` (``candidates
 ``h_reuse``, ...) or, with the ``rl.`` prefix, of the RL recipe's config; the shared
 override syntax (:mod:`rad2cli.overrides`) parses and checks them.
 
+Where cells run (``--backend local|ray``, :mod:`rad2cli.backends`): every cell × seed
+still to run is one item, a :class:`CellTask` — a small plain description (runner kind,
+base run id, dataset ref, the cell's override text, seed, budget, the ``RAD2_HOME``
+path), never a model — mapped through :meth:`~rad2cli.backends.Backend.map` with
+:func:`run_cell_task`, which rebuilds the cell's :class:`CellJob` and runs the same cell
+runner the local loop runs. Children are therefore the same ordinary eval / rl runs,
+written by the workers straight into ``RAD2_HOME/runs``: on one machine the workers
+share its filesystem; **on a cluster ``RAD2_HOME`` must be a shared filesystem** (NFS,
+a mounted bucket) that every node sees at the same path. Reuse is decided by the
+driver before anything is submitted, and a cell that fails on a worker comes back as
+its ``failed`` row, so reuse after a crash and failure reports are the same on both
+backends; a worker process that dies is retried by Ray (``max_retries``), and if it
+keeps dying the cells without a result are reported ``failed`` (rerun them with
+``--resume``). Ctrl-C or a crash of the driver marks the ablation interrupted / failed
+as for any run (the workers are stopped; their half-done children read as killed).
+
 Summary (pure, :func:`summarize`): per cell, mean and sample standard deviation
 (ddof = 1; none for one seed) of each metric over its seeds, from the closed-loop row
 of the evaluated policy (the first planner of the child's table unless ``planner`` is
@@ -24,6 +40,7 @@ mean per column (lowest for CR / AF-CR, highest otherwise) is bold.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import json
@@ -266,9 +283,13 @@ def parse_grids(specs: list[str], preset: str | None = None, rl_config_cls=None)
 
 def cell_eval_config(cfg: AblateConfig, cell: Cell):
     """The EvalConfig of a cell: defaults, then ``eval_set``, then the cell's assignments."""
+    return _eval_config(cfg.eval_set, cell)
+
+
+def _eval_config(eval_set: tuple[str, ...], cell: Cell):
     from rad2cli.overrides import apply_overrides
 
-    return apply_overrides(eval_config_cls()(), [*cfg.eval_set, *cell.eval], option="--grid")
+    return apply_overrides(eval_config_cls()(), [*eval_set, *cell.eval], option="--grid")
 
 
 NOT_IN_RESULT = frozenset({"batch", "record", "backend", "ray_address", "workers"})
@@ -507,8 +528,8 @@ def resume_config(ablation_id: str) -> AblateConfig:
                              field="config") from None
 
 
-def _run_cell(runner, job: CellJob, reuse: dict | None, clips_group: str, planner: str | None) -> dict:
-    """One cell × seed: reuse the finished run ``reuse`` or call ``runner``; read its reported row.
+def _run_cell(runner, job: CellJob | None, reuse: dict | None, clips_group: str, planner: str | None) -> dict:
+    """One cell × seed: reuse the finished run ``reuse`` (``job`` unused) or call ``runner(job)``; read its reported row.
     Returns the per-seed result row (status finished / failed, metrics when finished)."""
     import pandas as pd
 
@@ -534,6 +555,86 @@ def _run_cell(runner, job: CellJob, reuse: dict | None, clips_group: str, planne
     return row
 
 
+@dataclass(frozen=True)
+class CellTask:
+    """One cell × seed to run, as a backend item: plain text and numbers only (what a
+    Ray worker receives; it reads the base run's checkpoint and the dataset itself).
+
+    :func:`run_cell_task` turns it back into the :class:`CellJob` the local loop builds."""
+
+    runner: str
+    """Cell runner kind, a key of :data:`RUNNERS` (``eval`` or ``rl``)."""
+    ablation: str
+    """The ablation run's id (the children's first parent)."""
+    base: str
+    """The base run's full id."""
+    assignments: tuple[str, ...]
+    """The cell's ``key=value`` assignments (:attr:`Cell.assignments`)."""
+    seed: int
+    dataset: str | None
+    """Evaluation dataset ref (None: the base run's)."""
+    clips: int | None
+    budget: int | None
+    eval_set: tuple[str, ...]
+    """Fixed EvalConfig overrides applied before the cell's own."""
+    tag: dict
+    """The children's ``config.ablate`` entry (key, cell, seed, ablation)."""
+    clips_group: str
+    planner: str | None
+    home: str
+    """Absolute ``RAD2_HOME`` of the driver (a shared filesystem on a cluster)."""
+    argv: tuple[str, ...] | None = None
+    position: tuple[int, int] = (0, 1)
+    """(index, count) of this cell × seed in the ablation, for progress messages."""
+
+    @property
+    def label(self) -> str:
+        return Cell(self.assignments).label
+
+
+def run_cell_task(task: CellTask, on_status: Callable[[str], None] | None = None) -> dict:
+    """Run one cell × seed where this function runs (the driver or a Ray worker); returns
+    its per-seed result row (see :func:`_run_cell`). Never raises for a failing cell."""
+    import os
+
+    from rad2cli.paths import home
+
+    if on_status:
+        on_status(f"cell {task.position[0] + 1}/{task.position[1]} {task.label} seed {task.seed}")
+    if Path(task.home) != home().resolve():  # a worker started elsewhere: write where the driver reads
+        os.environ["RAD2_HOME"] = task.home
+    try:
+        if task.runner == "rl":
+            load_rl_runner()
+        runner = RUNNERS.get(task.runner)
+        if runner is None:
+            raise Rad2InputError(f"no {task.runner} cell runner here", field="grid")
+        cell = Cell(tuple(task.assignments))
+        job = CellJob(ablation=task.ablation, base=task.base, cell=cell, seed=task.seed, dataset=task.dataset,
+                      clips=task.clips, budget=task.budget, eval_cfg=_eval_config(tuple(task.eval_set), cell),
+                      tag=dict(task.tag), argv=task.argv, on_status=on_status)
+    except Exception as e:  # noqa: BLE001 - reported as the cell's failure, like the runner's own
+        return {"run": "", "status": "failed", "reused": False, "error": f"{type(e).__name__}: {e}".splitlines()[0][:300]}
+    return _run_cell(runner, job, None, task.clips_group, task.planner)
+
+
+def check_cell_backend(backend: str, ray_address: str | None, workers: int | None, eval_set: tuple[str, ...] = ()) -> None:
+    """Refuse a bad ``--backend`` / ``--ray-address`` / ``--workers``, and cells on Ray whose
+    own rollouts would also go to Ray (``--set backend=ray``: choose one)."""
+    from rad2cli.backends import BACKENDS
+
+    if backend not in BACKENDS:
+        raise Rad2InputError(f"--backend must be one of {', '.join(BACKENDS)}, not {backend!r}", field="backend")
+    if ray_address is not None and backend != "ray":
+        raise Rad2InputError("--ray-address needs --backend ray", field="ray-address")
+    if workers is not None and workers < 1:
+        raise Rad2InputError("--workers must be at least 1", field="workers")
+    if backend == "ray" and any(a.replace(" ", "").startswith("backend=") and a.replace(" ", "") != "backend=local"
+                                for a in eval_set):
+        raise Rad2InputError("--backend ray runs whole cells on Ray workers; drop --set backend=... (a cell's "
+                             "rollouts then run in its worker)", field="backend")
+
+
 def write_outputs(run, cfg: AblateConfig, base_id: str, summary, results) -> None:
     """results/ablation.{md,parquet}, the per-seed table, plots/*.png, the Rerun curves, metrics."""
     from rad2cli.sim.results import write_tables
@@ -548,15 +649,23 @@ def write_outputs(run, cfg: AblateConfig, base_id: str, summary, results) -> Non
         run.log_metrics(j, {f"ablation/{m}": r[m] for m in TABLE_METRICS if math.isfinite(r[m])})
 
 
-def ablate(cfg: AblateConfig, *, resume: str | None = None, fresh: bool = False, on_status=None, argv=None):
+def ablate(cfg: AblateConfig, *, resume: str | None = None, fresh: bool = False, on_status=None, argv=None,
+           backend: str = "local", ray_address: str | None = None, workers: int | None = None):
     """Run (or resume) an ablation; returns (ablation run id, summary table, per-seed results table).
 
-    Bad input (unknown run, dataset, key or value; a base run without a generator) is
-    refused before anything runs; a cell that fails is a row with status ``failed``."""
+    ``backend``: where the cells still to run go (``local``: one after the other in this
+    process; ``ray``: one task each on ``workers`` Ray workers, a local Ray instance unless
+    ``ray_address`` names a cluster). The table does not depend on it.
+
+    Bad input (unknown run, dataset, key or value; a base run without a generator; a bad
+    backend) is refused before anything runs; a cell that fails is a row with status ``failed``."""
     import pandas as pd
 
+    from rad2cli.backends import LocalBackend, make_backend
+    from rad2cli.paths import home
     from rad2cli.tracking.runs import find_run, start_run
 
+    check_cell_backend(backend, ray_address, workers, cfg.eval_set)
     if cfg.runner == "rl":
         load_rl_runner()
     runner = RUNNERS.get(cfg.runner)
@@ -577,24 +686,52 @@ def ablate(cfg: AblateConfig, *, resume: str | None = None, fresh: bool = False,
     seeds = [cfg.seed + s for s in range(cfg.seeds)]
     jobs = [(c, e, s, cell_key(cfg, base["id"], c, s, e)) for c, e in zip(cells, eval_cfgs) for s in seeds]
     parents = {"runs": [base["id"]] + ([find_run(resume)["id"]] if resume else [])}
-    config = {**asdict(cfg), "base": base["id"], "runner": cfg.runner, "cells": len(cells)}
-    with start_run("ablate", config=config, seed=cfg.seed, parents=parents, argv=argv) as run:
-        done = {} if fresh else finished_children({k for *_, k in jobs}, RUNNER_COMMAND[cfg.runner])
-        rows = []
-        for i, (cell, ecfg, seed, key) in enumerate(jobs):
-            reuse = done.get(key)
+    done = {} if fresh else finished_children({k for *_, k in jobs}, RUNNER_COMMAND[cfg.runner])
+    todo = [i for i, (*_, key) in enumerate(jobs) if key not in done]
+    # the backend starts (Ray: joins or starts an instance) only when there is work, before the run exists
+    pool = make_backend(backend, ray_address, min(workers, len(todo)) if workers else None) if todo else LocalBackend()
+    config = {**asdict(cfg), "base": base["id"], "runner": cfg.runner, "cells": len(cells),
+              "backend": pool.name if todo else backend, "workers": getattr(pool, "num_workers", 1)}
+    with pool, start_run("ablate", config=config, seed=cfg.seed, parents=parents, argv=argv) as run:
+        rows: dict[int, dict] = {}
+        for i, (cell, _, seed, key) in enumerate(jobs):
+            if key in done:
+                if on_status:
+                    on_status(f"cell {i + 1}/{len(jobs)} {cell.label} seed {seed}: reusing {done[key]['id']}")
+                rows[i] = _run_cell(runner, None, done[key], cfg.clips_group, cfg.planner)
+        root = str(home().resolve())
+        tasks = [CellTask(runner=cfg.runner, ablation=run.id, base=base["id"], assignments=jobs[i][0].assignments,
+                          seed=jobs[i][2], dataset=cfg.dataset, clips=cfg.clips, budget=cfg.budget,
+                          eval_set=tuple(cfg.eval_set),
+                          tag={"key": jobs[i][3], "cell": jobs[i][0].label, "seed": jobs[i][2], "ablation": run.id},
+                          clips_group=cfg.clips_group, planner=cfg.planner, home=root,
+                          argv=tuple(argv) if argv is not None else None, position=(i, len(jobs))) for i in todo]
+
+        def arrived(j: int, row: dict) -> None:
+            i = todo[j]
+            rows[i] = row
             if on_status:
-                on_status(f"cell {i + 1}/{len(jobs)} {cell.label} seed {seed}"
-                          + (f": reusing {reuse['id']}" if reuse else ""))
-            job = CellJob(ablation=run.id, base=base["id"], cell=cell, seed=seed, dataset=cfg.dataset,
-                          clips=cfg.clips, budget=cfg.budget, eval_cfg=ecfg,
-                          tag={"key": key, "cell": cell.label, "seed": seed, "ablation": run.id},
-                          argv=tuple(argv) if argv is not None else None, on_status=on_status)
-            row = _run_cell(runner, job, reuse, cfg.clips_group, cfg.planner)
-            if row["status"] != "finished" and on_status:
-                on_status(f"cell {cell.label} seed {seed} failed: {row['error']}")
-            rows.append({"cell": cell.label, **{k: cell.value(k) for k in cfg.keys}, "seed": seed, "key": key, **row})
-        results = pd.DataFrame(rows)
+                what = "done" if row["status"] == "finished" else f"failed: {row['error']}"
+                on_status(f"cell {i + 1}/{len(jobs)} {tasks[j].label} seed {tasks[j].seed} {what}")
+
+        if tasks:
+            if pool.name == "local":  # the same function in this process, with its progress messages
+                fn = functools.partial(run_cell_task, on_status=on_status)
+            else:
+                fn = run_cell_task
+                if on_status:
+                    on_status(f"{len(tasks)} cell runs on {pool.name} ({pool.num_workers} worker"
+                              f"{'s' if pool.num_workers != 1 else ''})")
+            try:
+                pool.map(fn, tasks, on_result=arrived)
+            except Exception as e:  # noqa: BLE001 - e.g. a worker that kept dying: its cells are reported failed
+                err = f"{type(e).__name__}: {e}".splitlines()[0][:300]
+                for i in todo:
+                    rows.setdefault(i, {"run": "", "status": "failed", "reused": False, "error": err})
+        table = []
+        for i, (cell, _, seed, key) in enumerate(jobs):
+            table.append({"cell": cell.label, **{k: cell.value(k) for k in cfg.keys}, "seed": seed, "key": key, **rows[i]})
+        results = pd.DataFrame(table)
         for m in TABLE_METRICS:
             if m not in results.columns:
                 results[m] = float("nan")
@@ -605,5 +742,5 @@ def ablate(cfg: AblateConfig, *, resume: str | None = None, fresh: bool = False,
         return run.id, summary, results
 
 
-__all__ = ["AblateConfig", "CellJob", "PRESETS", "RUNNERS", "TABLE_METRICS", "ablate", "parse_grids", "register_runner",
-           "summarize"]
+__all__ = ["AblateConfig", "CellJob", "CellTask", "PRESETS", "RUNNERS", "TABLE_METRICS", "ablate", "parse_grids", "register_runner",
+           "run_cell_task", "summarize"]

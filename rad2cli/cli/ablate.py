@@ -25,19 +25,27 @@ def ablate_cmd(
     resume: Optional[str] = typer.Option(None, "--resume", help="Finish an earlier ablation: rerun only its missing or failed cells."),
     fresh: bool = typer.Option(False, "--fresh", help="Run every cell again instead of reusing finished ones."),
     seed: int = typer.Option(0, "--seed", help="First seed."),
+    backend: str = typer.Option("local", "--backend", help="Where cells run: local (one after the other) or ray "
+                                                           "(one task per cell × seed on Ray workers)."),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", metavar="ADDR",
+                                              help="Ray cluster to join (auto, HOST:6379, ray://HOST:10001); default a "
+                                                   "local Ray instance. RAD2_HOME must be shared by its nodes."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Ray workers, one CPU each (default: all CPUs Ray "
+                                                                  "offers; at most one per cell run)."),
 ):
     """Ablate settings over child runs; tabulate and plot the metrics.
 
     Each cell × seed is an ordinary eval run naming the ablation as parent; finished cells
-    are reused. Table on screen, in results/ablation.md and .parquet; plots/ and a recording."""
+    are reused. With --backend ray each cell × seed is a Ray task. Table on screen, in results/ablation.md and .parquet; plots/ and a recording."""
     import sys
 
-    from rad2cli.ablate import AblateConfig, ablate, parse_grids, print_summary, resume_config
+    from rad2cli.ablate import AblateConfig, ablate, check_cell_backend, parse_grids, print_summary, resume_config
     from rad2cli.cli.common import console
     from rad2cli.cli.progress import progress
     from rad2cli.errors import Rad2InputError
     from rad2cli.overrides import apply_overrides
 
+    check_cell_backend(backend, ray_address, workers, tuple(set_))
     if resume is not None:
         if base or grid or preset:
             raise Rad2InputError("--resume takes the base and grid of the earlier ablation; drop --base/--grid/--preset",
@@ -52,7 +60,8 @@ def ablate_cmd(
         cfg = AblateConfig(base=base, grid=parse_grids(grid, preset), dataset=dataset, clips=clips, seeds=seeds,
                            seed=seed, budget=budget, clips_group=clips_group, planner=planner, eval_set=tuple(set_))
     with progress("ablating") as prog:
-        run_id, summary, results = ablate(cfg, resume=resume, fresh=fresh, on_status=prog.stage, argv=sys.argv)
+        run_id, summary, results = ablate(cfg, resume=resume, fresh=fresh, on_status=prog.stage, argv=sys.argv,
+                                          backend=backend, ray_address=ray_address, workers=workers)
     con = console()
     print_summary(summary, cfg.keys, title=f"ablation {run_id} (clips {cfg.clips_group})", console=con)
     reused = int(results["reused"].sum())
