@@ -23,6 +23,12 @@ def rl_cmd(
     minutes: Optional[float] = typer.Option(None, "--minutes", help="Stop collecting after this many minutes."),
     segment_s: float = typer.Option(0.0, "--segment-s",
                                     help="Rollout length (s) from a random logged state of the clip; 0: whole clips."),
+    branch: bool = typer.Option(_D.branch, "--branch",
+                                help="Branched groups: G rollouts share a prefix and split at one decision."),
+    reward_mix: str = typer.Option(_D.reward_mix, "--reward-mix",
+                                   help="Reward r_coll + r_eff (sum, paper) or by the clip's objective (objective)."),
+    adv_scale: str = typer.Option(_D.adv_scale, "--adv-scale",
+                                  help="Group advantages divided by the reward std (std, paper) or not (none)."),
     reward_ttc: str = typer.Option(_D.reward_ttc, "--reward-ttc",
                                    help="r_coll from the TTC to all agents (paper) or to those in front (at-fault)."),
     explore: str = typer.Option(_D.explore, "--explore",
@@ -57,7 +63,11 @@ def rl_cmd(
     no_baselines: bool = typer.Option(False, "--no-baselines", help="Skip the baseline evaluations at the end."),
     disc_pairwise: bool = typer.Option(_D.disc_pairwise, "--disc-pairwise",
                                        help="Give D candidate-agent clearance features (not in the paper's D)."),
-    disc_init: str = typer.Option(_D.disc_init, "--disc-init", help="Discriminator init: head (from G) or random."),
+    scorer_steps: int = typer.Option(_D.scorer_steps, "--scorer-steps",
+                                     help="Supervised scorer: optimiser steps (baseline and --disc-init scorer)."),
+    scorer_lr: float = typer.Option(_D.scorer_lr, "--scorer-lr", help="Supervised scorer: learning rate."),
+    scorer_clips: int = typer.Option(_D.scorer_clips, "--scorer-clips", help="Supervised scorer: train clips rolled out."),
+    disc_init: str = typer.Option(_D.disc_init, "--disc-init", help="Discriminator init: head (from G), random, or scorer (the supervised rule-based scorer)."),
     seed: int = typer.Option(0, "--seed"),
     resume: Optional[str] = typer.Option(None, "--resume", help="Continue an rl run from its last state."),
 ):
@@ -79,11 +89,11 @@ def rl_cmd(
         raise Rad2InputError("give --dataset and --generator (or --resume RUN)", field="dataset")
     cfg = RLConfig(group_size=group_size, h_reuse=h_reuse, candidates=candidates, sample_steps=steps,
                    clips_per_batch=clips_per_batch, batches=batches if (batches or minutes) else 40, minutes=minutes,
-                   segment_s=segment_s or None, reward_ttc=reward_ttc, explore=explore, temperature=temperature, clip_eps=clip_eps, filter_std=filter_std, entropy_target=entropy_target,
+                   segment_s=segment_s or None, branch=branch, adv_scale=adv_scale, reward_mix=reward_mix, reward_ttc=reward_ttc, explore=explore, temperature=temperature, clip_eps=clip_eps, filter_std=filter_std, entropy_target=entropy_target,
                    disc_lr=disc_lr, disc_steps=disc_steps, disc_minibatch=disc_minibatch, ratio=ratio, gamma_safe_s=gamma_safe, rho_compress=rho_compress,
                    rho_extend=rho_extend, gen_lr=gen_lr, lag_m=lag_m, extend_ttc_s=extend_ttc, extend_efficiency_only=extend_efficiency_only, il_weight=il_weight, eval_every=eval_every, eval_clips=eval_clips,
                    val_clips=val_clips, agents=agents, disc_rl=not no_disc_rl, ogo=not no_ogo, il_mix=not no_il_mix,
-                   filter=not no_filter, entropy=not no_entropy, baselines=not no_baselines, disc_init=disc_init,
+                   filter=not no_filter, entropy=not no_entropy, baselines=not no_baselines, disc_init=disc_init, scorer_steps=scorer_steps, scorer_clips=scorer_clips, scorer_lr=scorer_lr,
                    disc_pairwise=disc_pairwise)
     if resume is not None:  # the resumed run's settings, except those given on this command line
         from dataclasses import fields, replace
@@ -120,12 +130,13 @@ def rl_cmd(
 _FLAG_FIELDS = {  # RLConfig field -> the CLI parameter that sets it
     "group_size": "group_size", "h_reuse": "h_reuse", "candidates": "candidates", "sample_steps": "steps",
     "clips_per_batch": "clips_per_batch", "batches": "batches", "minutes": "minutes", "segment_s": "segment_s",
+    "branch": "branch", "adv_scale": "adv_scale", "reward_mix": "reward_mix",
     "explore": "explore", "reward_ttc": "reward_ttc", "temperature": "temperature",
     "clip_eps": "clip_eps", "filter_std": "filter_std", "entropy_target": "entropy_target", "disc_lr": "disc_lr",
     "disc_steps": "disc_steps", "disc_minibatch": "disc_minibatch", "ratio": "ratio", "gamma_safe_s": "gamma_safe", "rho_compress": "rho_compress",
     "rho_extend": "rho_extend", "gen_lr": "gen_lr", "lag_m": "lag_m", "extend_ttc_s": "extend_ttc", "extend_efficiency_only": "extend_efficiency_only", "il_weight": "il_weight", "eval_every": "eval_every", "eval_clips": "eval_clips",
     "val_clips": "val_clips", "agents": "agents", "disc_rl": "no_disc_rl", "ogo": "no_ogo", "il_mix": "no_il_mix",
-    "filter": "no_filter", "entropy": "no_entropy", "baselines": "no_baselines", "disc_init": "disc_init", "disc_pairwise": "disc_pairwise",
+    "filter": "no_filter", "entropy": "no_entropy", "baselines": "no_baselines", "disc_init": "disc_init", "scorer_steps": "scorer_steps", "scorer_clips": "scorer_clips", "scorer_lr": "scorer_lr", "disc_pairwise": "disc_pairwise",
 }
 
 

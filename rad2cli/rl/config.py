@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from rad2cli.errors import Rad2InputError
 from rad2cli.sim.defaults import AGENTS, H_REUSE
 
-DISC_INITS = ("head", "random")
+DISC_INITS = ("head", "random", "scorer")
 RATIOS = ("selection", "score")
 
 
@@ -38,6 +38,18 @@ class RLConfig:
     Measured: 4 s segments rarely hold a conflict (rollout collision rate 0.01–0.1 against
     0.2–0.4 for whole clips; the policy's collisions come late, from its own drift), so
     whole clips are the default."""
+    branch: bool = False
+    """Branched groups: a clip's G rollouts share one random stream, so they take the same
+    decisions up to a branch decision drawn uniformly over the clip, where each draws
+    its own candidate; only the decisions from the branch on are trained (the shared
+    prefix carries no contrast). A deviation from the paper's independent rollouts: the
+    group's reward differences then come from where they diverge."""
+    reward_mix: str = "sum"
+    """The rollout reward: r_coll + r_eff on every clip ("sum", the paper) or by the clip's
+    curated objective, r_coll on safety clips and r_eff on efficiency clips ("objective")."""
+    adv_scale: str = "std"
+    """Group advantages divided by the group's reward std ("std", the paper) or left in
+    reward units ("none", Dr. GRPO)."""
     explore: str = "softmax-z"
     """Exploration rule: "softmax-z" (p ∝ exp(z/τ), z = D's scores standardised over the
     M candidates: near-greedy however small the score gaps) or "softmax" (p ∝ exp(s/τ))."""
@@ -63,7 +75,10 @@ class RLConfig:
     TC-GRPO with them drove D faster to the fastest candidates (safety CR 0.625 against
     0.479 after 8 batches), so the paper's D is the default."""
     disc_init: str = "head"
-    """"head": the discriminator's encoders start from the generator's; "random": from scratch."""
+    """"head": the discriminator's encoders start from the generator's; "random": from scratch;
+    "scorer": from the supervised rule-based scorer baseline (head init, then
+    ``scorer_steps`` supervised steps on rule labels of ``scorer_clips`` train clips; a
+    deviation: RL then fine-tunes a ranker that already knows the open-loop rules)."""
     clip_eps: float = 0.2
     """ε of the clipped ratio."""
     ratio: str = "selection"
@@ -129,6 +144,8 @@ class RLConfig:
     scorer_steps: int = 200
     """Optimiser steps of the supervised scorer (200 × 32 decisions × M candidates: a gradient
     budget of the order of the RL discriminator's)."""
+    scorer_lr: float = 3e-4
+    """Learning rate of the supervised scorer (its own: ``disc_lr`` is sized for RL steps)."""
     scorer_batch: int = 32
     """Decisions per supervised-scorer step."""
     env_batch: int = 64
@@ -158,6 +175,10 @@ class RLConfig:
             bad("--clip-eps must be in (0, 1)", "clip_eps")
         if not 0 < self.rho_compress < 1 or not self.rho_extend > 1:
             bad("need 0 < --rho-compress < 1 < --rho-extend", "rho_compress")
+        if self.reward_mix not in ("sum", "objective"):
+            bad("--reward-mix must be sum or objective", "reward_mix")
+        if self.adv_scale not in ("std", "none"):
+            bad("--adv-scale must be std or none", "adv_scale")
         if self.reward_ttc not in ("all", "front"):
             bad("--reward-ttc must be all or front", "reward_ttc")
         if self.explore not in ("softmax", "softmax-z"):

@@ -132,6 +132,11 @@ class RLRecipe:
         self.batch = 0
         self.best = -np.inf
         self.history: list[dict] = []
+        self.scorer = None
+        if c.disc_init == "scorer":
+            self.on_event("status", "supervised scorer (the discriminator's initialisation)")
+            self.scorer = self.train_supervised_scorer()
+            self.disc.load_state_dict(self.scorer.state_dict())
 
     def rng(self, *tag) -> np.random.Generator:
         """A generator for (seed, batch, tag): all randomness of a batch derives from it."""
@@ -146,7 +151,7 @@ class RLRecipe:
     # ------------------------------------------------------------------ 1-2 collect
     def collect(self) -> dict[str, float]:
         from rad2cli.rl.advantages import group_advantages
-        from rad2cli.sim.rewards import RewardConfig, rollout_rewards
+        from rad2cli.sim.rewards import RewardConfig, mix_by_objective, rollout_rewards
         from rad2cli.sim.rollout import run_closed_loop
         from rad2cli.sim.selection import Selector
 
@@ -164,6 +169,7 @@ class RLRecipe:
         scene_idx = np.repeat(rows, G)
         rollout_idx = np.tile(np.arange(G), len(rows)) + self.batch * G
         group = np.repeat(np.arange(len(rows)), G)
+        branch = None
         planner = self.planner(self.gen, self.disc, "rad2")
         env_cfg, start = replace(self.env_cfg, ttc_front=c.reward_ttc == "front"), 0
         if c.segment_s is not None:  # one logged start state per group, drawn uniformly over the clip
@@ -171,29 +177,55 @@ class RLRecipe:
             last = np.maximum(self.train_scene.num_steps[rows] - 1 - seg, 0)
             start = np.repeat(np.floor(rng.random(len(rows)) * (last + 1)).astype(np.int64), G)
             env_cfg = replace(env_cfg, max_steps=seg)
+        if c.branch:  # one stream per group; each rollout draws its own candidate at the group's branch decision
+            s0 = np.asarray(start)[::G] if np.ndim(start) else np.zeros(len(rows), np.int64)
+            end = self.train_scene.num_steps[rows] - 1
+            if env_cfg.max_steps is not None:
+                end = np.minimum(end, s0 + env_cfg.max_steps)
+            n_dec = np.maximum(np.ceil((end - s0) / c.h_reuse), 1)
+            at = np.floor(rng.random(len(rows)) * n_dec).astype(np.int64)
+            rollout_idx = np.repeat(np.arange(len(rows)) + self.batch * len(rows), G)
+            branch = (np.repeat(at, G), np.tile(np.arange(G), len(rows)))
         res, _ = run_closed_loop(self.train_scene, planner, env_cfg, scene_idx=scene_idx, rollout_idx=rollout_idx,
                                  select=Selector(c.explore, c.temperature), seed=self.seed,
-                                 provider=self.providers["train"], record_candidates=True, start_step=start)
+                                 provider=self.providers["train"], record_candidates=True, start_step=start,
+                                 branch=branch)
         t1 = time.perf_counter()
         rw = rollout_rewards(res, RewardConfig(ttc_agents=c.reward_ttc))
-        ga = group_advantages(rw["total"], group, c.filter_std if c.filter else 0.0)
+        rw["total"] = mix_by_objective(rw, self.train_obj[scene_idx] == 0, c.reward_mix)
+        ga = group_advantages(rw["total"], group, c.filter_std if c.filter else 0.0, scale=c.adv_scale)
         log = res.decision_log
         env = log.env
         keep_env = ga.keep if c.filter else np.ones(len(group), bool)
-        n_dec_group = np.bincount(group[env], minlength=len(rows))
+        trained = np.ones(len(log), bool)
+        extra = {}
+        if branch is not None:
+            number = decision_numbers(env)
+            trained = number >= branch[0][env]
+            at = number == branch[0][env]
+            extra["rollout/branch_share_trained"] = float(trained.mean())
+            if at.any():  # the prefix is shared: poses at the branch agree within a group
+                pose = np.zeros((len(group), 2))
+                pose[env[at]] = log.pose[at, :2]
+                ok = np.zeros(len(group), bool)
+                ok[env[at]] = True
+                full = ok.reshape(-1, G).all(1)  # groups whose every rollout reached the branch
+                p = pose.reshape(-1, G, 2)[full]
+                extra["rollout/branch_pose_spread_m"] = float(np.abs(p - p[:, :1]).max()) if len(p) else 0.0
+        n_dec_group = np.bincount(group[env[trained]], minlength=len(rows))
         h = c.h_reuse
         ttc = np.nan_to_num(res.ttc, nan=res.t_max_s)
         T = ttc.shape[1]
         win = np.minimum(log.step[:, None] + np.arange(h)[None], T - 1)
         min_ttc = ttc[env[:, None], win].min(1)
         lag = res.step_expert_progress[env, log.step] - res.step_progress[env, log.step]
-        keep = keep_env[env]
+        keep = keep_env[env] & trained
         batch = {
             "scene_idx": log.scene_idx, "step": log.step, "pose": log.pose, "motion": log.motion,
             "old_score": log.chosen_score.astype(np.float64),
             "candidates": log.candidates.astype(np.float32), "chosen": log.chosen.astype(np.int64),
             "old_prob": log.prob.astype(np.float64),
-            "advantage": ga.advantages[env], "weight": 1.0 / n_dec_group[group[env]],
+            "advantage": ga.advantages[env], "weight": 1.0 / np.maximum(n_dec_group[group[env]], 1),
             "objective": self.train_obj[log.scene_idx].astype(np.int64), "min_ttc": min_ttc,
             "lag": np.nan_to_num(lag), "batch": np.full(len(log), self.batch),
         }
@@ -208,7 +240,7 @@ class RLRecipe:
              "rollout/env_steps_per_s": steps / max(t1 - t0, 1e-9), "adv/mean": float(ga.advantages[keep_env].mean()
                                                                                      if keep_env.any() else 0.0),
              "adv/abs_mean": float(np.abs(ga.advantages[keep_env]).mean() if keep_env.any() else 0.0),
-             "time/collect_s": t1 - t0, "rollout/behaviour_prob_mean": float(log.prob.mean())}
+             "time/collect_s": t1 - t0, "rollout/behaviour_prob_mean": float(log.prob.mean()), **extra}
         for o, name in ((0, "safety"), (1, "efficiency")):
             if (obj == o).any():
                 m[f"rollout/{name}/reward_mean"] = float(rw["total"][obj == o].mean())
@@ -413,7 +445,7 @@ class RLRecipe:
             self.on_event("status", "baselines: IL, untrained discriminator, supervised scorer, PDM")
             rolls.append(self.evaluate_policy("eval", self.pretrained, None, "IL (random candidate)", select="uniform")[1])
             rolls.append(self.evaluate_policy("eval", self.pretrained, self.untrained, "G + untrained D")[1])
-            scorer = self.train_supervised_scorer()
+            scorer = self.scorer if self.scorer is not None else self.train_supervised_scorer()
             rolls.append(self.evaluate_policy("eval", self.pretrained, scorer, "G + supervised scorer")[1])
             pdm_roll, _ = policy_table(self.eval_scene, self.providers["eval"], make_planner("pdm"), self.env_cfg,
                                        "argmax", self.seed + 1000, self.objective, self.cfg.env_batch)
@@ -438,10 +470,21 @@ class RLRecipe:
         scorer = copy.deepcopy(self.untrained)
         data = {"scene_idx": log.scene_idx, "step": log.step, "pose": log.pose, "motion": log.motion}
         losses = train_scorer(scorer, lambda r: self.observe("train", data, r), log, labels, c.scorer_steps,
-                              c.disc_lr, rng, batch=c.scorer_batch)
+                              c.scorer_lr, rng, batch=c.scorer_batch)
         self.run.log_metrics(self.batch, {"scorer/loss_first": losses[0], "scorer/loss_last": losses[-1],
                                           "scorer/label_mean": float(labels.mean())})
         return scorer
+
+
+def decision_numbers(env: np.ndarray) -> np.ndarray:
+    """(D,) 0-based number of each decision within its environment, for a log (D,) of
+    environment indices in the order the decisions were taken."""
+    env = np.asarray(env, np.int64)
+    order = np.argsort(env, kind="stable")
+    first = np.searchsorted(env[order], env[order], side="left")
+    out = np.empty(len(env), np.int64)
+    out[order] = np.arange(len(env)) - first
+    return out
 
 
 def _chosen(data: dict, rows: np.ndarray) -> np.ndarray:

@@ -18,11 +18,15 @@ def clip_key(clip_id: str) -> int:
     return int.from_bytes(hashlib.sha256(clip_id.encode()).digest()[:8], "little") >> 1
 
 
-def env_rngs(seed: int, clip_ids, rollouts) -> list[np.random.Generator]:
-    """One generator per environment from the seed sequence (seed, clip, rollout index), so
-    an environment's draws do not depend on which other environments share its batch."""
-    return [np.random.default_rng(np.random.SeedSequence([int(seed), clip_key(c), int(r)]))
-            for c, r in zip(clip_ids, rollouts)]
+def env_rngs(seed: int, clip_ids, rollouts, branches=None) -> list[np.random.Generator]:
+    """One generator per environment from the seed sequence (seed, clip, rollout index[,
+    branch id]), so an environment's draws do not depend on which other environments
+    share its batch."""
+    if branches is None:
+        return [np.random.default_rng(np.random.SeedSequence([int(seed), clip_key(c), int(r)]))
+                for c, r in zip(clip_ids, rollouts)]
+    return [np.random.default_rng(np.random.SeedSequence([int(seed), clip_key(c), int(r), 1, int(b)]))
+            for c, r, b in zip(clip_ids, rollouts, branches)]
 
 
 @dataclass

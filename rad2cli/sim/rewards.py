@@ -76,6 +76,17 @@ def combine(rc: np.ndarray, re: np.ndarray, cfg: RewardConfig = RewardConfig()) 
     return {"r_coll": rc, "r_eff": re, "total": cfg.w_coll * rc + cfg.w_eff * re}
 
 
+def mix_by_objective(rewards: dict[str, np.ndarray], safety: np.ndarray, mix: str = "sum") -> np.ndarray:
+    """The reward each rollout (B,) is ranked by: ``rewards["total"]`` ("sum") or, by the
+    clip's curated objective, r_coll where ``safety`` (B,) is True and r_eff elsewhere
+    ("objective")."""
+    if mix == "sum":
+        return rewards["total"]
+    if mix != "objective":
+        raise ValueError("mix must be 'sum' or 'objective'")
+    return np.where(np.asarray(safety, bool), rewards["r_coll"], rewards["r_eff"])
+
+
 def rollout_rewards(result, cfg: RewardConfig = RewardConfig()) -> dict[str, np.ndarray]:
     """{"r_coll", "r_eff", "total", "rho"} (B,) of a finished rollout (``env.RolloutResult``).
 

@@ -171,3 +171,29 @@ def test_a_selection_ratio_update_ranks_the_positive_advantage_candidate_first(t
         with torch.no_grad():
             after = disc(obs, cand)
         assert torch.all(sign * (after[:, 1] - after[:, 0]) > 0)  # the better candidate outranks the other everywhere
+
+
+def test_scorer_init_branched_groups_and_unscaled_advantages_run_from_the_cli(curated, monkeypatch):
+    from rad2cli.tracking.runs import read_metrics
+
+    home = curated["home"]
+    base = ["--dataset", curated["curated"], "--generator", curated["pretrain"], *TINY, "--batches", 1, "--no-disc-rl",
+            "--no-ogo"]
+    res = _rl(curated, monkeypatch, *base, "--disc-init", "head")
+    assert res.exit_code == 0, res.output
+    head = _weights(_runs(home)[-1])
+    res = _rl(curated, monkeypatch, *base, "--disc-init", "scorer", "--scorer-steps", 3, "--scorer-clips", 2, "--branch", "--reward-mix", "objective",
+              "--adv-scale", "none")
+    assert res.exit_code == 0, res.output
+    run = _runs(home)[-1]
+    m = read_metrics(run)
+    names = set(m.name)
+    assert {"scorer/loss_first", "rollout/branch_pose_spread_m", "rollout/branch_share_trained"} <= names
+    # a group's rollouts share their prefix exactly: the poses at the branch decision agree
+    assert m[m.name == "rollout/branch_pose_spread_m"].value.max() == 0.0
+    assert 0 < m[m.name == "rollout/branch_share_trained"].value.iloc[0] <= 1
+    # without RL updates D keeps its initialisation: the scorer's, not the generator's head
+    scorer = _weights(run)
+    assert any(not torch.equal(head[k], scorer[k]) for k in head)
+    res = _rl(curated, monkeypatch, *base, "--adv-scale", "max")
+    assert res.exit_code == 2 and "adv-scale" in res.stderr

@@ -49,3 +49,14 @@ def test_front_ttc_reward_reads_the_front_ttc_and_needs_it():
     assert rollout_rewards(res, RewardConfig(ttc_agents="front"))["r_coll"][0] == pytest.approx(2.5 - 3.0)
     with pytest.raises(ValueError, match="ttc_front"):
         rollout_rewards(SimpleNamespace(**{**vars(res), "ttc_front": None}), RewardConfig(ttc_agents="front"))
+
+
+def test_mix_by_objective_ranks_safety_clips_by_r_coll_and_efficiency_clips_by_r_eff():
+    from rad2cli.sim.rewards import mix_by_objective
+
+    rw = {"r_coll": np.array([-1.0, -0.5, -2.0]), "r_eff": np.array([0.9, 0.2, 1.0])}
+    rw["total"] = rw["r_coll"] + rw["r_eff"]
+    np.testing.assert_allclose(mix_by_objective(rw, np.array([True, False, True])), rw["total"])
+    np.testing.assert_allclose(mix_by_objective(rw, np.array([True, False, True]), "objective"), [-1.0, 0.2, -2.0])
+    with pytest.raises(ValueError, match="mix"):
+        mix_by_objective(rw, np.ones(3, bool), "max")
