@@ -36,7 +36,8 @@ MODEL = ["--model", "d_model=32", "--model", "dit_layers=1", "--model", "fusion_
 PRETRAIN = ["pretrain", "--dataset", "tiny", "--epochs", "3", "--batch-size", "8", "--sample-every", "40",
             "--val-clips", "4", *MODEL]
 RL_TINY = ["--group-size", "2", "-M", "4", "-K", "1", "--clips-per-batch", "2", "--val-clips", "1", "--eval-every", "2",
-           "--disc-steps", "1", "--no-baselines", "--filter-std", "0", "--batches", "3"]
+           "--disc-steps", "1", "--no-baselines", "--filter-std", "0", "--batches", "3", "--scorer-steps", "3",
+           "--scorer-clips", "2"]
 STAGES = ("ingest", "pretrain", "curate", "rl", "ablate")
 OK_STATUSES = {"finished", "failed", "interrupted", "killed"}
 

@@ -73,9 +73,9 @@ PRESETS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
 LABELLED_AXES: dict[str, dict[str, tuple[str, ...]]] = {
     # paper Tab. "training pipeline": which parts of the joint recipe run (IL = the base run)
     "rl.pipeline": {
-        "IL": ("rl.ogo=false", "rl.disc_rl=false"),
-        "IL+OGO": ("rl.ogo=true", "rl.il_mix=false", "rl.disc_rl=false"),
-        "IL+OGO+IL": ("rl.ogo=true", "rl.il_mix=true", "rl.disc_rl=false"),
+        "IL": ("rl.ogo=false", "rl.disc_rl=false", "rl.disc_init=head"),
+        "IL+OGO": ("rl.ogo=true", "rl.il_mix=false", "rl.disc_rl=false", "rl.disc_init=head"),
+        "IL+OGO+IL": ("rl.ogo=true", "rl.il_mix=true", "rl.disc_rl=false", "rl.disc_init=head"),
         "IL+disc": ("rl.ogo=false", "rl.disc_rl=true"),
         "IL+OGO+IL+disc": ("rl.ogo=true", "rl.il_mix=true", "rl.disc_rl=true"),
     },

@@ -121,7 +121,7 @@ def test_two_rl_runs_end_with_the_same_weights(tiny_chain, monkeypatch, tmp_path
     assert res.exit_code == 0, res.output
     args = ["rl", "--dataset", "detcur", "--generator", tiny_chain["pretrain"], "--group-size", "2", "-M", "4",
             "-K", "1", "--clips-per-batch", "2", "--val-clips", "1", "--eval-every", "1", "--disc-steps", "1",
-            "--no-baselines", "--filter-std", "0", "--batches", "1", "--seed", "5"]
+            "--no-baselines", "--filter-std", "0", "--batches", "1", "--seed", "5", "--scorer-steps", "3", "--scorer-clips", "2"]
     runs = []
     for _ in range(2):
         res = runner.invoke(app, args)

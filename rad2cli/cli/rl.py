@@ -56,7 +56,8 @@ def rl_cmd(
     val_clips: int = typer.Option(_D.val_clips, "--val-clips", help="Validation clips per objective (from train)."),
     agents: str = typer.Option(_D.agents, "--agents", help="Other road users: log or idm."),
     no_disc_rl: bool = typer.Option(False, "--no-disc-rl", help="Do not train the discriminator."),
-    no_ogo: bool = typer.Option(False, "--no-ogo", help="Do not fine-tune the generator (OGO)."),
+    ogo: bool = typer.Option(_D.ogo, "--ogo/--no-ogo",
+                             help="Fine-tune the generator by OGO (off by default: measured to speed G up into collisions)."),
     no_il_mix: bool = typer.Option(False, "--no-il-mix", help="OGO without the imitation loss."),
     no_filter: bool = typer.Option(False, "--no-filter", help="Keep every group (no clip filtering)."),
     no_entropy: bool = typer.Option(False, "--no-entropy", help="No adaptive entropy bonus."),
@@ -92,7 +93,7 @@ def rl_cmd(
                    segment_s=segment_s or None, branch=branch, adv_scale=adv_scale, reward_mix=reward_mix, reward_ttc=reward_ttc, explore=explore, temperature=temperature, clip_eps=clip_eps, filter_std=filter_std, entropy_target=entropy_target,
                    disc_lr=disc_lr, disc_steps=disc_steps, disc_minibatch=disc_minibatch, ratio=ratio, gamma_safe_s=gamma_safe, rho_compress=rho_compress,
                    rho_extend=rho_extend, gen_lr=gen_lr, lag_m=lag_m, extend_ttc_s=extend_ttc, extend_efficiency_only=extend_efficiency_only, il_weight=il_weight, eval_every=eval_every, eval_clips=eval_clips,
-                   val_clips=val_clips, agents=agents, disc_rl=not no_disc_rl, ogo=not no_ogo, il_mix=not no_il_mix,
+                   val_clips=val_clips, agents=agents, disc_rl=not no_disc_rl, ogo=ogo, il_mix=not no_il_mix,
                    filter=not no_filter, entropy=not no_entropy, baselines=not no_baselines, disc_init=disc_init, scorer_steps=scorer_steps, scorer_clips=scorer_clips, scorer_lr=scorer_lr,
                    disc_pairwise=disc_pairwise)
     if resume is not None:  # the resumed run's settings, except those given on this command line
@@ -135,7 +136,7 @@ _FLAG_FIELDS = {  # RLConfig field -> the CLI parameter that sets it
     "clip_eps": "clip_eps", "filter_std": "filter_std", "entropy_target": "entropy_target", "disc_lr": "disc_lr",
     "disc_steps": "disc_steps", "disc_minibatch": "disc_minibatch", "ratio": "ratio", "gamma_safe_s": "gamma_safe", "rho_compress": "rho_compress",
     "rho_extend": "rho_extend", "gen_lr": "gen_lr", "lag_m": "lag_m", "extend_ttc_s": "extend_ttc", "extend_efficiency_only": "extend_efficiency_only", "il_weight": "il_weight", "eval_every": "eval_every", "eval_clips": "eval_clips",
-    "val_clips": "val_clips", "agents": "agents", "disc_rl": "no_disc_rl", "ogo": "no_ogo", "il_mix": "no_il_mix",
+    "val_clips": "val_clips", "agents": "agents", "disc_rl": "no_disc_rl", "ogo": "ogo", "il_mix": "no_il_mix",
     "filter": "no_filter", "entropy": "no_entropy", "baselines": "no_baselines", "disc_init": "disc_init", "scorer_steps": "scorer_steps", "scorer_clips": "scorer_clips", "scorer_lr": "scorer_lr", "disc_pairwise": "disc_pairwise",
 }
 

@@ -44,7 +44,7 @@ class RLConfig:
     its own candidate; only the decisions from the branch on are trained (the shared
     prefix carries no contrast). A deviation from the paper's independent rollouts: the
     group's reward differences then come from where they diverge."""
-    reward_mix: str = "sum"
+    reward_mix: str = "objective"
     """The rollout reward: r_coll + r_eff on every clip ("sum", the paper) or by the clip's
     curated objective, r_coll on safety clips and r_eff on efficiency clips ("objective")."""
     adv_scale: str = "std"
@@ -74,7 +74,7 @@ class RLConfig:
     fits its rule labels better (safety CR 0.375 against 0.417 after 200 steps), but
     TC-GRPO with them drove D faster to the fastest candidates (safety CR 0.625 against
     0.479 after 8 batches), so the paper's D is the default."""
-    disc_init: str = "head"
+    disc_init: str = "scorer"
     """"head": the discriminator's encoders start from the generator's; "random": from scratch;
     "scorer": from the supervised rule-based scorer baseline (head init, then
     ``scorer_steps`` supervised steps on rule labels of ``scorer_clips`` train clips; a
@@ -90,8 +90,12 @@ class RLConfig:
     """Drop groups whose reward std is under ``filter_std`` (clip filtering)."""
     filter_std: float = 0.02
     """Reward std threshold of clip filtering (reward units)."""
-    disc_lr: float = 3e-4
-    """AdamW learning rate of the discriminator."""
+    disc_lr: float = 3e-5
+    """AdamW learning rate of the discriminator. Measured: D's scores of a decision's M
+    candidates differ by ±0.002 at the start, so one AdamW step at 3e-4 moved 97 % of the
+    selection ratios outside [1 − ε, 1 + ε] (approx. KL 2.7: the clipped objective then
+    trains on a few samples); 3e-5: 58 %, KL 0.40; 1e-5: 25 %, KL 0.04. 3e-5 (batch means
+    KL 0.02–0.09, clip fraction 0.1–0.3) held the best validation CR."""
     disc_minibatch: int = 64
     """Decisions per discriminator step (all M candidates of each are scored)."""
     disc_steps: int = 12
@@ -105,8 +109,10 @@ class RLConfig:
     entropy_lr: float = 0.5
     """Learning rate of λ."""
     # -- OGO (generator) --------------------------------------------------------------
-    ogo: bool = True
-    """Fine-tune the generator on retimed targets once per buffer turnover."""
+    ogo: bool = False
+    """Fine-tune the generator on retimed targets once per buffer turnover (``--ogo``). Off
+    by default: measured (3 seeds) the first generator update raised validation safety CR
+    from 0.48 to 0.75–0.92 by speeding the generator up (progress ratio 1.0 → 1.2–1.5)."""
     gamma_safe_s: float = 2.0
     """γ_safe: a decision whose latched interval's min TTC is under this is compressed (s)."""
     rho_compress: float = 0.8
@@ -139,11 +145,12 @@ class RLConfig:
     """Eval clips per objective (None: the whole eval subsets)."""
     baselines: bool = True
     """Also evaluate IL, the untrained discriminator, the supervised scorer and PDM."""
-    scorer_clips: int = 128
+    scorer_clips: int = 256
     """Train clips rolled out (random candidate) to train the supervised (rule-based) scorer baseline."""
-    scorer_steps: int = 200
-    """Optimiser steps of the supervised scorer (200 × 32 decisions × M candidates: a gradient
-    budget of the order of the RL discriminator's)."""
+    scorer_steps: int = 1000
+    """Optimiser steps of the supervised scorer (× ``scorer_batch`` decisions × M candidates).
+    Measured on the validation share: 200 steps on 128 clips reached safety CR 0.31–0.42,
+    1,000 on 256 clips 0.29 (IL 0.44); a weaker baseline would flatter RL."""
     scorer_lr: float = 3e-4
     """Learning rate of the supervised scorer (its own: ``disc_lr`` is sized for RL steps)."""
     scorer_batch: int = 32

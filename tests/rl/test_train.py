@@ -74,7 +74,7 @@ def curated(tiny_chain):
 
 
 TINY = ["--group-size", 2, "-M", 4, "-K", 1, "--clips-per-batch", 2, "--val-clips", 1, "--eval-every", 2,
-        "--disc-steps", 1, "--no-baselines", "--filter-std", 0]
+        "--disc-steps", 1, "--no-baselines", "--filter-std", 0, "--scorer-steps", 3, "--scorer-clips", 2]
 
 
 def _rl(curated, monkeypatch, *args):
