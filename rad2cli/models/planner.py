@@ -7,7 +7,8 @@ import torch
 
 
 class GeneratorPlanner:
-    """M candidates from G_θ per decision; scores from D_φ when given, else uniform.
+    """M candidates from G_θ per decision (K = ``num_steps`` DDIM steps); scores from D_φ
+    when given, else uniform.
 
     With uniform scores the rollout picks a candidate at random (``select="random"``),
     the imitation baseline of the paper's tables.
@@ -25,8 +26,9 @@ class GeneratorPlanner:
         self.name = name or ("generator+discriminator" if discriminator is not None else "generator")
 
     def noise(self, rngs, batch: int) -> torch.Tensor | None:
-        """Initial noise (K, M, Tp, 2) from each environment's own generator (None: draw from
-        the planner's seed, which makes results depend on batching)."""
+        """Initial noise (P, M, Tp, 2) for the P planned environments, each from its own
+        generator in ``rngs`` (P,) (None: draw from the planner's seed, which makes results
+        depend on batching)."""
         if rngs is None:
             return None
         tp = self.gen.num_waypoints

@@ -2,8 +2,9 @@
 
 Both kinds serve the environment the same three things for B environments, N agents:
 ``now(rows, t)`` (poses, velocities, validity at step t), ``future(rows, t, K)`` (boxes
-over the next K steps, what TTC is measured against) and ``tracks()`` (the full arrays
-the observation reads the agents' history from).
+over the next L = ``K`` look-ahead steps, what TTC is measured against) and ``tracks()``
+(the full arrays the observation reads the agents' history from). ``rows`` are R
+environment indices (into 0..B−1); ``scene_idx`` (B,) holds each environment's clip.
 
 - ``LogAgents`` (``--agents log``, the paper's BEV-Warp): every agent replays its log.
 - ``IDMAgents`` (``--agents idm``, after nuPlan's reactive agents): vehicles drive along
@@ -89,9 +90,9 @@ class AgentTracks:
     kind: np.ndarray
 
 
-def _future_steps(scene: SceneBatch, s: np.ndarray, t: np.ndarray, K: int):
-    """Clamped step indices (B, K) from t and the in-clip mask (B, K)."""
-    fut = t[:, None] + np.arange(K)[None]
+def _future_steps(scene: SceneBatch, s: np.ndarray, t: np.ndarray, L: int):
+    """Clamped step indices (R, L) from t (R,) over L look-ahead steps, and the in-clip mask (R, L)."""
+    fut = t[:, None] + np.arange(L)[None]
     in_clip = fut <= (scene.num_steps[s] - 1)[:, None]
     return np.minimum(fut, scene.agent_pose.shape[2] - 1), in_clip
 
@@ -102,18 +103,18 @@ class LogAgents:
     reactive = False
 
     def __init__(self, scene: SceneBatch, scene_idx: np.ndarray):
-        self.scene, self.idx = scene, np.asarray(scene_idx, np.int64)
+        self.scene, self.scene_idx = scene, np.asarray(scene_idx, np.int64)
 
     def now(self, rows: np.ndarray, t: np.ndarray):
-        """pose (K, N, 3), vel (K, N, 2), valid (K, N) of environments ``rows`` at steps t (K,)."""
-        sc, s = self.scene, self.idx[rows]
+        """pose (R, N, 3), vel (R, N, 2), valid (R, N) of environments ``rows`` (R,) at steps t (R,)."""
+        sc, s = self.scene, self.scene_idx[rows]
         return sc.agent_pose[s, :, t], sc.agent_vel[s, :, t], sc.agent_valid[s, :, t]
 
     def future(self, rows: np.ndarray, t: np.ndarray, K: int):
-        """Boxes (K_env, N, K, 5) at t..t+K−1 and validity (K_env, N, K)."""
-        sc, s = self.scene, self.idx[rows]
+        """Boxes (R, N, L, 5) at t..t+L−1 (L = ``K`` look-ahead steps) and validity (R, N, L)."""
+        sc, s = self.scene, self.scene_idx[rows]
         futc, in_clip = _future_steps(sc, s, t, K)
-        fpose = np.swapaxes(sc.agent_pose[s[:, None], :, futc], 1, 2)  # (K_env, N, K, 3)
+        fpose = np.swapaxes(sc.agent_pose[s[:, None], :, futc], 1, 2)  # (R, N, L, 3)
         fsize = np.broadcast_to(sc.agent_size[s][:, :, None, :], fpose.shape[:3] + (2,))
         fvalid = np.swapaxes(sc.agent_valid[s[:, None], :, futc], 1, 2) & in_clip[:, None, :]
         return np.concatenate([fpose, fsize], -1), fvalid
@@ -121,7 +122,7 @@ class LogAgents:
     def tracks(self) -> tuple[AgentTracks, np.ndarray]:
         """The arrays and the row of each environment in them."""
         sc = self.scene
-        return AgentTracks(sc.agent_pose, sc.agent_vel, sc.agent_valid, sc.agent_size, sc.agent_kind), self.idx
+        return AgentTracks(sc.agent_pose, sc.agent_vel, sc.agent_valid, sc.agent_size, sc.agent_kind), self.scene_idx
 
     def step(self, env_rows, t, ego_state, ego_log_pose, ego_size, ego_log_speed) -> None:
         """Log replay: nothing to integrate."""
@@ -133,8 +134,8 @@ class IDMAgents:
     reactive = True
 
     def __init__(self, scene: SceneBatch, scene_idx: np.ndarray, start: np.ndarray, cfg: IDMConfig = IDMConfig()):
-        self.scene, self.idx, self.cfg = scene, np.asarray(scene_idx, np.int64), cfg
-        s = self.idx
+        self.scene, self.scene_idx, self.cfg = scene, np.asarray(scene_idx, np.int64), cfg
+        s = self.scene_idx
         self.log_pose = scene.agent_pose[s]  # (B, N, T, 3) logged (a copy: fancy indexing)
         self.log_valid = scene.agent_valid[s]
         self.size = scene.agent_size[s]
@@ -160,13 +161,13 @@ class IDMAgents:
         return self.pose[rows, :, t], self.vel[rows, :, t], self.valid[rows, :, t]
 
     def future(self, rows, t, K):
-        """Each vehicle continues its logged speed profile from where it is now."""
-        sc, s = self.scene, self.idx[rows]
+        """Each vehicle continues its logged speed profile from where it is now (shapes as LogAgents.future)."""
+        sc, s = self.scene, self.scene_idx[rows]
         futc, in_clip = _future_steps(sc, s, t, K)
         r2 = rows[:, None]
-        ds = self.s_log[r2, :, futc] - self.s_log[rows, :, t][:, None, :]  # (K_env, K, N) logged arc ahead
+        ds = self.s_log[r2, :, futc] - self.s_log[rows, :, t][:, None, :]  # (R, L, N) logged arc ahead
         arc = self.s[rows][:, None, :] + np.maximum(ds, 0.0)
-        xy, yaw = self._at_arc(rows, np.swapaxes(arc, 1, 2))  # (K_env, N, K, ·)
+        xy, yaw = self._at_arc(rows, np.swapaxes(arc, 1, 2))  # (R, N, L, ·)
         fpose = np.concatenate([xy, yaw[..., None]], -1)
         logp = np.swapaxes(self.log_pose[r2, :, futc], 1, 2)
         react = self.reactive_mask[rows][:, :, None, None]
@@ -176,30 +177,30 @@ class IDMAgents:
         return np.concatenate([fpose, fsize], -1), fvalid
 
     def tracks(self):
-        return AgentTracks(self.pose, self.vel, self.valid, self.size, self.kind), np.arange(len(self.idx))
+        return AgentTracks(self.pose, self.vel, self.valid, self.size, self.kind), np.arange(len(self.scene_idx))
 
     # -- dynamics --------------------------------------------------------------------
     def _at_arc(self, rows: np.ndarray, arc: np.ndarray):
-        """Pose on the logged path of environments ``rows`` at arc lengths arc (K, N, Q):
-        xy (K, N, Q, 2), yaw (K, N, Q), interpolated between logged steps."""
-        sl = self.s_log[rows]  # (K, N, T)
-        K, N, T = sl.shape
+        """Pose on the logged path of environments ``rows`` (R,) at arc lengths arc (R, N, Q):
+        xy (R, N, Q, 2), yaw (R, N, Q), interpolated between logged steps."""
+        sl = self.s_log[rows]  # (R, N, T)
+        R, N, T = sl.shape
         Q = arc.shape[-1]
-        flat = sl.reshape(K * N, T)
-        off = (np.arange(K * N) * (float(flat.max(initial=0.0)) + 10.0))[:, None]
-        q = np.minimum(arc.reshape(K * N, Q), flat[:, -1:])
-        j = np.searchsorted((flat + off).ravel(), (q + off).ravel(), side="right").reshape(K * N, Q) - 1
-        j = np.clip(j - (np.arange(K * N) * T)[:, None], 0, T - 2)
+        flat = sl.reshape(R * N, T)
+        off = (np.arange(R * N) * (float(flat.max(initial=0.0)) + 10.0))[:, None]
+        q = np.minimum(arc.reshape(R * N, Q), flat[:, -1:])
+        j = np.searchsorted((flat + off).ravel(), (q + off).ravel(), side="right").reshape(R * N, Q) - 1
+        j = np.clip(j - (np.arange(R * N) * T)[:, None], 0, T - 2)
         s0 = np.take_along_axis(flat, j, 1)
         s1 = np.take_along_axis(flat, j + 1, 1)
         w = np.clip((q - s0) / np.maximum(s1 - s0, 1e-9), 0.0, 1.0)
-        lp = self.log_pose[rows].reshape(K * N, T, 3)
+        lp = self.log_pose[rows].reshape(R * N, T, 3)
         p0 = np.take_along_axis(lp, j[..., None], 1)
         p1 = np.take_along_axis(lp, (j + 1)[..., None], 1)
         xy = p0[..., :2] * (1 - w[..., None]) + p1[..., :2] * w[..., None]
         moving = (s1 - s0) > 1e-6  # a stop's end point keeps the pose it had there
         yaw = np.where(moving, p0[..., 2] + wrap_angle(p1[..., 2] - p0[..., 2]) * w, p0[..., 2])
-        return xy.reshape(K, N, Q, 2), yaw.reshape(K, N, Q)
+        return xy.reshape(R, N, Q, 2), yaw.reshape(R, N, Q)
 
     def _leaders(self, pose, speed, valid, size, ego_pose, ego_speed, ego_size):
         """Nearest object ahead in each agent's lane: (gap (B, N) m, inf when none; leader
@@ -236,8 +237,8 @@ class IDMAgents:
 
     def step(self, env_rows: np.ndarray, t: np.ndarray, ego_state: np.ndarray, ego_log_pose: np.ndarray,
              ego_size: np.ndarray, ego_log_speed: np.ndarray) -> None:
-        """Advance the agents of environments ``env_rows`` from step t (K,) to t + 1,
-        given the ego's simulated state (K, 4) and logged pose (K, 3) / speed (K,) at t."""
+        """Advance the agents of environments ``env_rows`` (R,) from step t (R,) to t + 1,
+        given the ego's simulated state (R, 4) and logged pose (R, 3) / speed (R,) at t."""
         c, dt = self.cfg, self.scene.dt
         r = np.asarray(env_rows, np.int64)
         if len(r) == 0:
@@ -275,7 +276,7 @@ class IDMAgents:
         logged1 = self.log_pose[r, :, t1]
         new_pose = np.where(react1[..., None], new_pose, logged1)
         vel = np.stack([v_new * np.cos(new_pose[..., 2]), v_new * np.sin(new_pose[..., 2])], -1)
-        vel = np.where(react1[..., None], vel, self.scene.agent_vel[self.idx[r], :, t1])
+        vel = np.where(react1[..., None], vel, self.scene.agent_vel[self.scene_idx[r], :, t1])
         self.pose[r, :, t1] = new_pose
         self.vel[r, :, t1] = vel  # later steps still hold the log until simulated
 

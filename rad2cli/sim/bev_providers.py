@@ -147,8 +147,8 @@ class ReferenceBEV:
         return e.data
 
     def get(self, scene: SceneBatch, scene_idx, steps) -> np.ndarray:
-        """(K, P, H, W, 4) planar references for scene indices (K,) (or one int) and steps
-        (K,); steps are clamped to each clip's last step. Only these steps are rasterised."""
+        """(B, P, H, W, 4) planar references for scene indices (B,) (or one int) and steps
+        (B,); steps are clamped to each clip's last step. Only these steps are rasterised."""
         scene_idx, steps = _broadcast_idx(scene_idx, steps)
         arrays = {}
         for s in np.unique(scene_idx).tolist():
@@ -167,7 +167,7 @@ class BEVProvider(Protocol):
     """Source of reference BEV features for the warp.
 
     ``reference`` returns features in the provider's storage dtype and layout (classic
-    (K, C, H, W) or planar (K, P, H, W, 4), see :func:`to_planar`; :func:`rad2cli.sim.warp.warp`
+    (B, C, H, W) or planar (B, P, H, W, 4), see :func:`to_planar`; :func:`rad2cli.sim.warp.warp`
     takes either and keeps it); ``border_for(dtype)`` (C,) is the stored value of "nothing
     here" (what the warp fills outside the reference view); ``decode`` turns stored
     (warped) features into float32 (..., C, H, W); ``to_chw`` turns them into classic
@@ -182,7 +182,7 @@ class BEVProvider(Protocol):
         ...
 
     def reference(self, scene: SceneBatch, scene_idx, steps) -> np.ndarray:
-        """(K, ...) reference features at clip steps (K,) around the logged ego pose."""
+        """(B, ...) reference features of clips ``scene_idx`` (B,) at steps (B,) around the logged ego pose."""
         ...
 
     def decode(self, bev: np.ndarray) -> np.ndarray:
@@ -200,7 +200,7 @@ def _provider_planar(bev: np.ndarray, cfg: BEVConfig) -> bool:
 
 class RasterProvider:
     """The semantic raster (uint8, module docstring) with a per-clip reference cache;
-    references are planar (K, P, H, W, 4) (P = 2 for the 8 default channels: drivable,
+    references are planar (B, P, H, W, 4) (P = 2 for the 8 default channels: drivable,
     lane_center, lane_boundary, route | vehicle, pedestrian_cyclist, agent_vx, agent_vy)."""
 
     def __init__(self, cfg: BEVConfig = BEVConfig(), style: RasterStyle = RasterStyle(),
@@ -352,7 +352,7 @@ class PrecomputedProvider:
         return arr
 
     def reference(self, scene: SceneBatch, scene_idx, steps) -> np.ndarray:
-        """(K, P, H, W, 4) planar features in their stored dtype."""
+        """(B, P, H, W, 4) planar features in their stored dtype."""
         scene_idx, steps = _broadcast_idx(scene_idx, steps)
         arrays = {int(s): self._load(scene, int(s)) for s in np.unique(scene_idx)}
         dtypes = {a.dtype for a in arrays.values()}

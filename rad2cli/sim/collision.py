@@ -126,14 +126,14 @@ def at_fault(
 def project_ego_boxes(
     ego_state: np.ndarray, ego_yaw_rate: np.ndarray, ego_size: np.ndarray, num_steps: int, dt_s: float = 0.1
 ) -> np.ndarray:
-    """Ego boxes (B, K, 5) at k·dt, k = 0..K−1, moving at constant speed and yaw rate.
+    """Ego boxes (B, L, 5) at k·dt, k = 0..L−1 (L = ``num_steps``), moving at constant speed and yaw rate.
 
     The exact constant-turn-rate path: yaw_k = yaw + ω t, and
     x_k = x + v/ω (sin yaw_k − sin yaw), y_k = y − v/ω (cos yaw_k − cos yaw), the straight
     line v t when |ω| is ~0 (the series form of the same expression, no branch jump).
     """
     ego_state = np.asarray(ego_state, dtype=np.float64)
-    t = dt_s * np.arange(num_steps)[None]  # (1, K)
+    t = dt_s * np.arange(num_steps)[None]  # (1, L)
     x, y, yaw, v = (ego_state[:, i : i + 1] for i in range(4))
     w = np.asarray(ego_yaw_rate, dtype=np.float64)[:, None]
     dth = w * t
@@ -143,11 +143,11 @@ def project_ego_boxes(
     f = np.where(small, 1.0 - h * h / 6.0, np.sin(h) / np.where(small, 1.0, h))
     chord = v * t * f
     mid = yaw + h
-    K = num_steps
+    L = num_steps
     size = np.asarray(ego_size, dtype=np.float64)
     return np.stack(
         [x + chord * np.cos(mid), y + chord * np.sin(mid), yaw + dth,
-         np.broadcast_to(size[:, :1], (len(size), K)), np.broadcast_to(size[:, 1:2], (len(size), K))],
+         np.broadcast_to(size[:, :1], (len(size), L)), np.broadcast_to(size[:, 1:2], (len(size), L))],
         -1,
     )
 
@@ -167,24 +167,25 @@ def time_to_collision(
     ego_state:          (B, 4) x, y, yaw, v now.
     ego_yaw_rate:       (B,) rad/s, held constant over the look-ahead.
     ego_size:           (B, 2) length, width (m).
-    agent_future:       (B, N, K', 5) logged agent boxes at t + k·dt, k = 0..K'−1.
-    agent_future_valid: (B, N, K') bool (False past the log's end or for padding).
+    agent_future:       (B, N, L', 5) logged agent boxes at t + k·dt, k = 0..L'−1.
+    agent_future_valid: (B, N, L') bool (False past the log's end or for padding).
 
-    The ego box is projected at k·dt for k = 0..K−1, K = round(t_max/dt) + 1 (only the
-    first min(K, K') steps are compared), and T_t = the first k·dt at which it overlaps
-    any valid logged agent box at the same time; ``t_max_s`` when there is none (so an
-    overlap only at t_max also reads t_max). A current overlap gives 0.
+    The ego box is projected at k·dt for k = 0..L−1, the L = round(t_max/dt) + 1
+    look-ahead steps (only the first min(L, L') steps are compared), and T_t = the first
+    k·dt at which it overlaps any valid logged agent box at the same time; ``t_max_s``
+    when there is none (so an overlap only at t_max also reads t_max). A current overlap
+    gives 0.
 
     subset (B, N) bool: also return the TTC against only those agents, from the same
     overlap tests: ``(ttc, ttc_subset)``.
     """
-    K = min(int(round(t_max_s / dt_s)) + 1, agent_future.shape[2])
-    ego = project_ego_boxes(ego_state, ego_yaw_rate, ego_size, K, dt_s)  # (B, K, 5)
-    fut = np.asarray(agent_future, dtype=np.float64)[:, :, :K]
-    valid = np.asarray(agent_future_valid, dtype=bool)[:, :, :K]
+    L = min(int(round(t_max_s / dt_s)) + 1, agent_future.shape[2])
+    ego = project_ego_boxes(ego_state, ego_yaw_rate, ego_size, L, dt_s)  # (B, L, 5)
+    fut = np.asarray(agent_future, dtype=np.float64)[:, :, :L]
+    valid = np.asarray(agent_future_valid, dtype=bool)[:, :, :L]
     B = len(ego)
-    hit_k = np.zeros((B, K), dtype=bool)
-    hit_sub = np.zeros((B, K), dtype=bool)
+    hit_k = np.zeros((B, L), dtype=bool)
+    hit_sub = np.zeros((B, L), dtype=bool)
     if fut.size:
         # Only valid pairs within the largest possible sum of circumscribed radii in x and
         # in y can overlap; the exact test runs on those (the same answer as
@@ -203,7 +204,7 @@ def time_to_collision(
                 hit_sub[b[sub], k[sub]] = True
 
     def first_s(h):
-        first = np.where(h.any(1), np.argmax(h, 1), K)
+        first = np.where(h.any(1), np.argmax(h, 1), L)
         return np.minimum(np.round(first * dt_s, 9), t_max_s)
 
     return first_s(hit_k) if subset is None else (first_s(hit_k), first_s(hit_sub))

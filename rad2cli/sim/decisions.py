@@ -84,7 +84,7 @@ class DecisionRecorder:
     def add(self, env, idx, cand, scores, chosen, prob, early) -> None:
         idx = np.asarray(idx, np.int64)
         self.parts.append({
-            "env": idx, "scene_idx": env.idx[idx].copy(), "rollout": self.rollout_of_env[idx],
+            "env": idx, "scene_idx": env.scene_idx[idx].copy(), "rollout": self.rollout_of_env[idx],
             "step": env.t[idx].copy(), "pose": env.state[idx, :3].copy(), "motion": env.ego_motion(idx),
             "candidates": cand.astype(np.float32) if self.keep_candidates else None,
             "scores": scores.astype(np.float32), "chosen": chosen.astype(np.int64), "prob": prob.astype(np.float64),

@@ -154,38 +154,45 @@ def observe_at(scene: SceneBatch, provider: BEVProvider, scene_idx, step, pose, 
 
 def _first_overlap_s(ego_boxes: np.ndarray, agent_boxes: np.ndarray, valid: np.ndarray, dt_s: float,
                      t_max_s: float) -> np.ndarray:
-    """First k·dt (B,) at which ego boxes (B, K, 5) meet valid agent boxes (B, N, K, 5); t_max when never."""
-    K = ego_boxes.shape[1]
-    hit = (boxes_overlap(ego_boxes[:, None], agent_boxes[:, :, :K]) & valid[:, :, :K]).any(1)
-    first = np.where(hit.any(1), np.argmax(hit, 1), K)
+    """First k·dt (B,) at which ego boxes (B, L, 5) meet valid agent boxes (B, N, L, 5) over the
+    L look-ahead steps; t_max when never."""
+    L = ego_boxes.shape[1]
+    hit = (boxes_overlap(ego_boxes[:, None], agent_boxes[:, :, :L]) & valid[:, :, :L]).any(1)
+    first = np.where(hit.any(1), np.argmax(hit, 1), L)
     return np.minimum(np.round(first * dt_s, 9), t_max_s)
 
 
 class BEVWarpEnv:
-    """B environments over the clips of ``scene``; env b replays clip ``scene_idx[b]``."""
+    """B environments over the clips of ``scene``; env b replays clip ``scene_idx[b]``.
+
+    ``self.scene_idx`` (B,) holds those clip (scene) indices; the ``idx`` / ``a`` arguments
+    of the methods are environment indices into 0..B−1. Shapes: P = len(idx), the
+    environments asked (planned) at this decision; A = the running environments stepped;
+    L = the TTC look-ahead steps, round(t_max_s / dt) + 1.
+    """
 
     def __init__(self, scene: SceneBatch, scene_idx, cfg: EnvConfig = EnvConfig(),
                  provider: BEVProvider | None = None, start_step: int | np.ndarray = 0):
         self.scene = scene
         self.cfg = cfg
         self.provider = provider if provider is not None else RasterProvider(cfg.bev)
-        self.idx = np.asarray(scene_idx, dtype=np.int64)
-        if len(self.idx) == 0:
+        self.scene_idx = np.asarray(scene_idx, dtype=np.int64)
+        if len(self.scene_idx) == 0:
             raise ValueError("no environments to simulate")
-        B = len(self.idx)
+        B = len(self.scene_idx)
         self.B = B
         self.start = np.broadcast_to(np.asarray(start_step, np.int64), (B,)).copy()
-        T = scene.num_steps[self.idx]
+        T = scene.num_steps[self.scene_idx]
         self.end = T - 1 if cfg.max_steps is None else np.minimum(T - 1, self.start + cfg.max_steps)
         if np.any(self.start >= self.end):
             raise ValueError("start step must lie before each clip's last step")
         self.t = self.start.copy()
-        log = scene.ego_log[self.idx, self.start]
-        v0 = scene.ego_speed_log[self.idx, self.start]
+        log = scene.ego_log[self.scene_idx, self.start]
+        v0 = scene.ego_speed_log[self.scene_idx, self.start]
         self.state = np.concatenate([log, v0[:, None]], 1)  # (B, 4) x, y, yaw, v
         self.prev_control = np.zeros((B, 2))
         # the logged motion at the start, as pretraining observations see it
-        motion = ego_motion_from_log(scene, self.idx, self.start)
+        motion = ego_motion_from_log(scene, self.scene_idx, self.start)
         self.accel = motion[:, 1].copy()
         self.yaw_rate = motion[:, 2].copy()
         self.controls = np.zeros((B, cfg.tracker.horizon_steps, 2))
@@ -193,7 +200,7 @@ class BEVWarpEnv:
         self.k = np.full(B, cfg.h_reuse, dtype=np.int64)  # index into latched controls
         self.done = np.zeros(B, bool)
         Tm = int(scene.num_steps.max())
-        self.agents = make_agents(cfg.agents, scene, self.idx, self.start, cfg.idm)
+        self.agents = make_agents(cfg.agents, scene, self.scene_idx, self.start, cfg.idm)
         self.ttc = np.full((B, Tm), np.nan)
         self.ttc_front = np.full((B, Tm), np.nan) if cfg.ttc_front else None
         self.step_collided = np.zeros((B, Tm), bool)
@@ -213,22 +220,28 @@ class BEVWarpEnv:
         self.s_ref = self.s_ref0.copy()
         self._events()
 
+    @property
+    def idx(self) -> np.ndarray:
+        """Deprecated alias of :attr:`scene_idx` (read-only; the name collided with the
+        environment-index ``idx`` arguments). Use ``scene_idx``."""
+        return self.scene_idx
+
     # -- planning interface -------------------------------------------------------
     def plan_indices(self) -> np.ndarray:
         """Environments that need a new trajectory before the next step."""
         return np.flatnonzero(~self.done & (self.k >= self.cfg.h_reuse))
 
     def ego_motion(self, idx) -> np.ndarray:
-        """(K, 3) speed (m/s), acceleration (m/s²), yaw rate (rad/s)."""
+        """(P, 3) speed (m/s), acceleration (m/s²), yaw rate (rad/s) of environments idx (P,)."""
         return np.stack([self.state[idx, 3], self.accel[idx], self.yaw_rate[idx]], -1)
 
     def reference_bev(self, idx) -> np.ndarray:
-        return self.provider.reference(self.scene, self.idx[idx], self.t[idx])
+        return self.provider.reference(self.scene, self.scene_idx[idx], self.t[idx])
 
     def warped_bev(self, idx) -> np.ndarray:
-        """(K, C, H, W) stored-dtype features warped to the simulated poses."""
+        """(P, C, H, W) stored-dtype features warped to the simulated poses of environments idx (P,)."""
         ref = self.reference_bev(idx)
-        T_rel = relative_transform(self.state[idx, :3], self.scene.ego_log[self.idx[idx], self.t[idx]])
+        T_rel = relative_transform(self.state[idx, :3], self.scene.ego_log[self.scene_idx[idx], self.t[idx]])
         border = self.provider.border_for(ref.dtype)
         return warp(ref, T_rel, self.provider.config, border=border)
 
@@ -236,17 +249,17 @@ class BEVWarpEnv:
         """Observation of environments ``idx`` at their current step (``bev``: already warped features)."""
         idx = np.asarray(idx, np.int64)
         tracks, rows = self.agents.tracks() if self.agents.reactive else (None, None)
-        return observe_at(self.scene, self.provider, self.idx[idx], self.t[idx], self.state[idx, :3],
+        return observe_at(self.scene, self.provider, self.scene_idx[idx], self.t[idx], self.state[idx, :3],
                           self.ego_motion(idx), self.cfg.obs, tracks, None if rows is None else rows[idx], bev=bev)
 
     def logged_future(self, idx) -> tuple[np.ndarray, np.ndarray]:
-        """(K, Tp, 2) logged ego waypoints in the current simulated ego frame, and mask."""
+        """(P, Tp, 2) logged ego waypoints in the current simulated ego frame, and mask (P, Tp)."""
         idx = np.asarray(idx, np.int64)
-        traj, mask = logged_future(self.scene, self.idx[idx], self.t[idx], self.state[idx, :3], self.cfg.plan)
+        traj, mask = logged_future(self.scene, self.scene_idx[idx], self.t[idx], self.state[idx, :3], self.cfg.plan)
         return traj.numpy().astype(np.float64), mask.numpy()
 
     def commit(self, idx, traj_ego: np.ndarray) -> None:
-        """Latch trajectories (K, Tp, 2) (ego frame at decision time) for environments idx."""
+        """Latch trajectories (P, Tp, 2) (ego frame at decision time) for environments idx (P,)."""
         idx = np.asarray(idx, np.int64)
         traj_ego = np.asarray(traj_ego, np.float64)
         Tp = self.cfg.plan.num_waypoints
@@ -276,8 +289,8 @@ class BEVWarpEnv:
         if np.any(act & (self.k >= self.cfg.h_reuse)):
             raise RuntimeError("some environments need a trajectory (plan_indices) before advancing")
         a = np.flatnonzero(act)
-        self.agents.step(a, self.t[a], self.state[a], self.scene.ego_log[self.idx[a], self.t[a]],
-                         self.scene.ego_size[self.idx[a]], self.scene.ego_speed_log[self.idx[a], self.t[a]])
+        self.agents.step(a, self.t[a], self.state[a], self.scene.ego_log[self.scene_idx[a], self.t[a]],
+                         self.scene.ego_size[self.scene_idx[a]], self.scene.ego_speed_log[self.scene_idx[a], self.t[a]])
         u = self.controls[a, self.k[a]]
         new = dynamics.step(self.state[a], u, self.cfg.vehicle)
         dt = self.cfg.vehicle.dt_s
@@ -298,17 +311,17 @@ class BEVWarpEnv:
         if len(a) == 0:
             return
         dt = self.scene.dt
-        K = int(round(self.cfg.t_max_s / dt)) + 1
+        L = int(round(self.cfg.t_max_s / dt)) + 1
         H = self.plan_states.shape[1]
-        jj = self.k[a][:, None] + np.arange(K)[None]  # plan states from now on
-        st = self.plan_states[a[:, None], np.minimum(jj, H - 1)].copy()  # (A, K, 4)
+        jj = self.k[a][:, None] + np.arange(L)[None]  # plan states from now on
+        st = self.plan_states[a[:, None], np.minimum(jj, H - 1)].copy()  # (A, L, 4)
         # past the plan's end the vehicle does not stop: it goes on at the last speed and heading
         over = np.maximum(jj - (H - 1), 0) * dt * st[..., 3]
         st[..., 0] += over * np.cos(st[..., 2])
         st[..., 1] += over * np.sin(st[..., 2])
-        size = self.scene.ego_size[self.idx[a]]
+        size = self.scene.ego_size[self.scene_idx[a]]
         ego = np.concatenate([st[..., :3], np.broadcast_to(size[:, None], st.shape[:2] + (2,))], -1)
-        fbox, fvalid = self.agents.future(a, self.t[a], K)
+        fbox, fvalid = self.agents.future(a, self.t[a], L)
         ttc = _first_overlap_s(ego, fbox, fvalid, dt, self.cfg.t_max_s)
         cut = a[ttc < self.cfg.replan_ttc_s]
         self.k[cut] = self.cfg.h_reuse
@@ -317,20 +330,20 @@ class BEVWarpEnv:
 
     def _route_s(self, xy: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
         idx = np.arange(self.B) if idx is None else idx
-        return self.scene.route_projection(self.idx[idx], xy)[0]
+        return self.scene.route_projection(self.scene_idx[idx], xy)[0]
 
     def _events(self, a: np.ndarray | None = None) -> None:
         a = np.arange(self.B) if a is None else a
         if len(a) == 0:
             return
         sc = self.scene
-        s, t = self.idx[a], self.t[a]
+        s, t = self.scene_idx[a], self.t[a]
         ego = self.state[a]
         size = sc.ego_size[s]
-        ego_box = np.concatenate([ego[:, :3], size], 1)  # (K, 5)
-        ag_pose, ag_vel, ag_valid = self.agents.now(a, t)  # (K, N, ·)
-        ag_box = np.concatenate([ag_pose, sc.agent_size[s]], -1)  # (K, N, 5)
-        hit = boxes_overlap(ego_box[:, None], ag_box) & ag_valid  # (K, N)
+        ego_box = np.concatenate([ego[:, :3], size], 1)  # (A, 5)
+        ag_pose, ag_vel, ag_valid = self.agents.now(a, t)  # (A, N, ·)
+        ag_box = np.concatenate([ag_pose, sc.agent_size[s]], -1)  # (A, N, 5)
+        hit = boxes_overlap(ego_box[:, None], ag_box) & ag_valid  # (A, N)
         any_hit = hit.any(1)
         fault = np.zeros(len(a), bool)
         if any_hit.any():
@@ -342,8 +355,8 @@ class BEVWarpEnv:
         self.step_collided[a, t] = any_hit
         # TTC against the agents over the next T_max seconds
         dt = sc.dt
-        K = int(round(self.cfg.t_max_s / dt)) + 1
-        fbox, fvalid = self.agents.future(a, t, K)
+        L = int(round(self.cfg.t_max_s / dt)) + 1
+        fbox, fvalid = self.agents.future(a, t, L)
         if self.cfg.ttc_front:
             front = ahead_of_rear_axle(ego, ag_pose[..., :2])
             ttc, ttc_f = time_to_collision(ego, self.yaw_rate[a], size, fbox, fvalid, dt_s=dt,
@@ -381,7 +394,7 @@ class BEVWarpEnv:
         min_ttc = np.where(mask & ~np.isnan(self.ttc), self.ttc, np.inf).min(1)
         min_ttc = np.where(self.collided, 0.0, np.minimum(min_ttc, self.cfg.t_max_s))
         return RolloutResult(
-            scene_idx=self.idx.copy(), steps=self.t - self.start, collided=self.collided.copy(),
+            scene_idx=self.scene_idx.copy(), steps=self.t - self.start, collided=self.collided.copy(),
             at_fault=self.fault.copy(), collision_step=self.collision_step.copy(), off_road=self.off_road.copy(),
             min_ttc=min_ttc, ttc=self.ttc.copy(), progress=self.progress.copy(),
             expert_progress=self.expert_progress.copy(), decisions=self.decisions.copy(),

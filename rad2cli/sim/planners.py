@@ -1,7 +1,8 @@
 """Baseline planners behind one interface: observation batch in, M candidates and scores out.
 
-A planner's ``plan(obs, env, idx)`` returns candidates ``(K, M, Tp, 2)`` in each ego's
-frame and scores ``(K, M)`` (higher is better) for environments ``idx`` of ``env``.
+A planner's ``plan(obs, env, idx)`` returns candidates ``(P, M, Tp, 2)`` in each ego's
+frame and scores ``(P, M)`` (higher is better) for the P environments ``idx`` of ``env``
+planned at this decision (environment indices; ``env.scene_idx[idx]`` are their clips).
 ``obs`` may be None for planners with ``needs_observation = False`` (they read the
 simulator's state directly), which spares the warp. ``rngs`` (one numpy Generator per
 environment) is where a sampling planner draws its noise, so results do not depend on
@@ -32,7 +33,7 @@ class Planner(Protocol):
     needs_observation: bool
 
     def plan(self, obs, env, idx: np.ndarray, rngs=None) -> tuple[np.ndarray, np.ndarray]:
-        """Candidates (K, M, Tp, 2) ego frame and scores (K, M) for env indices idx (K,);
+        """Candidates (P, M, Tp, 2) ego frame and scores (P, M) for env indices idx (P,);
         rngs: one numpy Generator per environment of idx, for planners that sample."""
         ...
 
@@ -43,12 +44,12 @@ def _times(env) -> np.ndarray:
 
 
 def extrapolate_invalid(traj: np.ndarray, mask: np.ndarray, first_step: np.ndarray | None = None) -> np.ndarray:
-    """Fill waypoints past the last valid one (K, Tp, 2) by continuing its last step.
+    """Fill waypoints past the last valid one (P, Tp, 2) by continuing its last step.
 
-    first_step (K, 2): the step of a row with no valid waypoint (default: none, the row
+    first_step (P, 2): the step of a row with no valid waypoint (default: none, the row
     stays at the ego's origin)."""
     traj = traj.copy()
-    K, Tp, _ = traj.shape
+    P, Tp, _ = traj.shape
     nvalid = mask.sum(1)
     for n in np.unique(nvalid):  # at most Tp + 1 groups
         if n >= Tp:
@@ -119,7 +120,7 @@ class PDMConfig:
 
 
 class PDMClosedPlanner:
-    """PDM-Closed-style rule planner (vectorised over K environments × P proposals)."""
+    """PDM-Closed-style rule planner (vectorised over P environments × M proposals)."""
 
     name = "pdm"
     needs_observation = False
@@ -131,8 +132,8 @@ class PDMClosedPlanner:
         c = self.cfg
         sc = env.scene
         idx = np.asarray(idx, np.int64)
-        K = len(idx)
-        s_idx = env.idx[idx]
+        P = len(idx)
+        s_idx = env.scene_idx[idx]
         t_now = env.t[idx]
         ego = env.state[idx]
         ego_l, ego_w = sc.ego_size[s_idx, 0], sc.ego_size[s_idx, 1]
@@ -141,40 +142,40 @@ class PDMClosedPlanner:
         fr = np.asarray(c.speed_fractions)
         off = np.asarray(c.lateral_offsets_m)
         F, O = len(fr), len(off)
-        P = F * O
-        pf = np.repeat(fr, O)  # (P,) proposal speed fraction
-        po = np.tile(off, F)  # (P,) proposal offset
+        M = F * O
+        pf = np.repeat(fr, O)  # (M,) proposal speed fraction
+        po = np.tile(off, F)  # (M,) proposal offset
 
         s0, lat0 = sc.route_projection(s_idx, ego[:, :2])
         v_limit = np.maximum(sc.ego_speed_log[s_idx].max(1), c.min_speed_limit_mps)
 
         # agents now, in route coordinates
         N = sc.agent_pose.shape[1]
-        ap, av, avalid = env.agents.now(idx, t_now)  # (K, N, 3), (K, N, 2), (K, N): logged or reactive
-        asize = sc.agent_size[s_idx]  # (K, N, 2)
+        ap, av, avalid = env.agents.now(idx, t_now)  # (P, N, 3), (P, N, 2), (P, N): logged or reactive
+        asize = sc.agent_size[s_idx]  # (P, N, 2)
         a_s, a_lat = sc.route_projection(np.repeat(s_idx, N), ap.reshape(-1, 3)[:, :2])
-        a_s, a_lat = a_s.reshape(K, N), a_lat.reshape(K, N)
+        a_s, a_lat = a_s.reshape(P, N), a_lat.reshape(P, N)
         _, a_head = sc.route_points(s_idx, a_s)
         a_vlong = av[..., 0] * np.cos(a_head) + av[..., 1] * np.sin(a_head)
-        half = 0.5 * (asize[..., 1] + ego_w[:, None]) + c.lane_margin_m  # (K, N)
+        half = 0.5 * (asize[..., 1] + ego_w[:, None]) + c.lane_margin_m  # (P, N)
         in_lane = (np.abs(a_lat[:, :, None] - po[None, None, :]) < half[..., None]) & avalid[..., None]
-        gap = a_s - s0[:, None] - 0.5 * (asize[..., 0] + ego_l[:, None])  # (K, N)
+        gap = a_s - s0[:, None] - 0.5 * (asize[..., 0] + ego_l[:, None])  # (P, N)
         ahead = in_lane & (gap[..., None] > -0.5 * ego_l[:, None, None])
-        gaps = np.where(ahead, gap[..., None], np.inf)  # (K, N, P)
-        lead = np.argmin(gaps, 1)  # (K, P)
+        gaps = np.where(ahead, gap[..., None], np.inf)  # (P, N, M)
+        lead = np.argmin(gaps, 1)  # (P, M)
         lead_gap = np.take_along_axis(gaps, lead[:, None], 1)[:, 0]
         lead_v = np.take_along_axis(np.broadcast_to(a_vlong[..., None], gaps.shape), lead[:, None], 1)[:, 0]
         lead_v = np.where(np.isfinite(lead_gap), np.maximum(lead_v, 0.0), 0.0)
 
         # IDM along each proposal's path
-        v = np.repeat(ego[:, 3:4], P, 1)  # (K, P)
+        v = np.repeat(ego[:, 3:4], M, 1)  # (P, M)
         v0 = np.maximum(pf[None] * v_limit[:, None], 0.1)
-        d = np.zeros((K, P))
-        dist = np.zeros((K, P, H))
-        speed = np.zeros((K, P, H))
-        acc = np.zeros((K, P, H))
+        d = np.zeros((P, M))
+        dist = np.zeros((P, M, H))
+        speed = np.zeros((P, M, H))
+        acc = np.zeros((P, M, H))
         sqrt_ab = np.sqrt(c.idm_accel_mps2 * c.idm_decel_mps2)
-        for k in range(H):  # sequential in time, vectorised over K × P
+        for k in range(H):  # sequential in time, vectorised over P × M
             g = lead_gap + lead_v * (k * dt) - d
             s_star = c.idm_min_gap_m + v * c.idm_headway_s + v * (v - lead_v) / (2 * sqrt_ab)
             inter = np.where(np.isfinite(g), (np.maximum(s_star, 0.0) / np.maximum(g, 0.1)) ** 2, 0.0)
@@ -186,31 +187,31 @@ class PDMClosedPlanner:
             dist[..., k], speed[..., k], acc[..., k] = d, v, a
 
         # proposal paths in the world
-        arc = s0[:, None, None] + dist  # (K, P, H)
+        arc = s0[:, None, None] + dist  # (P, M, H)
         w = np.clip(dist / c.blend_m, 0.0, 1.0)
         lat = lat0[:, None, None] + (po[None, :, None] - lat0[:, None, None]) * w
-        pts, head = sc.route_points(s_idx, arc.reshape(K, -1))
-        pts, head = pts.reshape(K, P, H, 2), head.reshape(K, P, H)
+        pts, head = sc.route_points(s_idx, arc.reshape(P, -1))
+        pts, head = pts.reshape(P, M, H, 2), head.reshape(P, M, H)
         nrm = np.stack([-np.sin(head), np.cos(head)], -1)
         xy = pts + lat[..., None] * nrm
-        prev = np.concatenate([np.broadcast_to(ego[:, None, None, :2], (K, P, 1, 2)), xy[:, :, :-1]], 2)
+        prev = np.concatenate([np.broadcast_to(ego[:, None, None, :2], (P, M, 1, 2)), xy[:, :, :-1]], 2)
         step = xy - prev
         moving = np.linalg.norm(step, axis=-1) > 1e-3
         yaw = np.where(moving, np.arctan2(step[..., 1], step[..., 0]), head)
 
         # constant-velocity forecasts of the agents at the dense times
         tt = dt * np.arange(1, H + 1)
-        fx = ap[..., 0:1] + av[..., 0:1] * tt  # (K, N, H)
+        fx = ap[..., 0:1] + av[..., 0:1] * tt  # (P, N, H)
         fy = ap[..., 1:2] + av[..., 1:2] * tt
         fyaw = np.broadcast_to(ap[..., 2:3], fx.shape)
         fbox = np.stack([fx, fy, fyaw, np.broadcast_to(asize[..., 0:1], fx.shape),
-                         np.broadcast_to(asize[..., 1:2], fx.shape)], -1)  # (K, N, H, 5)
+                         np.broadcast_to(asize[..., 1:2], fx.shape)], -1)  # (P, N, H, 5)
         # agents behind the ego now would only hit it from behind: not the planner's fault
-        rel = to_local(ap[..., :2], ego[:, :3])  # (K, N, 2)
+        rel = to_local(ap[..., :2], ego[:, :3])  # (P, N, 2)
         relevant = avalid & (rel[..., 0] > -0.5 * ego_l[:, None])
         ebox = np.stack([xy[..., 0], xy[..., 1], yaw, np.broadcast_to(ego_l[:, None, None], yaw.shape),
-                         np.broadcast_to(ego_w[:, None, None], yaw.shape)], -1)  # (K, P, H, 5)
-        hit = boxes_overlap(ebox[:, :, None], fbox[:, None]) & relevant[:, None, :, None]  # (K, P, N, H)
+                         np.broadcast_to(ego_w[:, None, None], yaw.shape)], -1)  # (P, M, H, 5)
+        hit = boxes_overlap(ebox[:, :, None], fbox[:, None]) & relevant[:, None, :, None]  # (P, M, N, H)
         no_coll = ~hit.any((2, 3))
         # TTC proxy: the box stretched forward by the distance covered in ttc_horizon_s
         ext = speed * c.ttc_horizon_s
@@ -219,7 +220,7 @@ class PDMClosedPlanner:
         sbox[..., 1] += 0.5 * ext * np.sin(yaw)
         sbox[..., 3] += ext
         ttc_ok = ~(boxes_overlap(sbox[:, :, None], fbox[:, None]) & relevant[:, None, :, None]).any((2, 3))
-        on = sc.on_drivable(np.repeat(s_idx, P * H), xy.reshape(-1, 2)).reshape(K, P, H)
+        on = sc.on_drivable(np.repeat(s_idx, M * H), xy.reshape(-1, 2)).reshape(P, M, H)
         drivable = on.all(2) | ~sc.on_drivable(s_idx, ego[:, :2])[:, None]  # already off-road: don't veto all
         progress = dist[..., -1]
         best = progress.max(1, keepdims=True)
@@ -229,7 +230,7 @@ class PDMClosedPlanner:
         score = no_coll * drivable * (c.w_progress * prog + c.w_ttc * ttc_ok + c.w_comfort * comfort) / wsum
         # waypoints at the plan's times, in the current ego frame
         wi = np.round(_times(env) / dt).astype(int) - 1
-        cand = to_local(xy[:, :, wi].reshape(K, -1, 2), ego[:, :3]).reshape(K, P, len(wi), 2)
+        cand = to_local(xy[:, :, wi].reshape(P, -1, 2), ego[:, :3]).reshape(P, M, len(wi), 2)
         return cand, score
 
 

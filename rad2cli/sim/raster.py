@@ -166,7 +166,7 @@ def prepare_clip(scene: SceneBatch, scene_idx: int, cfg: BEVConfig = BEVConfig()
 def rasterize_steps(scene: SceneBatch, scene_idx: int, steps: np.ndarray, poses: np.ndarray,
                     cfg: BEVConfig = BEVConfig(), style: RasterStyle = RasterStyle(),
                     threads: int = 1, prepared: ClipMap | None = None) -> np.ndarray:
-    """Rasterise clip ``scene_idx`` at steps (K,) around world poses (K, 3): (K, C, H, W) uint8.
+    """Rasterise clip ``scene_idx`` at steps (B,) around world poses (B, 3): (B, C, H, W) uint8.
 
     Map and route are drawn from the clip's polylines, agents (logged, valid at the step)
     as oriented boxes; velocities are rotated into each pose's frame. Encoding:
@@ -181,8 +181,8 @@ def rasterize_steps(scene: SceneBatch, scene_idx: int, steps: np.ndarray, poses:
     if unknown:
         raise ValueError(f"raster channels {unknown} unknown; known: {BEV_CHANNELS}")
     ci = _channel_index(channels)
-    K, C, H, W = len(steps), len(channels), cfg.height_px, cfg.width_px
-    out = np.zeros((K, C, H, W), np.uint8)
+    B, C, H, W = len(steps), len(channels), cfg.height_px, cfg.width_px
+    out = np.zeros((B, C, H, W), np.uint8)
     vel = [ci[n] if n in ci else None for n in VELOCITY_CHANNELS]
     for c in vel:
         if c is not None:
@@ -194,7 +194,7 @@ def rasterize_steps(scene: SceneBatch, scene_idx: int, steps: np.ndarray, poses:
     T = int(scene.num_steps[s])
     ts = np.clip(steps, 0, T - 1)
     job = _StepRaster(scene, s, cfg, style, F, prepared, occ, ci, vel, poses, ts, out)
-    parallel_range(job, K, threads, min_per_thread=4)
+    parallel_range(job, B, threads, min_per_thread=4)
     return out
 
 
@@ -215,12 +215,12 @@ class _StepRaster:
         self.pts, self.offsets = prepared.pts, prepared.offsets  # one transform for all layers and steps
 
     def _to_px(self, pts: np.ndarray, poses: np.ndarray, F: int) -> np.ndarray:
-        """World points (K, ..., 2) (or (N, 2) shared by all) around poses (K, 3) ->
-        fixed-point (1/16 px) OpenCV (col, row) pixels (K, ..., 2) on a canvas ``F`` times
+        """World points (B, ..., 2) (or (N, 2) shared by all) around poses (B, 3) ->
+        fixed-point (1/16 px) OpenCV (col, row) pixels (B, ..., 2) on a canvas ``F`` times
         finer (its pixel centres at ``(u + 0.5) F - 0.5``): ego frame x = c dx + s dy,
         y = -s dx + c dy; col = ego_col - y / res, row = ego_row - x / res."""
-        K, cfg = len(poses), self.cfg
-        shape = (K,) + (1,) * max(pts.ndim - 2, 1)
+        B, cfg = len(poses), self.cfg
+        shape = (B,) + (1,) * max(pts.ndim - 2, 1)
         c = np.array([math.cos(p) for p in poses[:, 2].tolist()]).reshape(shape)
         sn = np.array([math.sin(p) for p in poses[:, 2].tolist()]).reshape(shape)
         dx = pts[..., 0] - poses[:, 0].reshape(shape)
@@ -243,7 +243,7 @@ class _StepRaster:
     def _pieces(self, px: np.ndarray, lay: _Layer, Hf: int, Wf: int) -> list[list[np.ndarray]]:
         """Per step, the part of each polyline from its first to its last segment that can
         touch the canvas (segments wholly beyond one canvas edge by more than the half width
-        draw nothing; the ones between are kept). px: (K, N, 2) fixed point."""
+        draw nothing; the ones between are kept). px: (B, N, 2) fixed point."""
         m = (lay.thick // 2 + 2) * _ONE
         x, y = px[..., 0], px[..., 1]
         side = np.stack([x < -m, x > (Wf - 1) * _ONE + m, y < -m, y > (Hf - 1) * _ONE + m], -1)
@@ -264,7 +264,7 @@ class _StepRaster:
         ids = np.zeros((H, W), np.uint8) if any(c is not None for c in self.vel) else None
         shrink = cfg.resolution_m / F
 
-        px_all = self._to_px(self.pts, poses, F)  # (K, N, 2)
+        px_all = self._to_px(self.pts, poses, F)  # (B, N, 2)
         draws = []  # per layer: (name, per-step list of pieces, fill)
         for lay, a, b in zip(self.layers, self.offsets[:-1], self.offsets[1:]):
             px = px_all[:, a:b]
@@ -275,7 +275,7 @@ class _StepRaster:
             draws.append((lay, per))
 
         # Agents valid at each step and near enough to touch the view, all steps at once.
-        ap = np.moveaxis(sc.agent_pose[s][:, ts], 1, 0)  # (K, A, 3)
+        ap = np.moveaxis(sc.agent_pose[s][:, ts], 1, 0)  # (B, A, 3)
         near = np.moveaxis(sc.agent_valid[s][:, ts], 1, 0) & (
             np.hypot(ap[..., 0] - poses[:, None, 0], ap[..., 1] - poses[:, None, 1]) < self.radius)
         size = np.maximum(sc.agent_size[s], style.min_agent_size_m)  # (A, 2)
@@ -288,7 +288,7 @@ class _StepRaster:
             # OpenCV fills every pixel a polygon touches (≈ half a pixel beyond each edge):
             # shrink boxes by half a fine pixel per side so coverage matches the true area.
             fine = box_corners(ap[..., 0], ap[..., 1], ap[..., 2], size[:, 0] - shrink, size[:, 1] - shrink)
-            fine_px = self._to_px(fine, poses, F)  # (K, A, 4, 2)
+            fine_px = self._to_px(fine, poses, F)  # (B, A, 4, 2)
             if ids is not None:
                 hard = box_corners(ap[..., 0], ap[..., 1], ap[..., 2], size[:, 0] - cfg.resolution_m,
                                    size[:, 1] - cfg.resolution_m)  # same half-pixel fill compensation

@@ -24,9 +24,10 @@ from rad2cli.sim.scene import SceneBatch
 from rad2cli.sim.selection import as_selector
 
 
-def _validate_plan(cand: np.ndarray, scores: np.ndarray, K: int, Tp: int, name: str) -> None:
-    if cand.ndim != 4 or cand.shape[0] != K or cand.shape[2:] != (Tp, 2):
-        raise ValueError(f"planner {name} returned candidates of shape {cand.shape}, expected ({K}, M, {Tp}, 2)")
+def _validate_plan(cand: np.ndarray, scores: np.ndarray, P: int, Tp: int, name: str) -> None:
+    """Check a planner's output for P planned environments: cand (P, M, Tp, 2), scores (P, M)."""
+    if cand.ndim != 4 or cand.shape[0] != P or cand.shape[2:] != (Tp, 2):
+        raise ValueError(f"planner {name} returned candidates of shape {cand.shape}, expected ({P}, M, {Tp}, 2)")
     if scores.shape != cand.shape[:2]:
         raise ValueError(f"planner {name} returned scores of shape {scores.shape}, expected {cand.shape[:2]}")
 

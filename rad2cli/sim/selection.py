@@ -1,10 +1,10 @@
 """Candidate selection: which of a planner's M candidates an environment executes.
 
-A selector maps scores (K, M) and one uniform draw per environment (K,) to the chosen
-index (K,) and the probability (K,) with which the selection rule picks it (the
-behaviour probability RL needs). Drawing exactly one uniform number per decision per
-environment, whatever the rule, keeps each environment's random stream independent of
-the others and of the batching.
+A selector maps scores (P, M) of the P environments deciding and one uniform draw per
+environment (P,) to the chosen index (P,) and the probability (P,) with which the
+selection rule picks it (the behaviour probability RL needs). Drawing exactly one
+uniform number per decision per environment, whatever the rule, keeps each
+environment's random stream independent of the others and of the batching.
 
 - ``argmax``: the highest score (probability 1; ties: the first).
 - ``uniform``: any candidate with probability 1/M (the paper's imitation baseline:
@@ -28,14 +28,14 @@ SELECTORS = ("argmax", "uniform", "softmax", "softmax-z")
 
 
 def standardize(scores, eps: float = 1e-6):
-    """Scores (K, M) standardised per row: (s − mean) / (std + eps) (numpy or torch)."""
+    """Scores (P, M) standardised per row: (s − mean) / (std + eps) (numpy or torch)."""
     mean = scores.mean(1, keepdims=True) if isinstance(scores, np.ndarray) else scores.mean(1, keepdim=True)
     std = scores.std(1, keepdims=True) if isinstance(scores, np.ndarray) else scores.std(1, unbiased=False, keepdim=True)
     return (scores - mean) / (std + eps)
 
 
 def _sample(p: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Inverse-CDF draw (K,) from row distributions p (K, M) with uniforms u (K,)."""
+    """Inverse-CDF draw (P,) from row distributions p (P, M) with uniforms u (P,)."""
     c = np.cumsum(p, 1)
     return np.minimum((c < (u * c[:, -1])[:, None]).sum(1), p.shape[1] - 1)
 
@@ -56,14 +56,14 @@ class Selector:
             raise ValueError("softmax temperature must be positive")
 
     def probabilities(self, scores: np.ndarray) -> np.ndarray:
-        """Selection distribution (K, M) over candidates."""
+        """Selection distribution (P, M) over candidates."""
         scores = np.asarray(scores, np.float64)
-        K, M = scores.shape
+        P, M = scores.shape
         if self.rule == "uniform":
-            return np.full((K, M), 1.0 / M)
+            return np.full((P, M), 1.0 / M)
         if self.rule == "argmax":
-            p = np.zeros((K, M))
-            p[np.arange(K), np.argmax(scores, 1)] = 1.0
+            p = np.zeros((P, M))
+            p[np.arange(P), np.argmax(scores, 1)] = 1.0
             return p
         if self.rule == "softmax-z":
             scores = standardize(scores)
@@ -71,7 +71,7 @@ class Selector:
         return z / z.sum(1, keepdims=True)
 
     def __call__(self, scores: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(chosen (K,), probability of the chosen (K,)) for scores (K, M) and uniforms u (K,)."""
+        """(chosen (P,), probability of the chosen (P,)) for scores (P, M) and uniforms u (P,)."""
         p = self.probabilities(scores)
         chosen = np.argmax(p, 1) if self.rule == "argmax" else _sample(p, np.asarray(u, np.float64))
         return chosen, p[np.arange(len(chosen)), chosen]

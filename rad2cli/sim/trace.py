@@ -27,7 +27,7 @@ class RolloutTrace:
     chosen:      (T,) index of the chosen candidate, -1 at latched (no-decision) steps
     ttc:         (T,) time-to-collision (s, capped at T_max)
     progress:    (T,) progress along the route since the start (m)
-    bev_ref:     (T, C, H, W) reference features, or (K, C, H, W) for the K steps of
+    bev_ref:     (T, C, H, W) reference features, or (S, C, H, W) for the S steps of
                  ``bev_mask``, or None
     bev_warped:  warped features the planner saw, shaped like ``bev_ref``, or None
     bev_mask:    (T,) bool, steps whose BEVs were recorded (None: all)
@@ -112,7 +112,7 @@ class TraceRecorder:
             self.pose[self._row(e), env.t[e]] = env.state[e, :3]
         live = live[(env.t[live] - env.start[live]) % self.bev_every == 0]
         if len(live):
-            to_chw = getattr(env.provider, "to_chw", np.asarray)  # traces are (K, C, H, W)
+            to_chw = getattr(env.provider, "to_chw", np.asarray)  # traces are channel-first (C, H, W)
             ref, warped = to_chw(env.reference_bev(live)), to_chw(env.warped_bev(live))
             for j, e in enumerate(live):  # compact: only the recorded steps are kept
                 self.bev[self._row(e)].append((int(env.t[e]), ref[j], warped[j]))
@@ -122,7 +122,7 @@ class TraceRecorder:
         kinds = np.array(("vehicle", "pedestrian", "cyclist", "static"), dtype=object)
         tracks, rows = env.agents.tracks()
         for r, e in enumerate(self.envs):
-            s = int(env.idx[e])
+            s = int(env.scene_idx[e])
             clip = sc.clips[s]
             T = int(env.t[e]) + 1
             events = []

@@ -116,3 +116,15 @@ def test_results_tables(scene):
     assert tr.events[0][1].startswith("collision (at fault)")
     # BEV frames every h_reuse steps up to and including the collision step, none repeated
     assert tr.bev_mask.sum() == len(tr.bev_warped) == len(range(0, res.steps[1] + 1, EnvConfig().h_reuse))
+
+
+def test_env_idx_is_a_read_only_alias_of_scene_idx():
+    from rad2cli.data.sources.synthetic import generate
+    from rad2cli.sim.env import BEVWarpEnv
+    from rad2cli.sim.scene import pack_scenes
+
+    env = BEVWarpEnv(pack_scenes(list(generate(2, seed=1))), [1, 0, 1])
+    np.testing.assert_array_equal(env.scene_idx, [1, 0, 1])
+    assert env.idx is env.scene_idx
+    with pytest.raises(AttributeError):
+        env.idx = np.zeros(3, np.int64)
