@@ -82,8 +82,11 @@ def tiny_chain(tmp_path_factory):
     env = {**os.environ, "RAD2_HOME": str(home)}
     run = lambda *a: subprocess.run([sys.executable, "-m", "rad2cli.cli.main", *map(str, a)], env=env,  # noqa: E731
                                     capture_output=True, text=True, check=True)
-    run("ingest", "synthetic", "--clips", 24, "--seed", 3, "--name", "tiny", "--workers", 1)
-    run("pretrain", "--dataset", "tiny", "--epochs", 1, "--max-steps", 8, "--batch-size", 8, "--val-clips", 4,
-        "--model", "d_model=32", "--model", "dit_layers=1", "--model", "fusion_layers=1")
+    ing = run("ingest", "synthetic", "--clips", 24, "--seed", 3, "--name", "tiny", "--workers", 1)
+    pre = run("pretrain", "--dataset", "tiny", "--epochs", 1, "--max-steps", 8, "--batch-size", 8, "--val-clips", 4,
+              "--model", "d_model=32", "--model", "dit_layers=1", "--model", "fusion_layers=1")
+    # stderr is a pipe here: progress comes as plain lines, not a Rich bar that draws nothing
+    assert "] generating: 24/24" in ing.stderr, ing.stderr
+    assert "epoch 0: val ADE" in pre.stderr, pre.stderr
     pre = sorted(p.name for p in (home / "runs").iterdir() if "-pretrain-" in p.name)[-1]
     return {"home": home, "dataset": "tiny", "pretrain": pre}

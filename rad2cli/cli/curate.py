@@ -39,9 +39,8 @@ def curate_cmd(
     efficiency and splits each into train/eval subsets (NAME@VERSION:safety/eval)."""
     import sys
 
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
     from rad2cli.cli.common import console
+    from rad2cli.cli.progress import progress
     from rad2cli.curate import CurateConfig, ScreenConfig, curate
     from rad2cli.sim.results import print_table
 
@@ -50,11 +49,9 @@ def curate_cmd(
                        ray_address=ray_address, workers=workers,
                        screen=ScreenConfig(std_threshold=std_threshold, ttc_margin_s=ttc_margin, rho_min=rho_min,
                                            rho_max=rho_max))
-    with Progress(TextColumn("curate"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=console(stderr=True), transient=True) as prog:
-        task = prog.add_task("curate", total=None)
+    with progress("curate: rollouts") as prog:
         run_id, ds, table, rep = curate(dataset, generator, cfg, name=name, seed=seed, argv=sys.argv,
-                                        on_progress=lambda n: prog.advance(task, n))
+                                        on_progress=lambda n: prog.advance(n))
     con = console()
     print_table(rep, title=f"curation — run {run_id} → dataset {ds.ref}", console=con)
     con.print(f"subsets: {', '.join(f'{ds.ref}:{k}' for k in ds.subsets)}")

@@ -10,16 +10,6 @@ app = typer.Typer(help="Turn driving logs into a versioned clip dataset (each in
                   short_help="Turn driving logs into a versioned clip dataset.", no_args_is_help=True)
 
 
-def _progress(total: int | None, label: str):
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    from rad2cli.cli.common import console
-
-    p = Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                 console=console(stderr=True), transient=True)
-    return p, p.add_task(label, total=total)
-
-
 def _done(ds, run_id: str) -> None:
     from rad2cli.cli.common import console
 
@@ -36,18 +26,20 @@ def synthetic(
     """Procedural roads, IDM/MOBIL traffic and safety/efficiency scenario families (no download)."""
     from rad2cli.ingest import ingest_synthetic
 
-    prog, task = _progress(clips, "generating")
-    with prog:
-        ds, run_id = ingest_synthetic(name, clips, seed, workers=workers, on_clip=lambda c: prog.advance(task))
+    from rad2cli.cli.progress import progress
+
+    with progress("generating", total=clips) as prog:
+        ds, run_id = ingest_synthetic(name, clips, seed, workers=workers, on_clip=lambda c: prog.advance())
     _done(ds, run_id)
 
 
 def _ingest(source: str, path: Path, name: str, **kwargs) -> None:
     from rad2cli.ingest import ingest_path
 
-    prog, task = _progress(None, f"reading {source}")
-    with prog:
-        ds, run_id = ingest_path(source, path, name, on_clip=lambda c: prog.advance(task), **kwargs)
+    from rad2cli.cli.progress import progress
+
+    with progress(f"reading {source}") as prog:
+        ds, run_id = ingest_path(source, path, name, on_clip=lambda c: prog.advance(), **kwargs)
     _done(ds, run_id)
 
 

@@ -26,9 +26,8 @@ def pretrain(
     Trains G_θ on expert futures with pose-perturbation augmentation; checkpoints best and last."""
     import sys
 
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
     from rad2cli.cli.common import console
+    from rad2cli.cli.progress import progress
     from rad2cli.errors import Rad2InputError
     from rad2cli.pretrain import PretrainConfig, model_config, pretrain as run_pretrain, resume_config, with_overrides
 
@@ -45,23 +44,18 @@ def pretrain(
         cfg = resume_config(find_run(resume), given)  # the resumed run's settings, unless given here
     else:
         cfg = with_overrides(PretrainConfig(), **given)
-    con = console(stderr=True)
-    prog = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                    TimeElapsedColumn(), TimeRemainingColumn(), console=con)
-    task = prog.add_task("pretrain", total=None, info="")
+    with progress("pretrain", transient=False) as prog:
+        def on_event(kind, info):
+            if kind == "status":
+                prog.stage(str(info))
+            elif kind == "start":
+                prog.update(description="pretrain", total=info["total"], completed=info["done"])
+            elif kind == "step":
+                prog.update(completed=info["step"], info=f"loss {info['loss']:.3f}")
+            elif kind == "epoch":
+                prog.print(f"epoch {info['epoch']}: val ADE {info['val/ade']:.3f} m, FDE {info['val/fde']:.3f} m, "
+                           + ", ".join(f"{k[4:]} {v:.3f}" for k, v in info.items() if k.startswith("val/min")))
 
-    def on_event(kind, info):
-        if kind == "status":
-            prog.update(task, description=str(info))
-        elif kind == "start":
-            prog.update(task, description="pretrain", total=info["total"], completed=info["done"])
-        elif kind == "step":
-            prog.update(task, completed=info["step"], info=f"loss {info['loss']:.3f}")
-        elif kind == "epoch":
-            con.print(f"epoch {info['epoch']}: val ADE {info['val/ade']:.3f} m, FDE {info['val/fde']:.3f} m, "
-                      + ", ".join(f"{k[4:]} {v:.3f}" for k, v in info.items() if k.startswith("val/min")))
-
-    with prog:
         run_id = run_pretrain(dataset, cfg, seed=seed, resume=resume, on_event=on_event, argv=sys.argv)
     console().print(f"pretrain run [bold]{run_id}[/] (checkpoints in runs/{run_id}/checkpoints)")
 

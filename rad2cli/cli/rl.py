@@ -78,9 +78,8 @@ def rl_cmd(
     efficiency/eval) for RAD-2 against IL, an untrained and a supervised scorer, and PDM."""
     import sys
 
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
     from rad2cli.cli.common import console
+    from rad2cli.cli.progress import progress
     from rad2cli.errors import Rad2InputError
     from rad2cli.rl.config import RLConfig
     from rad2cli.rl.train import train_rl
@@ -108,17 +107,14 @@ def rl_cmd(
         names = {f.name for f in fields(RLConfig)}
         keep = {k: (tuple(v) if isinstance(v, list) else v) for k, v in old.items() if k in names}
         cfg = replace(RLConfig(**keep), **{k: getattr(cfg, k) for k in _FLAG_FIELDS if _FLAG_FIELDS[k] in given})
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-                  TimeElapsedColumn(), console=console(stderr=True), transient=True) as prog:
-        task = prog.add_task("rl", total=None, info="")
-
+    with progress("rl") as prog:
         def on_event(kind, info):
             if kind == "status":
-                prog.update(task, description=str(info))
+                prog.stage(str(info))
             elif kind == "start":
-                prog.update(task, description="rl", total=info["total"], completed=info["done"])
+                prog.update(description="rl", total=info["total"], completed=info["done"])
             elif kind == "batch":
-                prog.update(task, description="rl", completed=info["batch"],
+                prog.update(description="rl", completed=info["batch"],
                             info=f"reward {info['rollout/reward_mean']:.2f} CR {info['rollout/collision_rate']:.2f}")
 
         run_id, table, head = train_rl(dataset, generator, cfg, seed=seed, resume=resume, on_event=on_event,

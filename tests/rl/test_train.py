@@ -186,6 +186,8 @@ def test_scorer_init_branched_groups_and_unscaled_advantages_run_from_the_cli(cu
               "--adv-scale", "none")
     assert res.exit_code == 0, res.output
     run = _runs(home)[-1]
+    # progress goes to stderr as plain lines when it is not a terminal (a log stays readable)
+    assert "] packing" in res.stderr and "supervised scorer" in res.stderr and "] rl: 1/1" in res.stderr
     m = read_metrics(run)
     names = set(m.name)
     assert {"scorer/loss_first", "rollout/branch_pose_spread_m", "rollout/branch_share_trained"} <= names
