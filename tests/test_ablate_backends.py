@@ -271,10 +271,12 @@ def test_ctrl_c_during_ray_cells_leaves_the_ablation_interrupted(ray_session, ho
                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # even when pytest ignores it
     staging = home / "runs" / ".staging"
     try:
-        deadline = time.time() + 120
-        while time.time() < deadline and not list(staging.glob("*-eval-*")):
+        deadline = time.time() + 300  # a loaded 2-core machine can take minutes to start a Ray worker
+        while time.time() < deadline and p.poll() is None and not list(staging.glob("*-eval-*")):
             time.sleep(0.1)
-        assert list(staging.glob("*-eval-*")), "no cell started in time"
+        if not list(staging.glob("*-eval-*")):
+            p.kill()
+            raise AssertionError(f"no cell started (exit {p.poll()}): {p.communicate()[1][-2000:]}")
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=60)
     finally:
