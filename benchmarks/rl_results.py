@@ -3,7 +3,8 @@
 Runs ``rad2 rl`` once per seed on a curated dataset from one pretrain run and prints JSON:
 per method (RAD-2 best/last, IL, G + untrained D, G + supervised scorer, PDM) the mean ±
 std over seeds of the paper's Tab. 1 columns (safety metrics on safety/eval, efficiency
-metrics on efficiency/eval), and the relative CR cut of RAD-2 against IL.
+metrics on efficiency/eval), and the relative CR cut of RAD-2 against IL and against the
+supervised scorer (the discriminator's starting point under ``--disc-init scorer``).
 
     RAD2_HOME=... python benchmarks/rl_results.py --dataset demo-curated --generator PRETRAIN_RUN \
         --seeds 0 1 2 --batches 30 [--set key=value ...]
@@ -66,9 +67,11 @@ def main() -> None:
            "mean": g.mean().round(4).to_dict(orient="index"), "std": g.std(ddof=0).round(4).to_dict(orient="index")}
     per_seed = allh.pivot(index="seed", columns="method", values="safety CR")
     for m in ("rad2 (best)", "rad2 (last)"):
-        if m in per_seed and "IL (random candidate)" in per_seed:
-            cut = 1 - per_seed[m] / per_seed["IL (random candidate)"]
-            out[f"CR cut vs IL, {m}"] = {"mean": round(float(cut.mean()), 4), "std": round(float(cut.std(ddof=0)), 4)}
+        for ref, name in (("IL (random candidate)", "IL"), ("G + supervised scorer", "supervised scorer")):
+            if m in per_seed and ref in per_seed:
+                cut = 1 - per_seed[m] / per_seed[ref]
+                out[f"CR cut vs {name}, {m}"] = {"mean": round(float(cut.mean()), 4),
+                                                  "std": round(float(cut.std(ddof=0)), 4)}
     if a.plot:
         _plot(a.plot, runs, allh)
         out["plot"] = a.plot
