@@ -139,5 +139,8 @@ def progress(description: str, *, total: float | None = None, stderr: bool = Tru
         pp = PlainProgress(description, stream, total=total, every_s=every_s)
         try:
             yield pp
+        except BaseException:
+            pp._dirty = False  # a failing command ends on its one-line error, not on a last counter line
+            raise
         finally:
             pp.close()

@@ -583,6 +583,11 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
         rec.setup(data, gen, ckpt)
         if parent is not None:
             rec.load_state(Path(parent["path"]) / "checkpoints")
+            import shutil
+
+            for f in ("generator_best.safetensors", "discriminator_best.safetensors"):  # rec.best refers to them
+                if (Path(parent["path"]) / "checkpoints" / f).is_file():
+                    shutil.copy2(Path(parent["path"]) / "checkpoints" / f, run.checkpoints_dir / f)
         live = _live(run)
         t_start = time.perf_counter()
         total = cfg.batches

@@ -122,6 +122,8 @@ def test_rl_end_to_end_and_resume_is_exact(curated, monkeypatch):
     assert info["config"]["group_size"] == 2 and info["config"]["batches"] == 3  # kept / overridden
     a, b = _weights(full), _weights(resumed)
     assert all(torch.equal(a[k], b[k]) for k in a)
+    # the best checkpoint so far travels with the resumed run (its best score refers to it)
+    assert (resumed / "checkpoints" / "discriminator_best.safetensors").is_file()
     # rad2 eval works on an rl run (generator + discriminator, argmax) on the eval subsets
     monkeypatch.setenv("RAD2_HOME", str(home))
     res = runner.invoke(app, ["eval", full.name, "-M", "4", "-K", "1", "--record", "0", "--baseline", "pdm"])
