@@ -548,9 +548,10 @@ def _plot_curves(path: Path, history: list[dict]) -> None:
 
 
 def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig(), *, seed: int = 0,
-             resume: str | None = None, on_event=None, argv=None):
+             resume: str | None = None, on_event=None, argv=None, parent_runs: tuple[str, ...] = ()):
     """Joint RL on a curated dataset from a pretrain run's generator; returns (run id,
-    final metrics table, headline table)."""
+    final metrics table, headline table). ``parent_runs``: more runs to name as parents
+    (an ablation naming its cells)."""
     from rad2cli.evaluate import _checkpoint
     from rad2cli.models.checkpoint import load_generator
     from rad2cli.sim.results import write_tables
@@ -575,7 +576,8 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
     ds, data = load_rl_data(dataset, cfg, seed)
     config = {"dataset": ds.ref, "generator_run": info["id"], "checkpoint": str(ckpt), **asdict(cfg),
               "split": {k: len(v) for k, v in data.items() if k != "clips"}}
-    parents = {"datasets": [ds.version_ref], "runs": [info["id"]] + ([parent["id"]] if parent else [])}
+    parents = {"datasets": [ds.version_ref],
+               "runs": [info["id"]] + ([parent["id"]] if parent else []) + list(parent_runs)}
     with start_run("rl", config=config, seed=seed, parents=parents, argv=argv) as run:
         (run.path / "split.json").write_text(json.dumps({k: v for k, v in data.items() if k != "clips"}))
         rec = RLRecipe(ds.ref, info["id"], cfg, seed, run, on_event)
@@ -667,7 +669,8 @@ def run_ablation_cell(job) -> str:
     if job.budget is not None:
         cfg = replace(cfg, batches=int(job.budget), minutes=None)
     ds = job.dataset.split(":")[0]
-    rl_id, _, _ = train_rl(ds, job.base, cfg, seed=job.seed, argv=list(job.argv) if job.argv else None)
+    rl_id, _, _ = train_rl(ds, job.base, cfg, seed=job.seed, argv=list(job.argv) if job.argv else None,
+                           parent_runs=(job.ablation,))
     run_id, _, _ = evaluate(rl_id, f"{ds}:eval", clips=job.clips, cfg=job.eval_cfg, seed=job.seed,
                             on_status=job.on_status, argv=list(job.argv) if job.argv else None,
                             parent_runs=(job.ablation,), extra_config={"ablate": job.tag})

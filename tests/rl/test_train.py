@@ -201,3 +201,18 @@ def test_scorer_init_branched_groups_and_unscaled_advantages_run_from_the_cli(cu
     assert any(not torch.equal(head[k], scorer[k]) for k in head)
     res = _rl(curated, monkeypatch, *base, "--adv-scale", "max")
     assert res.exit_code == 2 and "adv-scale" in res.stderr
+
+
+def test_extra_parent_runs_are_recorded(curated, monkeypatch):
+    import json
+
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.train import train_rl
+
+    monkeypatch.setenv("RAD2_HOME", str(curated["home"]))
+    ingest = _runs(curated["home"], "-ingest-")[0].name
+    cfg = RLConfig(group_size=2, candidates=4, sample_steps=1, clips_per_batch=2, val_clips=1, eval_every=1,
+                   disc_steps=1, baselines=False, filter_std=0.0, scorer_steps=2, scorer_clips=2, batches=1)
+    run_id, _, _ = train_rl(curated["curated"], curated["pretrain"], cfg, parent_runs=(ingest,))
+    info = json.loads((curated["home"] / "runs" / run_id / "run.json").read_text())
+    assert info["parents"]["runs"] == [curated["pretrain"], ingest]
