@@ -621,14 +621,9 @@ def run_cell_task(task: CellTask, on_status: Callable[[str], None] | None = None
 def check_cell_backend(backend: str, ray_address: str | None, workers: int | None, eval_set: tuple[str, ...] = ()) -> None:
     """Refuse a bad ``--backend`` / ``--ray-address`` / ``--workers``, and cells on Ray whose
     own rollouts would also go to Ray (``--set backend=ray``: choose one)."""
-    from rad2cli.backends import BACKENDS
+    from rad2cli.simulate import check_backend
 
-    if backend not in BACKENDS:
-        raise Rad2InputError(f"--backend must be one of {', '.join(BACKENDS)}, not {backend!r}", field="backend")
-    if ray_address is not None and backend != "ray":
-        raise Rad2InputError("--ray-address needs --backend ray", field="ray-address")
-    if workers is not None and workers < 1:
-        raise Rad2InputError("--workers must be at least 1", field="workers")
+    check_backend(backend, ray_address, workers)
     if backend == "ray" and any(a.replace(" ", "").startswith("backend=") and a.replace(" ", "") != "backend=local"
                                 for a in eval_set):
         raise Rad2InputError("--backend ray runs whole cells on Ray workers; drop --set backend=... (a cell's "

@@ -57,6 +57,32 @@ def rad2_home(tmp_path, monkeypatch):
     return tmp_path
 
 
+@pytest.fixture
+def base_run(rad2_home):
+    """An empty finished pretrain run in ``rad2_home`` (a base for ablation tests)."""
+    from rad2cli.tracking.runs import start_run
+
+    with start_run("pretrain", config={"dataset": "d@v"}) as run:
+        pass
+    return run.id
+
+
+@pytest.fixture(scope="module")
+def ray_session():
+    """A local Ray instance with 2 CPUs for one test module (skipped, with the reason, when
+    Ray is missing or cannot start)."""
+    try:
+        import ray
+    except ImportError:
+        pytest.skip("Ray is not installed (pip install 'rad2cli[ray]')")
+    try:
+        ray.init(num_cpus=2, object_store_memory=200 * 1024**2, include_dashboard=False, log_to_driver=False)
+    except Exception as e:  # noqa: BLE001 - any start failure is a reason to skip, reported
+        pytest.skip(f"a local Ray instance cannot start here: {e}".splitlines()[0])
+    yield ray
+    ray.shutdown()
+
+
 def shared_data_dir() -> Path | None:
     env = os.environ.get("RAD2_SHARED_DATA")
     p = Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"

@@ -130,15 +130,6 @@ class FakeRunner:
             return run.id
 
 
-@pytest.fixture
-def base_run(rad2_home):
-    from rad2cli.tracking.runs import start_run
-
-    with start_run("pretrain", config={"dataset": "d@v"}) as run:
-        pass
-    return run.id
-
-
 def test_failed_cell_is_reported_and_only_it_reruns(rad2_home, base_run, monkeypatch):
     from rad2cli.tracking.runs import find_run, list_runs
 

@@ -35,20 +35,6 @@ def _rad2(*args):
     return CliRunner().invoke(app, [str(a) for a in args])
 
 
-@pytest.fixture(scope="module")
-def ray_session():
-    try:
-        import ray
-    except ImportError:
-        pytest.skip("Ray is not installed (pip install 'rad2cli[ray]')")
-    try:
-        ray.init(num_cpus=2, object_store_memory=200 * 1024**2, include_dashboard=False, log_to_driver=False)
-    except Exception as e:  # noqa: BLE001 - any start failure is a reason to skip, reported
-        pytest.skip(f"a local Ray instance cannot start here: {e}".splitlines()[0])
-    yield ray
-    ray.shutdown()
-
-
 @pytest.fixture
 def home(tiny_chain, tmp_path, monkeypatch):
     """A private RAD2_HOME holding the tiny chain's datasets and pretrain run (no cells to reuse)."""
@@ -98,15 +84,6 @@ def _toy_runner(job: ab.CellJob) -> str:
         pd.DataFrame([{"planner": "generator", "clips": "all", **{m: 0.5 for m in TABLE_METRICS}, "CR": cr}]).to_parquet(
             run.path / "results" / "closed_loop.parquet")
         return run.id
-
-
-@pytest.fixture
-def base_run(rad2_home):
-    from rad2cli.tracking.runs import start_run
-
-    with start_run("pretrain", config={"dataset": "d@v"}) as run:
-        pass
-    return run.id
 
 
 class _DyingBackend:

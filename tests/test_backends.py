@@ -24,21 +24,12 @@ from rad2cli.simulate import ChunkSpec, PlannerSpec, build_planner, chunk_specs,
 
 
 @pytest.fixture(scope="module")
-def ray_session():
-    try:
-        import ray
-    except ImportError:
-        pytest.skip("Ray is not installed (pip install 'rad2cli[ray]')")
-    try:
-        ray.init(num_cpus=2, object_store_memory=200 * 1024**2, include_dashboard=False, log_to_driver=False)
-    except Exception as e:  # noqa: BLE001 - any start failure is a reason to skip, reported
-        pytest.skip(f"a local Ray instance cannot start here: {e}".splitlines()[0])
+def ray_session(ray_session):  # conftest's instance, plus this module shipped to workers by value
     from ray import cloudpickle
 
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import this test module
-    yield ray
+    yield ray_session
     cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
-    ray.shutdown()
 
 
 @pytest.fixture(scope="module")

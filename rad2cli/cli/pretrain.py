@@ -27,7 +27,7 @@ def pretrain(
     import sys
 
     from rad2cli.cli.common import console
-    from rad2cli.cli.progress import progress
+    from rad2cli.cli.progress import progress, recipe_events
     from rad2cli.errors import Rad2InputError
     from rad2cli.pretrain import PretrainConfig, model_config, pretrain as run_pretrain, resume_config, with_overrides
 
@@ -45,17 +45,10 @@ def pretrain(
     else:
         cfg = with_overrides(PretrainConfig(), **given)
     with progress("pretrain", transient=False) as prog:
-        def on_event(kind, info):
-            if kind == "status":
-                prog.stage(str(info))
-            elif kind == "start":
-                prog.update(description="pretrain", total=info["total"], completed=info["done"])
-            elif kind == "step":
-                prog.update(completed=info["step"], info=f"loss {info['loss']:.3f}")
-            elif kind == "epoch":
-                prog.print(f"epoch {info['epoch']}: val ADE {info['val/ade']:.3f} m, FDE {info['val/fde']:.3f} m, "
-                           + ", ".join(f"{k[4:]} {v:.3f}" for k, v in info.items() if k.startswith("val/min")))
-
+        on_event = recipe_events(
+            prog, "pretrain", "step", "step", lambda e: f"loss {e['loss']:.3f}",
+            epoch=lambda e: prog.print(f"epoch {e['epoch']}: val ADE {e['val/ade']:.3f} m, FDE {e['val/fde']:.3f} m, "
+                                       + ", ".join(f"{k[4:]} {v:.3f}" for k, v in e.items() if k.startswith("val/min"))))
         run_id = run_pretrain(dataset, cfg, seed=seed, resume=resume, on_event=on_event, argv=sys.argv)
     console().print(f"pretrain run [bold]{run_id}[/] (checkpoints in runs/{run_id}/checkpoints)")
 

@@ -120,6 +120,24 @@ class RichProgress:
         self._p.stop()
 
 
+def recipe_events(prog, name: str, counter: str, key: str, text: Callable[[dict], str] = lambda e: "",
+                  **handlers: Callable[[dict], None]) -> Callable[[str, object], None]:
+    """The ``on_event(kind, info)`` callback of a training recipe (pretrain, rl): "status"
+    starts a stage, "start" sets the counter's total and done count, a ``counter`` event
+    moves it to ``info[key]`` with ``text(info)`` beside it; other kinds go to ``handlers``."""
+    def on_event(kind, info):
+        if kind == "status":
+            prog.stage(str(info))
+        elif kind == "start":
+            prog.update(description=name, total=info["total"], completed=info["done"])
+        elif kind == counter:
+            prog.update(description=name, completed=info[key], info=text(info))
+        elif kind in handlers:
+            handlers[kind](info)
+
+    return on_event
+
+
 @contextmanager
 def progress(description: str, *, total: float | None = None, stderr: bool = True, every_s: float = 10.0,
              stream: TextIO | None = None, transient: bool = True) -> Iterator[PlainProgress | RichProgress]:

@@ -79,7 +79,7 @@ def rl_cmd(
     import sys
 
     from rad2cli.cli.common import console
-    from rad2cli.cli.progress import progress
+    from rad2cli.cli.progress import progress, recipe_events
     from rad2cli.errors import Rad2InputError
     from rad2cli.rl.config import RLConfig
     from rad2cli.rl.train import train_rl
@@ -108,15 +108,8 @@ def rl_cmd(
         keep = {k: (tuple(v) if isinstance(v, list) else v) for k, v in old.items() if k in names}
         cfg = replace(RLConfig(**keep), **{k: getattr(cfg, k) for k in _FLAG_FIELDS if _FLAG_FIELDS[k] in given})
     with progress("rl") as prog:
-        def on_event(kind, info):
-            if kind == "status":
-                prog.stage(str(info))
-            elif kind == "start":
-                prog.update(description="rl", total=info["total"], completed=info["done"])
-            elif kind == "batch":
-                prog.update(description="rl", completed=info["batch"],
-                            info=f"reward {info['rollout/reward_mean']:.2f} CR {info['rollout/collision_rate']:.2f}")
-
+        on_event = recipe_events(prog, "rl", "batch", "batch",
+                                 lambda e: f"reward {e['rollout/reward_mean']:.2f} CR {e['rollout/collision_rate']:.2f}")
         run_id, table, head = train_rl(dataset, generator, cfg, seed=seed, resume=resume, on_event=on_event,
                                        argv=sys.argv)
     con = console()

@@ -202,13 +202,13 @@ class RLRecipe:
         if branch is not None:
             number = decision_numbers(env)
             trained = number >= branch[0][env]
-            at = number == branch[0][env]
+            at_branch = number == branch[0][env]
             extra["rollout/branch_share_trained"] = float(trained.mean())
-            if at.any():  # the prefix is shared: poses at the branch agree within a group
+            if at_branch.any():  # the prefix is shared: poses at the branch agree within a group
                 pose = np.zeros((len(group), 2))
-                pose[env[at]] = log.pose[at, :2]
+                pose[env[at_branch]] = log.pose[at_branch, :2]
                 ok = np.zeros(len(group), bool)
-                ok[env[at]] = True
+                ok[env[at_branch]] = True
                 full = ok.reshape(-1, G).all(1)  # groups whose every rollout reached the branch
                 p = pose.reshape(-1, G, 2)[full]
                 extra["rollout/branch_pose_spread_m"] = float(np.abs(p - p[:, :1]).max()) if len(p) else 0.0
