@@ -75,7 +75,7 @@ def main() -> None:
         (without the driver's fixed work: reuse lookup, tables, plots, recording)."""
         marks = []
         t = time.perf_counter()
-        _, s, _ = ablate(cfg, fresh=True, on_status=lambda msg: marks.append((time.perf_counter(), msg)), **kw)
+        _, s, _ = ablate(cfg, fresh=True, on_event=lambda kind, info: kind == "status" and marks.append((time.perf_counter(), info["text"])), **kw)
         walls[name], tables[name] = time.perf_counter() - t, s
         start = next(m for m, msg in marks if msg.startswith("cell 1/") or " cell runs on " in msg)
         cells_s[name] = max(m for m, msg in marks if msg.endswith(" done")) - start

@@ -4,7 +4,11 @@ Runs ``rad2 rl`` once per seed on a curated dataset from one pretrain run and pr
 per method (RAD-2 best/last, IL, G + untrained D, G + supervised scorer, PDM) the mean ±
 std over seeds of the paper's Tab. 1 columns (safety metrics on safety/eval, efficiency
 metrics on efficiency/eval), and the relative CR cut of RAD-2 against IL and against the
-supervised scorer (the discriminator's starting point under ``--disc-init scorer``).
+supervised scorer (the discriminator's starting point under ``--disc-init scorer``), and a
+paired test on the same safety/eval clips: how many clips collide under one policy and
+not the other (per seed, pooled), with McNemar's exact two-sided p-value — with ~128
+clips a seed's CR moves by ±0.04 by chance, and the discordant clips say whether two
+policies that score alike really differ.
 
     RAD2_HOME=... python benchmarks/rl_results.py --dataset demo-curated --generator PRETRAIN_RUN \
         --seeds 0 1 2 --batches 30 [--set key=value ...]
@@ -19,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 import pandas as pd
 
@@ -38,17 +43,16 @@ def main() -> None:
     from rad2cli.overrides import apply_overrides
     from rad2cli.rl.config import RLConfig
     from rad2cli.rl.train import train_rl
+    from rad2cli.tracking.runs import find_run
 
-    heads, runs = [], []
+    heads, runs, rolls = [], [], []
     t0 = time.perf_counter()
     if a.from_runs:
-        from pathlib import Path
-
-        from rad2cli.tracking.runs import find_run
-
         for r in a.from_runs:
             info = find_run(r)
-            heads.append(pd.read_parquet(Path(info["path"]) / "results" / "headline.parquet").assign(seed=info["seed"]))
+            res = Path(info["path"]) / "results"
+            heads.append(pd.read_parquet(res / "headline.parquet").assign(seed=info["seed"]))
+            rolls.append(pd.read_parquet(res / "rollouts.parquet").assign(seed=info["seed"]))
             runs.append(info["id"])
         a.seeds = [int(h["seed"].iloc[0]) for h in heads]
         a.batches = find_run(runs[0])["config"].get("batches")
@@ -59,6 +63,7 @@ def main() -> None:
         for s in a.seeds:
             run_id, _, head = train_rl(a.dataset, a.generator, cfg, seed=s)
             heads.append(head.assign(seed=s))
+            rolls.append(pd.read_parquet(Path(find_run(run_id)["path"]) / "results" / "rollouts.parquet").assign(seed=s))
             runs.append(run_id)
     allh = pd.concat(heads, ignore_index=True)
     cols = [c for c in allh.columns if c not in ("method", "seed")]
@@ -72,10 +77,32 @@ def main() -> None:
                 cut = 1 - per_seed[m] / per_seed[ref]
                 out[f"CR cut vs {name}, {m}"] = {"mean": round(float(cut.mean()), 4),
                                                   "std": round(float(cut.std(ddof=0)), 4)}
+    roll = pd.concat(rolls, ignore_index=True)
+    for m in ("rad2 (last)", "rad2 (best)"):
+        for ref in ("G + supervised scorer", "IL (random candidate)"):
+            if {m, ref} <= set(roll.planner):
+                out[f"paired safety collisions: {m} vs {ref}"] = paired_collisions(roll, m, ref)
     if a.plot:
         _plot(a.plot, runs, allh)
         out["plot"] = a.plot
     print(json.dumps(out, indent=1))
+
+
+def paired_collisions(roll: pd.DataFrame, a: str, b: str, group: str = "safety") -> dict:
+    """Collisions of planners ``a`` and ``b`` on the same (seed, clip) rollouts of ``group``:
+    clips where both, only a, only b collide, and McNemar's exact two-sided p-value (the
+    discordant clips as fair coin flips under "no difference")."""
+    from math import comb
+
+    r = roll[roll.group == group]
+    x = r[r.planner == a].set_index(["seed", "clip_id"]).collided.rename("a")
+    y = r[r.planner == b].set_index(["seed", "clip_id"]).collided.rename("b")
+    j = pd.concat([x, y], axis=1, join="inner").astype(bool)
+    only_a, only_b = int((j.a & ~j.b).sum()), int((~j.a & j.b).sum())
+    n, k = only_a + only_b, min(only_a, only_b)
+    p = min(1.0, 2 * sum(comb(n, i) for i in range(k + 1)) / 2**n) if n else 1.0
+    return {"pairs": int(len(j)), "both": int((j.a & j.b).sum()), f"only {a}": only_a, f"only {b}": only_b,
+            "mcnemar_exact_p": round(p, 4)}
 
 
 def _plot(path: str, runs: list[str], heads: pd.DataFrame) -> None:

@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Callable
 
 from rad2cli.errors import Rad2InputError
+from rad2cli.events import Events, emit
 
 TABLE_METRICS = ("CR", "AF-CR", "Safety@1", "Safety@2", "EP-Mean", "EP@1.0", "EP@0.9")
 """Columns of the ablation table (paper order)."""
@@ -186,7 +187,8 @@ class CellJob:
     tag: dict = field(default_factory=dict)
     """Put in the child's config under ``ablate`` (key, cell, seed) so it can be found again."""
     argv: tuple[str, ...] | None = None
-    on_status: Callable[[str], None] | None = None
+    on_event: Events | None = None
+    """Passed to the cell's stages (rad2cli.events)."""
 
 
 def run_eval_cell(job: CellJob) -> str:
@@ -194,7 +196,7 @@ def run_eval_cell(job: CellJob) -> str:
     from rad2cli.evaluate import evaluate
 
     run_id, _, _ = evaluate(job.base, job.dataset, clips=job.clips, cfg=job.eval_cfg, seed=job.seed,
-                            on_status=job.on_status, argv=list(job.argv) if job.argv is not None else None,
+                            on_event=job.on_event, argv=list(job.argv) if job.argv is not None else None,
                             parent_runs=(job.ablation,), extra_config={"ablate": job.tag})
     return run_id
 
@@ -592,15 +594,15 @@ class CellTask:
         return Cell(self.assignments).label
 
 
-def run_cell_task(task: CellTask, on_status: Callable[[str], None] | None = None) -> dict:
+def run_cell_task(task: CellTask, on_event: Events | None = None) -> dict:
     """Run one cell × seed where this function runs (the driver or a Ray worker); returns
-    its per-seed result row (see :func:`_run_cell`). Never raises for a failing cell."""
+    its per-seed result row (see :func:`_run_cell`). Never raises for a failing cell.
+    ``on_event``: a "status" naming the cell, then the cell's own events."""
     import os
 
     from rad2cli.paths import home
 
-    if on_status:
-        on_status(f"cell {task.position[0] + 1}/{task.position[1]} {task.label} seed {task.seed}")
+    emit(on_event, "status", text=f"cell {task.position[0] + 1}/{task.position[1]} {task.label} seed {task.seed}")
     if Path(task.home) != home().resolve():  # a worker started elsewhere: write where the driver reads
         os.environ["RAD2_HOME"] = task.home
     try:
@@ -612,7 +614,7 @@ def run_cell_task(task: CellTask, on_status: Callable[[str], None] | None = None
         cell = Cell(tuple(task.assignments))
         job = CellJob(ablation=task.ablation, base=task.base, cell=cell, seed=task.seed, dataset=task.dataset,
                       clips=task.clips, budget=task.budget, eval_cfg=_eval_config(tuple(task.eval_set), cell),
-                      tag=dict(task.tag), argv=task.argv, on_status=on_status)
+                      tag=dict(task.tag), argv=task.argv, on_event=on_event)
     except Exception as e:  # noqa: BLE001 - reported as the cell's failure, like the runner's own
         return {"run": "", "status": "failed", "reused": False, "error": f"{type(e).__name__}: {e}".splitlines()[0][:300]}
     return _run_cell(runner, job, None, task.clips_group, task.planner)
@@ -644,8 +646,8 @@ def write_outputs(run, cfg: AblateConfig, base_id: str, summary, results) -> Non
         run.log_metrics(j, {f"ablation/{m}": r[m] for m in TABLE_METRICS if math.isfinite(r[m])})
 
 
-def ablate(cfg: AblateConfig, *, resume: str | None = None, fresh: bool = False, on_status=None, argv=None,
-           backend: str = "local", ray_address: str | None = None, workers: int | None = None):
+def ablate(cfg: AblateConfig, *, resume: str | None = None, fresh: bool = False, on_event: Events | None = None,
+           argv=None, backend: str = "local", ray_address: str | None = None, workers: int | None = None):
     """Run (or resume) an ablation; returns (ablation run id, summary table, per-seed results table).
 
     ``backend``: where the cells still to run go (``local``: one after the other in this
@@ -653,7 +655,9 @@ def ablate(cfg: AblateConfig, *, resume: str | None = None, fresh: bool = False,
     ``ray_address`` names a cluster). The table does not depend on it.
 
     Bad input (unknown run, dataset, key or value; a base run without a generator; a bad
-    backend) is refused before anything runs; a cell that fails is a row with status ``failed``."""
+    backend) is refused before anything runs; a cell that fails is a row with status ``failed``.
+    ``on_event`` (rad2cli.events): a "status" per cell reused, started and done, and the
+    events of the cells run in this process."""
     import pandas as pd
 
     from rad2cli.backends import LocalBackend, make_backend
@@ -691,8 +695,8 @@ def ablate(cfg: AblateConfig, *, resume: str | None = None, fresh: bool = False,
         rows: dict[int, dict] = {}
         for i, (cell, _, seed, key) in enumerate(jobs):
             if key in done:
-                if on_status:
-                    on_status(f"cell {i + 1}/{len(jobs)} {cell.label} seed {seed}: reusing {done[key]['id']}")
+                emit(on_event, "status",
+                     text=f"cell {i + 1}/{len(jobs)} {cell.label} seed {seed}: reusing {done[key]['id']}")
                 rows[i] = _run_cell(runner, None, done[key], cfg.clips_group, cfg.planner)
         root = str(home().resolve())
         tasks = [CellTask(runner=cfg.runner, ablation=run.id, base=base["id"], assignments=jobs[i][0].assignments,
@@ -705,18 +709,16 @@ def ablate(cfg: AblateConfig, *, resume: str | None = None, fresh: bool = False,
         def arrived(j: int, row: dict) -> None:
             i = todo[j]
             rows[i] = row
-            if on_status:
-                what = "done" if row["status"] == "finished" else f"failed: {row['error']}"
-                on_status(f"cell {i + 1}/{len(jobs)} {tasks[j].label} seed {tasks[j].seed} {what}")
+            what = "done" if row["status"] == "finished" else f"failed: {row['error']}"
+            emit(on_event, "status", text=f"cell {i + 1}/{len(jobs)} {tasks[j].label} seed {tasks[j].seed} {what}")
 
         if tasks:
             if pool.name == "local":  # the same function in this process, with its progress messages
-                fn = functools.partial(run_cell_task, on_status=on_status)
+                fn = functools.partial(run_cell_task, on_event=on_event)
             else:
                 fn = run_cell_task
-                if on_status:
-                    on_status(f"{len(tasks)} cell runs on {pool.name} ({pool.num_workers} worker"
-                              f"{'s' if pool.num_workers != 1 else ''})")
+                emit(on_event, "status", text=f"{len(tasks)} cell runs on {pool.name} ({pool.num_workers} worker"
+                                              f"{'s' if pool.num_workers != 1 else ''})")
             try:
                 pool.map(fn, tasks, on_result=arrived)
             except Exception as e:  # noqa: BLE001 - e.g. a worker that kept dying: its cells are reported failed

@@ -152,6 +152,10 @@ class RayBackend:
         actor = self._ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=self.max_retries)(_Worker)
         self._workers = [actor.remote(env) for _ in range(self.num_workers)]
 
+    def put(self, obj):
+        """``obj`` in the object store, once; tasks that name the reference share it."""
+        return self._ray.put(obj)
+
     def worker_pids(self) -> list[int]:
         """The workers' process ids (for tests that kill one)."""
         return self._ray.get([w.pid.remote() for w in self._workers])

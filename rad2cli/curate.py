@@ -31,6 +31,7 @@ import pandas as pd
 
 from rad2cli.data.objectives import OBJECTIVES
 from rad2cli.errors import Rad2InputError
+from rad2cli.events import Events, emit
 from rad2cli.sim.defaults import AGENTS, H_REUSE
 
 SPLITS = ("train", "eval")
@@ -228,9 +229,10 @@ def _record(path: Path, run_id: str, stds: np.ndarray, threshold: float, traces)
 
 
 def curate(dataset: str, generator_run: str, cfg: CurateConfig = CurateConfig(), *, name: str | None = None,
-           seed: int = 0, on_progress=None, argv=None):
+           seed: int = 0, on_event: Events | None = None, argv=None):
     """Screen ``dataset`` with the generator of ``generator_run``; returns (run id, curated
-    dataset, per-clip table, report table)."""
+    dataset, per-clip table, report table). ``on_event`` (rad2cli.events): "stage" curate:
+    rollouts (the clips screened), then an "advance" per chunk of clips rolled out."""
     from rad2cli.data.store import open_dataset, write_dataset
     from rad2cli.evaluate import _checkpoint
     from rad2cli.models.checkpoint import load_generator
@@ -261,9 +263,10 @@ def curate(dataset: str, generator_run: str, cfg: CurateConfig = CurateConfig(),
             local=[(GeneratorPlanner(gen, cfg.candidates, cfg.sample_steps, seed=seed), "uniform", True)],
             remote=[PlannerSpec("generator", "uniform", True, checkpoint=str(Path(ckpt).resolve()),
                                 candidates=cfg.candidates, steps=cfg.sample_steps)])
+        emit(on_event, "stage", name="curate: rollouts", total=len(ids), unit="clips")
         rollouts, traces, _ = closed_loop(cfg=env_cfg, **work, backend=backend,
                                           seed=seed, record=cfg.record, batch=cfg.batch, rollouts=cfg.rollouts,
-                                          on_chunk=on_progress)
+                                          on_event=on_event)
         table = split(screen(clip_statistics(rollouts), cfg.screen), cfg.eval_clips, seed)
         subsets = subsets_of(table)
         kept_ids = [c for c in ids if c in set(table.clip_id[table.drop_reason == ""])]

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from rad2cli.events import Events, emit
+
 
 @dataclass(frozen=True)
 class DemoConfig:
@@ -46,18 +48,22 @@ class DemoConfig:
     stages: tuple[str, ...] = field(default=("ingest", "pretrain", "eval", "curate", "rl", "ablate"))
 
 
-def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_stage=None, on_event=None):
+def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | None = None):
     """Returns a dict: dataset, pretrain, eval (run ids), open_loop / closed_loop tables,
-    and when those stages ran curated (dataset ref), curate, rl, rl_headline, ablate."""
+    and when those stages ran curated (dataset ref), curate, rl, rl_headline, ablate.
+
+    ``on_event`` (rad2cli.events): a "stage" as each step of the chain starts, and the
+    events of the step (passed on to ingest, pretrain, eval, curate, rl and ablate)."""
     from rad2cli.evaluate import EvalConfig, evaluate
     from rad2cli.ingest import ingest_synthetic
     from rad2cli.pretrain import PretrainConfig, pretrain
 
-    stage = on_stage or (lambda s: None)
-    ev = on_event or (lambda kind, info: None)
+    def stage(name: str) -> None:
+        emit(on_event, "stage", name=name, total=None, unit="")
+
     out = {}
     stage(f"ingest: {cfg.clips} synthetic clips")
-    ds, _ = ingest_synthetic(cfg.name, cfg.clips, seed, workers=2)
+    ds, _ = ingest_synthetic(cfg.name, cfg.clips, seed, workers=2, on_event=on_event)
     out["dataset"] = ds.ref
     stage(f"pretrain on {ds.ref}")
     pcfg = PretrainConfig(epochs=cfg.epochs, max_steps=cfg.max_steps, val_clips=cfg.val_clips)
@@ -65,7 +71,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_stage=None, on_ev
     out["pretrain"] = prun
     stage(f"eval of {prun}")
     erun, ol, cl = evaluate(prun, ds.ref, clips=cfg.eval_clips, cfg=EvalConfig(candidates=cfg.candidates), seed=seed,
-                            on_status=stage)
+                            on_event=on_event)
     out.update(eval=erun, open_loop=ol, closed_loop=cl)
     if "curate" not in cfg.stages:
         return out
@@ -74,7 +80,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_stage=None, on_ev
     stage(f"curate {ds.ref} with {prun}")
     crun, cds, _, rep = curate(ds.ref, prun, CurateConfig(rollouts=cfg.curate_rollouts, candidates=cfg.curate_candidates,
                                                           eval_clips=cfg.curate_eval_clips), seed=seed,
-                                on_progress=lambda n: ev("advance", n))
+                                on_event=on_event)
     out.update(curate=crun, curated=cds.ref, curation=rep)
     if "rl" not in cfg.stages:
         return out
@@ -88,7 +94,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_stage=None, on_ev
                                                               eval_clips=cfg.rl_eval_clips,
                                                               scorer_clips=cfg.rl_scorer_clips,
                                                               scorer_steps=cfg.rl_scorer_steps),
-                             seed=seed, on_event=lambda kind, info: stage(info) if kind == "status" else ev(kind, info))
+                             seed=seed, on_event=on_event)
     out.update(rl=rrun, rl_headline=head)
     if "ablate" not in cfg.stages or not cfg.ablate_M:
         return out
@@ -97,6 +103,6 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_stage=None, on_ev
     stage(f"ablate: {rrun} at M = {', '.join(map(str, cfg.ablate_M))}")
     arun, table, _ = ablate(AblateConfig(base=rrun, grid=(("candidates", tuple(map(str, cfg.ablate_M))),),
                                          dataset=f"{cds.version_ref}:eval", seed=seed,
-                                         eval_set=("baselines=", "record=0")), on_status=stage)
+                                         eval_set=("baselines=", "record=0")), on_event=on_event)
     out.update(ablate=arun, ablation=table)
     return out

@@ -18,6 +18,7 @@ import pandas as pd
 import torch
 
 from rad2cli.errors import Rad2InputError
+from rad2cli.events import Events, emit
 from rad2cli.sim.defaults import AGENTS, H_REUSE
 
 
@@ -142,11 +143,13 @@ def open_loop(gen, clips, cfg: EvalConfig, seed: int) -> pd.DataFrame:
 
 
 def evaluate(run_id: str, dataset: str | None = None, *, clips: int | None = None, cfg: EvalConfig = EvalConfig(),
-             seed: int = 0, on_status=None, argv=None, parent_runs: tuple[str, ...] = (), extra_config: dict | None = None):
+             seed: int = 0, on_event: Events | None = None, argv=None, parent_runs: tuple[str, ...] = (),
+             extra_config: dict | None = None):
     """Evaluate the generator of run ``run_id``; returns (eval run id, open-loop table, closed-loop table).
 
     ``parent_runs``: further runs named as parents before ``run_id`` (e.g. the ablation that
-    asked for this eval); ``extra_config``: merged into the eval run's config (e.g. the cell key)."""
+    asked for this eval); ``extra_config``: merged into the eval run's config (e.g. the cell key).
+    ``on_event`` (rad2cli.events): a "status" as the open and the closed loop start."""
     from rad2cli.data.store import open_dataset
     from rad2cli.models.checkpoint import load_generator
     from rad2cli.models.planner import GeneratorPlanner
@@ -179,8 +182,7 @@ def evaluate(run_id: str, dataset: str | None = None, *, clips: int | None = Non
                    argv=argv) as run:
         (run.path / "clips.json").write_text(json.dumps(ids))
         clips_all = ds.clips(ids)
-        if on_status:
-            on_status(f"open loop on {len(ids)} clips")
+        emit(on_event, "status", text=f"open loop on {len(ids)} clips")
         ol = open_loop(gen, clips_all, cfg, seed)
         planner = GeneratorPlanner(gen, cfg.candidates, cfg.sample_steps, seed=seed, discriminator=disc,
                                    name="rad2" if disc is not None else None)
@@ -191,8 +193,7 @@ def evaluate(run_id: str, dataset: str | None = None, *, clips: int | None = Non
                       "uniform", False)]
             if backend.name != "local":
                 raise Rad2InputError("rl runs are evaluated on the local backend", field="backend")
-        if on_status:
-            on_status(f"closed loop: {', '.join([planner.name] + [b.name for b in baselines])}")
+        emit(on_event, "status", text=f"closed loop: {', '.join([planner.name] + [b.name for b in baselines])}")
         work = closed_loop_inputs(
             backend, ds, ids, clips_all,
             local=[(planner, "argmax" if disc is not None else "uniform", True)] + extra

@@ -9,6 +9,7 @@ from typing import Callable, Iterator
 from rad2cli.data.clip import Clip
 from rad2cli.data.store import Dataset, write_dataset
 from rad2cli.errors import Rad2InputError
+from rad2cli.events import Events, emit
 from rad2cli.tracking.runs import start_run
 
 REAL_SOURCES = ("av2", "av2-sensor", "womd", "scenarionet")
@@ -29,17 +30,21 @@ def _reader(source: str) -> Callable[..., Iterator[Clip]]:
 
 
 def ingest_synthetic(name: str, num_clips: int, seed: int, *, root_runs=None, root_datasets=None,
-                     on_clip=None, workers: int = 1) -> tuple[Dataset, str]:
-    """Generate ``num_clips`` synthetic clips and write them as dataset ``name``."""
+                     on_event: Events | None = None, workers: int = 1) -> tuple[Dataset, str]:
+    """Generate ``num_clips`` synthetic clips and write them as dataset ``name``.
+
+    ``on_event`` (rad2cli.events): "stage" generating (``num_clips`` clips), then
+    "advance" {"n": 1} as each clip is written."""
     from rad2cli.data.sources import synthetic
 
     if num_clips < 1:
         raise Rad2InputError("--clips must be at least 1", field="clips")
     params = {"clips": num_clips, "seed": seed}
+    emit(on_event, "stage", name="generating", total=num_clips, unit="clips")
     with start_run("ingest synthetic", config=params, seed=seed, root=root_runs) as run:
         clips = _generate_parallel(num_clips, seed, workers) if workers > 1 else synthetic.generate(num_clips, seed)
         ds = write_dataset(name, clips, source="synthetic", params=params, run_id=run.id,
-                           root=root_datasets, on_clip=on_clip)
+                           root=root_datasets, on_event=on_event)
         run.update(outputs={"datasets": [ds.ref]})
         run.log_metrics(0, {"clips": len(ds)})
         return ds, run.id
@@ -78,10 +83,11 @@ def die_with_parent(parent_pid: int) -> None:
 
 
 def ingest_path(source: str, path: Path, name: str, *, root_runs=None, root_datasets=None,
-                on_clip=None, verify_crc: bool = True) -> tuple[Dataset, str]:
+                on_event: Events | None = None, verify_crc: bool = True) -> tuple[Dataset, str]:
     """Read real logs from a file or folder and write them as dataset ``name``.
 
-    ``verify_crc`` (womd only): check each TFRecord payload's CRC-32C.
+    ``verify_crc`` (womd only): check each TFRecord payload's CRC-32C. ``on_event``
+    (rad2cli.events): "stage" reading SOURCE (total unknown), then "advance" {"n": 1} per clip.
     """
     read = _reader(source)
     path = Path(path)
@@ -91,9 +97,10 @@ def ingest_path(source: str, path: Path, name: str, *, root_runs=None, root_data
     kwargs: dict = {}
     if source == "womd":
         params["verify_crc"] = kwargs["verify_data_crc"] = bool(verify_crc)
+    emit(on_event, "stage", name=f"reading {source}", total=None, unit="clips")
     with start_run(f"ingest {source}", config=params, root=root_runs) as run:
         ds = write_dataset(name, read(path, **kwargs), source=source, params=params, run_id=run.id,
-                           root=root_datasets, on_clip=on_clip)
+                           root=root_datasets, on_event=on_event)
         run.update(outputs={"datasets": [ds.ref]})
         run.log_metrics(0, {"clips": len(ds)})
         return ds, run.id

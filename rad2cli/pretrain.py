@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from rad2cli.errors import Rad2InputError
+from rad2cli.events import Events, emit
 from rad2cli.models.encoders import ModelConfig
 from rad2cli.samples import AugmentConfig, SampleSet, SampleSource, chunked_order, draw, fixed_chunks
 from rad2cli.sim.metrics import displacement_errors
@@ -167,12 +168,12 @@ class PretrainRecipe:
     optimiser steps (stopping at ``total`` steps); ``validate()`` returns the validation
     metrics; ``save_checkpoint(epoch, val)`` writes last (and best) weights and the training
     state; ``cleanup()`` closes the live recording. ``run`` is the tracking run (metrics,
-    checkpoints folder); ``on_event(kind, info)`` reports progress.
+    checkpoints folder); ``on_event`` gets "start", "step" and "epoch" (rad2cli.events).
     """
 
     STATE_FILE = "training_state.pt"
 
-    def __init__(self, cfg: PretrainConfig, run, *, seed: int, on_event=None):
+    def __init__(self, cfg: PretrainConfig, run, *, seed: int, on_event: Events | None = None):
         self.cfg, self.run, self.seed, self.on_event = cfg, run, int(seed), on_event
         self.epoch = 0  # next epoch to train
         self.step = 0
@@ -181,9 +182,8 @@ class PretrainRecipe:
         self.t0 = time.perf_counter()
         self.live = None
 
-    def _emit(self, kind: str, info) -> None:
-        if self.on_event:
-            self.on_event(kind, info)
+    def _emit(self, kind: str, info: dict) -> None:
+        emit(self.on_event, kind, **info)
 
     # ------------------------------------------------------------------ setup
 
@@ -301,8 +301,10 @@ class PretrainRecipe:
 
 
 def pretrain(dataset: str | None, cfg: PretrainConfig | None = None, *, seed: int | None = 0,
-             resume: str | None = None, on_event=None, argv: list[str] | None = None) -> str:
-    """Train the generator on ``dataset``; returns the run id. ``on_event(kind, info)`` reports progress.
+             resume: str | None = None, on_event: Events | None = None, argv: list[str] | None = None) -> str:
+    """Train the generator on ``dataset``; returns the run id. ``on_event`` (rad2cli.events):
+    a "stage" with an "advance" per chunk for indexing each sample stream, then the recipe's
+    "start", "step" and "epoch".
 
     ``resume``: continue that pretrain run from its last checkpoint, on its dataset, split
     and seed; ``cfg`` None then means the resumed run's config (:func:`resume_config`
@@ -342,7 +344,7 @@ def pretrain(dataset: str | None, cfg: PretrainConfig | None = None, *, seed: in
     with start_run("pretrain", config=config, seed=seed, parents=parents, argv=argv) as run:
         (run.path / "split.json").write_text(json.dumps({"train": train_ids, "val": val_ids}))
         recipe = PretrainRecipe(cfg, run, seed=seed, on_event=on_event)
-        train, val = _sources(ds, train_ids, val_ids, cfg, recipe._emit)
+        train, val = _sources(ds, train_ids, val_ids, cfg, on_event)
         run.update(samples={"train": len(train), "val": len(val),
                             "val_evaluated": min(cfg.val_samples, len(val))})
         try:
@@ -359,20 +361,18 @@ def pretrain(dataset: str | None, cfg: PretrainConfig | None = None, *, seed: in
         return run.id
 
 
-def _sources(ds, train_ids, val_ids, cfg: PretrainConfig, emit) -> tuple[SampleSource, SampleSource]:
+def _sources(ds, train_ids, val_ids, cfg: PretrainConfig, on_event: Events | None) -> tuple[SampleSource, SampleSource]:
     """Training and validation sample streams (indexing reads every clip once), with the
     generator's default raster geometry."""
     from rad2cli.sim.types import BEVConfig
 
     bev_cfg = BEVConfig()
-
-    def progress(what):
-        return lambda done, n: emit("status", f"indexing {what} samples: {done}/{n} clips")
-
+    emit(on_event, "stage", name="indexing training samples", total=len(train_ids), unit="clips")
     train = SampleSource(ds.clips, train_ids, cfg.sample_every, bev_cfg=bev_cfg, chunk_clips=cfg.chunk_clips,
-                         on_progress=progress("training"))
+                         on_event=on_event)
+    emit(on_event, "stage", name="indexing validation samples", total=len(val_ids), unit="clips")
     val = SampleSource(ds.clips, val_ids, cfg.sample_every, bev_cfg=bev_cfg, chunk_clips=cfg.chunk_clips,
-                       on_progress=progress("validation"))
+                       on_event=on_event)
     return train, val
 
 

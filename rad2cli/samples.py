@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from rad2cli.errors import Rad2InputError
+from rad2cli.events import Events, emit
 from rad2cli.geometry import to_local, to_world, wrap_angle
 from rad2cli.sim.bev_codec import decode, to_planar
 from rad2cli.sim.observation import build_observation, logged_future
@@ -117,12 +118,12 @@ def sample_steps(scene: SceneBatch, every: int, plan: PlanConfig = PlanConfig(),
 
 def build_samples(clips, every: int, *, bev_cfg: BEVConfig = BEVConfig(), obs_cfg: ObsConfig = ObsConfig(),
                   plan: PlanConfig = PlanConfig(), min_future: int = 1, cache: bool = False,
-                  on_clip=None) -> SampleSet:
+                  on_event: Events | None = None) -> SampleSet:
     """Every ``every``-th step of each clip with at least ``min_future`` logged future waypoints.
 
     ``cache``: rasterise every sample's reference now and keep it (131 kB a sample at the
-    defaults); otherwise draws rasterise what they need. ``on_clip(s)`` reports progress
-    of the caching.
+    defaults); otherwise draws rasterise what they need. ``on_event`` gets "advance"
+    {"n": 1} per clip cached (rad2cli.events).
     """
     scene = pack_scenes(clips)
     chosen = sample_steps(scene, every, plan, min_future)
@@ -142,8 +143,7 @@ def build_samples(clips, every: int, *, bev_cfg: BEVConfig = BEVConfig(), obs_cf
                     bev = np.empty((n,) + piece.shape[1:], piece.dtype)
                 bev[lo:lo + len(steps)] = piece
                 lo += len(steps)
-            if on_clip is not None:
-                on_clip(s)
+            emit(on_event, "advance", n=1)
         ss.bev = bev
     return ss
 
@@ -222,12 +222,13 @@ class SampleSource:
     each sample's clip in ``clip_ids``, ``step`` (N,) its step, ordered by clip then step.
     :meth:`draw` takes global sample indices and a chunk assignment of the clips
     (:func:`chunked_order`, :func:`fixed_chunks`); it loads the chunks it needs, keeping the
-    two most recent. Peak memory: two chunks of clips plus one batch.
+    two most recent. Peak memory: two chunks of clips plus one batch. ``on_event`` gets
+    "advance" {"n": clips} per chunk indexed (rad2cli.events).
     """
 
     def __init__(self, load: Callable[[list[str]], Sequence], clip_ids: Sequence[str], every: int, *,
                  bev_cfg: BEVConfig = BEVConfig(), obs_cfg: ObsConfig = ObsConfig(), plan: PlanConfig = PlanConfig(),
-                 chunk_clips: int = 64, min_future: int = 1, on_progress=None):
+                 chunk_clips: int = 64, min_future: int = 1, on_event: Events | None = None):
         if chunk_clips < 1:
             raise Rad2InputError("chunk_clips must be at least 1", field="chunk_clips")
         self.load, self.clip_ids, self.every = load, list(clip_ids), int(every)
@@ -239,8 +240,7 @@ class SampleSource:
             for s, st in enumerate(sample_steps(scene, self.every, plan, self.min_future)):
                 clip.append(np.full(len(st), lo + s, np.int64))
                 step.append(st.astype(np.int64))
-            if on_progress is not None:
-                on_progress(min(lo + self.chunk_clips, len(self.clip_ids)), len(self.clip_ids))
+            emit(on_event, "advance", n=min(self.chunk_clips, len(self.clip_ids) - lo))
         self.clip = np.concatenate(clip) if clip else np.zeros(0, np.int64)
         self.step = np.concatenate(step) if step else np.zeros(0, np.int64)
         if len(self.step) == 0:

@@ -10,6 +10,7 @@ import numpy as np
 
 from rad2cli.data.store import open_dataset
 from rad2cli.errors import Rad2InputError
+from rad2cli.events import Events, emit
 from rad2cli.sim.env import EnvConfig
 from rad2cli.tracking.runs import start_run
 
@@ -135,10 +136,11 @@ class ChunkResult:
     results: list
 
 
-_WORKER_CACHE: dict[str, dict] = {"datasets": {}, "providers": {}, "planners": {}}
+_WORKER_CACHE: dict[str, dict] = {"datasets": {}, "providers": {}, "planners": {}, "scenes": {}}
 """Per-process caches of a worker (datasets, reference-BEV providers, built planners),
-kept between tasks; a few entries each (oldest dropped first)."""
-_CACHE_ENTRIES = {"datasets": 4, "providers": 2, "planners": 8}
+kept between tasks; a few entries each (oldest dropped first). "scenes": packed scenes
+of RL workers (the driver's train scene)."""
+_CACHE_ENTRIES = {"datasets": 4, "providers": 2, "planners": 8, "scenes": 2}
 
 
 def _cached(kind: str, key, build):
@@ -266,7 +268,7 @@ def closed_loop_inputs(backend, dataset, clip_ids, clips, local: list, remote: l
 
 
 def closed_loop(clips, planners, cfg, *, seed: int = 0, record: int = 0, batch: int = 64, rollouts: int = 1,
-                groups: dict[str, str] | None = None, on_chunk=None, record_candidates: bool = False,
+                groups: dict[str, str] | None = None, on_event: Events | None = None, record_candidates: bool = False,
                 keep_results: bool = False, backend=None, dataset=None, clip_ids=None):
     """Roll each planner out on ``clips`` in chunks of about ``batch`` environments.
 
@@ -282,7 +284,8 @@ def closed_loop(clips, planners, cfg, *, seed: int = 0, record: int = 0, batch: 
     ``clips=None``); a backend other than local needs these and PlannerSpecs (workers
     read clips and checkpoints themselves). Returns (rollouts table in planner order,
     traces, results) with ``results`` the (planner name, scene, RolloutResult) triples
-    when ``keep_results`` (else empty).
+    when ``keep_results`` (else empty). ``on_event`` gets "advance" {"n": clips × planners}
+    as each chunk arrives (rad2cli.events).
     """
     import pandas as pd
 
@@ -304,8 +307,10 @@ def closed_loop(clips, planners, cfg, *, seed: int = 0, record: int = 0, batch: 
     specs = chunk_specs(ids, planners, cfg, seed=seed, record=record, batch=batch, rollouts=rollouts, groups=groups,
                         record_candidates=record_candidates, keep_results=keep_results, dataset_path=path,
                         clips=clips)
-    done = backend.map(run_chunk, specs,
-                       on_result=(lambda i, r: on_chunk(len(specs[i].clip_ids))) if on_chunk is not None else None)
+    def arrived(i: int, _) -> None:  # chunk i: its clips, each by every planner
+        emit(on_event, "advance", n=len(specs[i].clip_ids) * len(planners))
+
+    done = backend.map(run_chunk, specs, on_result=arrived if on_event is not None else None)
     tables = [t for k in range(len(planners)) for r in done for t in r.tables[k:k + 1]]
     traces = [t for r in done for t in r.traces]
     results = [x for r in done for x in r.results]
@@ -346,8 +351,10 @@ class SimConfig:
             raise Rad2InputError("--record must be at least 0", field="record")
 
 
-def simulate(dataset: str, cfg: SimConfig = SimConfig(), *, seed: int = 0, on_progress=None, argv=None):
-    """Run each planner closed-loop on the dataset's clips; returns (run id, metrics, rollouts)."""
+def simulate(dataset: str, cfg: SimConfig = SimConfig(), *, seed: int = 0, on_event: Events | None = None, argv=None):
+    """Run each planner closed-loop on the dataset's clips; returns (run id, metrics, rollouts).
+    ``on_event`` (rad2cli.events): "stage" simulating (rollouts), clips × planners, then an
+    "advance" per chunk."""
     from rad2cli.sim.planners import make_planner
     from rad2cli.sim.results import metrics_table, write_tables
 
@@ -363,9 +370,10 @@ def simulate(dataset: str, cfg: SimConfig = SimConfig(), *, seed: int = 0, on_pr
         work = closed_loop_inputs(backend, ds, ids, ds.clips(ids) if backend.name == "local" else None,
                                   local=[(p, "argmax", True) for p in planner_objs],
                                   remote=[PlannerSpec(p, "argmax", True) for p in cfg.planners])
+        emit(on_event, "stage", name="simulating (rollouts)", total=len(ids) * len(planner_objs), unit="rollouts")
         rollouts, traces, _ = closed_loop(cfg=cfg.env, **work, backend=backend,
                                           seed=seed, record=cfg.record, batch=cfg.batch, groups=ds.objectives(),
-                                          on_chunk=lambda n: on_progress(n * len(planner_objs)) if on_progress else None)
+                                          on_event=on_event)
         metrics = metrics_table(rollouts)
         write_tables(run.path / "results", {"closed_loop": metrics, "rollouts": rollouts})
         for _, r in metrics[metrics.clips == "all"].iterrows():

@@ -189,14 +189,14 @@ def test_sim_run_on_ray_survives_a_killed_worker(ray_session, ds, monkeypatch, t
     monkeypatch.setattr(backends, "make_backend", spy)
     killed = []
 
-    def on_progress(n):
-        if made and not killed:
+    def on_event(kind, info):  # after the first chunk arrives: kill a worker mid-run
+        if kind == "advance" and made and not killed:
             victim = made[0].pids[1]
             os.kill(victim, signal.SIGKILL)
             killed.append(victim)
 
     cfg = SimConfig(planners=("pdm", "constant_velocity"), batch=1, record=0, backend="ray", workers=2)
-    rid, m_ray, r_ray = simulate("bk", cfg, seed=7, on_progress=on_progress)
+    rid, m_ray, r_ray = simulate("bk", cfg, seed=7, on_event=on_event)
     assert killed, "no worker was killed"
     assert find_run(rid)["status"] == "finished"
     _, m_loc, r_loc = simulate("bk", SimConfig(planners=("pdm", "constant_velocity"), batch=1, record=0), seed=7)

@@ -41,7 +41,7 @@ def ablate_cmd(
 
     from rad2cli.ablate import AblateConfig, ablate, check_cell_backend, parse_grids, print_summary, resume_config
     from rad2cli.cli.common import console
-    from rad2cli.cli.progress import progress
+    from rad2cli.cli.progress import progress, progress_events
     from rad2cli.errors import Rad2InputError
     from rad2cli.overrides import apply_overrides
 
@@ -60,8 +60,8 @@ def ablate_cmd(
         cfg = AblateConfig(base=base, grid=parse_grids(grid, preset), dataset=dataset, clips=clips, seeds=seeds,
                            seed=seed, budget=budget, clips_group=clips_group, planner=planner, eval_set=tuple(set_))
     with progress("ablating") as prog:
-        run_id, summary, results = ablate(cfg, resume=resume, fresh=fresh, on_status=prog.stage, argv=sys.argv,
-                                          backend=backend, ray_address=ray_address, workers=workers)
+        run_id, summary, results = ablate(cfg, resume=resume, fresh=fresh, on_event=progress_events(prog),
+                                          argv=sys.argv, backend=backend, ray_address=ray_address, workers=workers)
     con = console()
     print_summary(summary, cfg.keys, title=f"ablation {run_id} (clips {cfg.clips_group})", console=con)
     reused = int(results["reused"].sum())

@@ -40,7 +40,7 @@ def curate_cmd(
     import sys
 
     from rad2cli.cli.common import console
-    from rad2cli.cli.progress import progress
+    from rad2cli.cli.progress import progress, progress_events
     from rad2cli.curate import CurateConfig, ScreenConfig, curate
     from rad2cli.sim.results import print_table
 
@@ -51,7 +51,7 @@ def curate_cmd(
                                            rho_max=rho_max))
     with progress("curate: rollouts") as prog:
         run_id, ds, table, rep = curate(dataset, generator, cfg, name=name, seed=seed, argv=sys.argv,
-                                        on_progress=lambda n: prog.advance(n))
+                                        on_event=progress_events(prog))
     con = console()
     print_table(rep, title=f"curation — run {run_id} → dataset {ds.ref}", console=con)
     con.print(f"subsets: {', '.join(f'{ds.ref}:{k}' for k in ds.subsets)}")

@@ -35,7 +35,7 @@ def demo(
 
     if clips < 2 or not 1 <= val_clips < clips:
         raise Rad2InputError("need --clips ≥ 2 and 1 ≤ --val-clips < --clips", field="val_clips")
-    from rad2cli.cli.progress import progress
+    from rad2cli.cli.progress import progress, progress_events
 
     t0 = time.perf_counter()
     cfg = DemoConfig(clips=clips, val_clips=val_clips, epochs=epochs, max_steps=max_steps, eval_clips=eval_clips,
@@ -47,28 +47,16 @@ def demo(
                       curate_rollouts=3, curate_candidates=8, curate_eval_clips=12, rl_batches=3, rl_clips_per_batch=4,
                       rl_eval_clips=None, ablate_M=(4, 8))
     with progress("demo", transient=False) as prog:
-        def event(kind, info):
-            if kind == "status":
-                prog.stage(info)
-            elif kind == "start" and "train_samples" in info:
-                prog.update(total=info["total"], completed=info.get("done", 0),
-                            description=f"pretrain: {info['total']} steps on {info['train_samples']} samples")
-            elif kind == "start":  # rl
-                prog.update(total=info["total"], completed=info.get("done", 0), description="rl batches")
-            elif kind == "batch":
-                prog.update(completed=info["batch"], info=f"rollout CR {info['rollout/collision_rate']:.2f}")
-            elif kind == "advance":  # curation: clips rolled out
-                prog.advance(info)
-            elif kind == "step":
-                prog.update(completed=info["step"], info=f"loss {info['loss']:.3f}")
-            elif kind == "epoch":
-                prog.print(f"epoch {info['epoch']}: val ADE {info['val/ade']:.3f} m, FDE {info['val/fde']:.3f} m")
+        def start(info):  # pretrain's steps or rl's batches
+            what = (f"pretrain: {info['total']} steps on {info['train_samples']} samples" if "train_samples" in info
+                    else "rl batches")
+            prog.update(total=info["total"], completed=info.get("done", 0), description=what)
 
-        def stage(s):  # a new stage: the step counter of the previous one no longer applies
-            prog.reset()
-            prog.stage(s)
-
-        out = run_demo(cfg, seed=seed, on_stage=stage, on_event=event)
+        out = run_demo(cfg, seed=seed, on_event=progress_events(
+            prog, start=start,
+            batch=lambda e: prog.update(completed=e["batch"], info=f"rollout CR {e['rollout/collision_rate']:.2f}"),
+            step=lambda e: prog.update(completed=e["step"], info=f"loss {e['loss']:.3f}"),
+            epoch=lambda e: prog.print(f"epoch {e['epoch']}: val ADE {e['val/ade']:.3f} m, FDE {e['val/fde']:.3f} m")))
     con = console()
     print_table(out["open_loop"], title="open loop (held-out clips)", console=con)
     print_table(out["closed_loop"], title="closed loop in BEV-Warp (held-out clips)", console=con)

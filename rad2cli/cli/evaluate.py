@@ -40,11 +40,11 @@ def eval_cmd(
     cfg = EvalConfig(candidates=candidates, sample_steps=steps, h_reuse=h_reuse, agents=agents, replan_ttc_s=replan_ttc,
                      baselines=tuple(baseline), record=record, batch=batch,
                      backend=backend, ray_address=ray_address, workers=workers)
-    from rad2cli.cli.progress import progress
+    from rad2cli.cli.progress import progress, progress_events
 
     with progress("evaluating") as prog:
         run_id, ol, cl = evaluate(run, dataset, clips=clips, cfg=cfg, seed=seed, argv=sys.argv,
-                                  on_status=prog.stage)
+                                  on_event=progress_events(prog))
     con = console()
     print_table(ol, title=f"open loop — eval run {run_id}", console=con)
     print_table(cl, title=f"closed loop — eval run {run_id}", console=con)

@@ -26,20 +26,20 @@ def synthetic(
     """Procedural roads, IDM/MOBIL traffic and safety/efficiency scenario families (no download)."""
     from rad2cli.ingest import ingest_synthetic
 
-    from rad2cli.cli.progress import progress
+    from rad2cli.cli.progress import progress, progress_events
 
-    with progress("generating", total=clips) as prog:
-        ds, run_id = ingest_synthetic(name, clips, seed, workers=workers, on_clip=lambda c: prog.advance())
+    with progress("generating") as prog:
+        ds, run_id = ingest_synthetic(name, clips, seed, workers=workers, on_event=progress_events(prog))
     _done(ds, run_id)
 
 
 def _ingest(source: str, path: Path, name: str, **kwargs) -> None:
     from rad2cli.ingest import ingest_path
 
-    from rad2cli.cli.progress import progress
+    from rad2cli.cli.progress import progress, progress_events
 
     with progress(f"reading {source}") as prog:
-        ds, run_id = ingest_path(source, path, name, on_clip=lambda c: prog.advance(), **kwargs)
+        ds, run_id = ingest_path(source, path, name, on_event=progress_events(prog), **kwargs)
     _done(ds, run_id)
 
 

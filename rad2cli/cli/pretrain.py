@@ -27,7 +27,7 @@ def pretrain(
     import sys
 
     from rad2cli.cli.common import console
-    from rad2cli.cli.progress import progress, recipe_events
+    from rad2cli.cli.progress import progress, progress_events
     from rad2cli.errors import Rad2InputError
     from rad2cli.pretrain import PretrainConfig, model_config, pretrain as run_pretrain, resume_config, with_overrides
 
@@ -45,7 +45,7 @@ def pretrain(
     else:
         cfg = with_overrides(PretrainConfig(), **given)
     with progress("pretrain", transient=False) as prog:
-        on_event = recipe_events(
+        on_event = progress_events(
             prog, "pretrain", "step", "step", lambda e: f"loss {e['loss']:.3f}",
             epoch=lambda e: prog.print(f"epoch {e['epoch']}: val ADE {e['val/ade']:.3f} m, FDE {e['val/fde']:.3f} m, "
                                        + ", ".join(f"{k[4:]} {v:.3f}" for k, v in e.items() if k.startswith("val/min"))))

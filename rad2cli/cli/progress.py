@@ -20,6 +20,8 @@ import time
 from contextlib import contextmanager
 from typing import Callable, Iterator, TextIO
 
+from rad2cli.events import Events
+
 
 class PlainProgress:
     """Timestamped lines on ``stream``: on each stage change, on :meth:`print`, and for
@@ -120,20 +122,29 @@ class RichProgress:
         self._p.stop()
 
 
-def recipe_events(prog, name: str, counter: str, key: str, text: Callable[[dict], str] = lambda e: "",
-                  **handlers: Callable[[dict], None]) -> Callable[[str, object], None]:
-    """The ``on_event(kind, info)`` callback of a training recipe (pretrain, rl): "status"
-    starts a stage, "start" sets the counter's total and done count, a ``counter`` event
-    moves it to ``info[key]`` with ``text(info)`` beside it; other kinds go to ``handlers``."""
-    def on_event(kind, info):
-        if kind == "status":
-            prog.stage(str(info))
-        elif kind == "start":
-            prog.update(description=name, total=info["total"], completed=info["done"])
-        elif kind == counter:
-            prog.update(description=name, completed=info[key], info=text(info))
-        elif kind in handlers:
+def progress_events(prog, recipe: str | None = None, counter: str | None = None, key: str | None = None,
+                    text: Callable[[dict], str] = lambda e: "", **handlers: Callable[[dict], None]) -> Events:
+    """The ``on_event(kind, info)`` callback (:mod:`rad2cli.events`) that shows a library
+    function's events on the reporter ``prog``: "stage" starts a counter of its own (a line
+    in a log when its name differs from the current one), "advance" counts it up, "status"
+    starts a stage that keeps the counter. For a training recipe (pretrain, rl), "start"
+    sets the counter ``recipe`` to its total and done count and each ``counter`` event
+    moves it to ``info[key]`` with ``text(info)`` beside it. ``handlers`` take over the
+    kinds they name; other kinds are ignored."""
+    def on_event(kind: str, info: dict) -> None:
+        if kind in handlers:
             handlers[kind](info)
+        elif kind == "stage":
+            prog.reset()
+            prog.update(description=info["name"], total=info["total"])
+        elif kind == "advance":
+            prog.advance(info["n"])
+        elif kind == "status":
+            prog.stage(info["text"])
+        elif recipe is not None and kind == "start":
+            prog.update(description=recipe, total=info["total"], completed=info["done"])
+        elif recipe is not None and kind == counter:
+            prog.update(description=recipe, completed=info[key], info=text(info))
 
     return on_event
 

@@ -69,6 +69,12 @@ def rl_cmd(
     scorer_lr: float = typer.Option(_D.scorer_lr, "--scorer-lr", help="Supervised scorer: learning rate."),
     scorer_clips: int = typer.Option(_D.scorer_clips, "--scorer-clips", help="Supervised scorer: train clips rolled out."),
     disc_init: str = typer.Option(_D.disc_init, "--disc-init", help="Discriminator init: head (from G), random, or scorer (the supervised rule-based scorer)."),
+    backend: str = typer.Option(_D.backend, "--backend", help="Where rollout collection runs: local or ray (Ray workers)."),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", metavar="ADDR",
+                                              help="Ray cluster to join (default with --backend ray: a local instance)."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Ray workers, one CPU each (default: all CPUs Ray offers)."),
+    clips_per_task: int = typer.Option(_D.clips_per_task, "--clips-per-task",
+                                       help="Clips per rollout task (the unit of parallel work on Ray; results depend on it, not on the backend)."),
     seed: int = typer.Option(0, "--seed"),
     resume: Optional[str] = typer.Option(None, "--resume", help="Continue an rl run from its last state."),
 ):
@@ -79,7 +85,7 @@ def rl_cmd(
     import sys
 
     from rad2cli.cli.common import console
-    from rad2cli.cli.progress import progress, recipe_events
+    from rad2cli.cli.progress import progress, progress_events
     from rad2cli.errors import Rad2InputError
     from rad2cli.rl.config import RLConfig
     from rad2cli.rl.train import train_rl
@@ -94,7 +100,8 @@ def rl_cmd(
                    rho_extend=rho_extend, gen_lr=gen_lr, lag_m=lag_m, extend_ttc_s=extend_ttc, extend_efficiency_only=extend_efficiency_only, il_weight=il_weight, eval_every=eval_every, eval_clips=eval_clips,
                    val_clips=val_clips, agents=agents, disc_rl=not no_disc_rl, ogo=ogo, il_mix=not no_il_mix,
                    filter=not no_filter, entropy=not no_entropy, baselines=not no_baselines, disc_init=disc_init, scorer_steps=scorer_steps, scorer_clips=scorer_clips, scorer_lr=scorer_lr,
-                   disc_pairwise=disc_pairwise)
+                   disc_pairwise=disc_pairwise, backend=backend, ray_address=ray_address, workers=workers,
+                   clips_per_task=clips_per_task)
     if resume is not None:  # the resumed run's settings, except those given on this command line
         from dataclasses import fields, replace
 
@@ -108,8 +115,8 @@ def rl_cmd(
         keep = {k: (tuple(v) if isinstance(v, list) else v) for k, v in old.items() if k in names}
         cfg = replace(RLConfig(**keep), **{k: getattr(cfg, k) for k in _FLAG_FIELDS if _FLAG_FIELDS[k] in given})
     with progress("rl") as prog:
-        on_event = recipe_events(prog, "rl", "batch", "batch",
-                                 lambda e: f"reward {e['rollout/reward_mean']:.2f} CR {e['rollout/collision_rate']:.2f}")
+        on_event = progress_events(prog, "rl", "batch", "batch",
+                                   lambda e: f"reward {e['rollout/reward_mean']:.2f} CR {e['rollout/collision_rate']:.2f}")
         run_id, table, head = train_rl(dataset, generator, cfg, seed=seed, resume=resume, on_event=on_event,
                                        argv=sys.argv)
     con = console()
@@ -127,6 +134,7 @@ _FLAG_FIELDS = {  # RLConfig field -> the CLI parameter that sets it
     "rho_extend": "rho_extend", "gen_lr": "gen_lr", "lag_m": "lag_m", "extend_ttc_s": "extend_ttc", "extend_efficiency_only": "extend_efficiency_only", "il_weight": "il_weight", "eval_every": "eval_every", "eval_clips": "eval_clips",
     "val_clips": "val_clips", "agents": "agents", "disc_rl": "no_disc_rl", "ogo": "ogo", "il_mix": "no_il_mix",
     "filter": "no_filter", "entropy": "no_entropy", "baselines": "no_baselines", "disc_init": "disc_init", "scorer_steps": "scorer_steps", "scorer_clips": "scorer_clips", "scorer_lr": "scorer_lr", "disc_pairwise": "disc_pairwise",
+    "backend": "backend", "ray_address": "ray_address", "workers": "workers", "clips_per_task": "clips_per_task",
 }
 
 

@@ -40,10 +40,10 @@ def run(
     cfg = SimConfig(planners=tuple(planner), clips=clips, scenario=scenario, record=record, batch=batch,
                     env=EnvConfig(h_reuse=h_reuse, agents=agents, replan_ttc_s=replan_ttc),
                     backend=backend, ray_address=ray_address, workers=workers)
-    from rad2cli.cli.progress import progress
+    from rad2cli.cli.progress import progress, progress_events
 
     with progress("simulating (rollouts)") as prog:
-        run_id, metrics, _ = simulate(dataset, cfg, seed=seed, argv=sys.argv, on_progress=prog.advance)
+        run_id, metrics, _ = simulate(dataset, cfg, seed=seed, argv=sys.argv, on_event=progress_events(prog))
     print_table(metrics, title=f"closed loop — run {run_id}", console=console())
 
 

@@ -28,6 +28,7 @@ from rad2cli import __version__
 from rad2cli.data.clip import Clip
 from rad2cli.data.schema import SCHEMA_VERSION, SCHEMAS, check_table_schema, clips_to_tables, tables_to_clips, validate_clip
 from rad2cli.errors import Rad2InputError
+from rad2cli.events import Events, emit
 from rad2cli.paths import check_inside, check_name, datasets_dir, disk_full_error, is_disk_full, is_inside
 
 TABLES = ("clips", "tracks", "map")
@@ -62,7 +63,7 @@ def write_dataset(
     run_id: str | None = None,
     root: Path | None = None,
     chunk_clips: int = DEFAULT_CHUNK_CLIPS,
-    on_clip=None,
+    on_event: Events | None = None,
     subsets: dict[str, list[str]] | None = None,
     extra: dict | None = None,
     extra_tables: dict[str, pa.Table] | None = None,
@@ -70,7 +71,7 @@ def write_dataset(
     """Validate and write ``clips`` as a new version of dataset ``name``; return it opened.
 
     An identical version that already exists is returned as it is (nothing is
-    overwritten). ``on_clip`` is called after each clip (progress bars).
+    overwritten). ``on_event`` gets "advance" {"n": 1} after each clip (rad2cli.events).
     subsets: named clip-id lists (e.g. ``"safety/eval"``), addressable as
     ``NAME@VERSION:SUBSET``; they are part of the version hash. extra: more manifest
     fields (e.g. curation parameters); extra_tables: more Parquet files beside the
@@ -122,8 +123,7 @@ def write_dataset(
             chunk.append(clip)
             if len(chunk) >= chunk_clips:
                 flush()
-            if on_clip is not None:
-                on_clip(clip)
+            emit(on_event, "advance", n=1)
         if chunk:
             flush()
         for t, w in writers.items():

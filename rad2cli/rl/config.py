@@ -157,6 +157,19 @@ class RLConfig:
     """Decisions per supervised-scorer step."""
     env_batch: int = 64
     """Environments simulated at once in evaluation."""
+    # -- where rollouts run ------------------------------------------------------------
+    backend: str = "local"
+    """Where each batch's rollout collection runs: "local" (this process) or "ray" (Ray
+    workers; the learner and the evaluations stay in the driver)."""
+    ray_address: str | None = None
+    """Ray cluster to join ("auto", "HOST:6379", "ray://HOST:10001"); None: a local instance."""
+    workers: int | None = None
+    """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
+    clips_per_task: int = 8
+    """Clips per rollout task (all G rollouts of a clip in one task; tasks run one after
+    another locally, in parallel on Ray). Results do not depend on the backend or the
+    number of workers; they do, in the last digits, on this (torch's batched kernels
+    round differently for other batch sizes)."""
 
     def __post_init__(self):
         def bad(msg, f):
@@ -194,5 +207,10 @@ class RLConfig:
             bad("--temperature must be positive", "temperature")
         if self.segment_s is not None and not self.segment_s >= 0.5:
             bad("--segment-s must be at least 0.5 s", "segment_s")
+        if self.clips_per_task < 1:
+            bad("--clips-per-task must be at least 1", "clips_per_task")
+        from rad2cli.simulate import check_backend
+
+        check_backend(self.backend, self.ray_address, self.workers)
         if self.buffer_batches < 1 or self.eval_every < 1:
             bad("--buffer-batches and --eval-every must be at least 1", "buffer_batches")

@@ -86,9 +86,12 @@ def policy_table(scene, provider, planner, cfg_env, select, seed, groups, env_ba
 class RLRecipe:
     """setup → (collect → update_discriminator → update_generator → evaluate)* → finish."""
 
-    def __init__(self, dataset: str, generator_run: str, cfg: RLConfig, seed: int, run, on_event=None):
+    def __init__(self, dataset: str, generator_run: str, cfg: RLConfig, seed: int, run, on_event=None, *,
+                 backend=None, dataset_path: str | None = None):
         self.cfg, self.seed, self.run, self.on_event = cfg, seed, run, on_event or (lambda kind, info: None)
         self.dataset_ref, self.generator_run = dataset, generator_run
+        self.backend, self.dataset_path, self.disc_arch = backend, dataset_path, None
+        self.gen_ref = None  # the generator's weights in Ray's object store, put again only when they change
         self.timings: dict[str, float] = {}
 
     # ------------------------------------------------------------------ setup
@@ -99,7 +102,7 @@ class RLRecipe:
         from rad2cli.sim.scene import pack_scenes
 
         c = self.cfg
-        self.gen = gen
+        self.gen, self.generator_ckpt = gen, ckpt_path
         self.pretrained = copy.deepcopy(gen).eval()
         self.env_cfg = EnvConfig(h_reuse=c.h_reuse, agents=c.agents, plan=gen.plan_cfg, obs=gen.obs_cfg, bev=gen.bev_cfg)
         torch.manual_seed(self.seed)
@@ -134,7 +137,7 @@ class RLRecipe:
         self.history: list[dict] = []
         self.scorer = None
         if c.disc_init == "scorer":
-            self.on_event("status", "supervised scorer (the discriminator's initialisation)")
+            self.on_event("status", {"text": "supervised scorer (the discriminator's initialisation)"})
             self.scorer = self.train_supervised_scorer()
             self.disc.load_state_dict(self.scorer.state_dict())
 
@@ -151,9 +154,8 @@ class RLRecipe:
     # ------------------------------------------------------------------ 1-2 collect
     def collect(self) -> dict[str, float]:
         from rad2cli.rl.advantages import group_advantages
+        from rad2cli.rl.rollouts import collect_batch
         from rad2cli.sim.rewards import RewardConfig, mix_by_objective, rollout_rewards
-        from rad2cli.sim.rollout import run_closed_loop
-        from rad2cli.sim.selection import Selector
 
         c = self.cfg
         t0 = time.perf_counter()
@@ -186,10 +188,9 @@ class RLRecipe:
             at = np.floor(rng.random(len(rows)) * n_dec).astype(np.int64)
             rollout_idx = np.repeat(np.arange(len(rows)) + self.batch * len(rows), G)
             branch = (np.repeat(at, G), np.tile(np.arange(G), len(rows)))
-        res, _ = run_closed_loop(self.train_scene, planner, env_cfg, scene_idx=scene_idx, rollout_idx=rollout_idx,
-                                 select=Selector(c.explore, c.temperature), seed=self.seed,
-                                 provider=self.providers["train"], record_candidates=True, start_step=start,
-                                 branch=branch)
+        remote = self.remote_collection() if self.backend is not None and self.backend.name != "local" else None
+        res = collect_batch(self.train_scene, scene_idx, rollout_idx, start, branch, c.explore, c.temperature, env_cfg,
+                            self.seed, c.clips_per_task, local=(planner, self.providers["train"]), remote=remote)
         t1 = time.perf_counter()
         rw = rollout_rewards(res, RewardConfig(ttc_agents=c.reward_ttc))
         rw["total"] = mix_by_objective(rw, self.train_obj[scene_idx] == 0, c.reward_mix)
@@ -246,6 +247,24 @@ class RLRecipe:
                 m[f"rollout/{name}/reward_mean"] = float(rw["total"][obj == o].mean())
                 m[f"rollout/{name}/reward_std"] = float(rw["total"][obj == o].std())
         return m
+
+    def remote_collection(self):
+        """(backend, dataset path, planner spec) for this batch's tasks on Ray: the weights
+        go into the object store once; workers rebuild the planner from the checkpoints."""
+        from rad2cli.rl.rollouts import put_weights
+        from rad2cli.simulate import PlannerSpec
+
+        c = self.cfg
+        if self.disc_arch is None:  # the discriminator's architecture, for workers to build it once
+            from rad2cli.models.checkpoint import save_checkpoint
+
+            self.disc_arch = save_checkpoint(self.disc, self.run.checkpoints_dir / "discriminator_arch.safetensors",
+                                             {"run": self.run.id, "batch": self.batch})
+        ref, self.gen_ref, version = put_weights(self.backend, self.gen, self.disc, self.gen_ref)
+        spec = PlannerSpec("generator", checkpoint=str(Path(self.generator_ckpt).resolve()), candidates=c.candidates,
+                           steps=c.sample_steps, discriminator=str(Path(self.disc_arch).resolve()), label="rad2",
+                           weights=ref, weights_version=version)
+        return self.backend, self.dataset_path, spec
 
     def observe(self, scene_key: str, data, rows):
         from rad2cli.sim.env import observe_at
@@ -351,6 +370,7 @@ class RLRecipe:
             torch.nn.utils.clip_grad_norm_(self.gen.parameters(), 1.0)
             self.gen_opt.step()
         self.gen.eval()
+        self.gen_ref = None  # new generator weights: Ray workers get them with the next batch
         m.update({"ogo/loss": float(np.mean(op_l)), "ogo/targets": float(len(rows)),
                   "time/gen_update_s": time.perf_counter() - t0})
         if il_l:
@@ -442,7 +462,7 @@ class RLRecipe:
             g, d = load_generator(ck / "generator_best.safetensors"), load_discriminator(ck / "discriminator_best.safetensors")
             rolls.append(self.evaluate_policy("eval", g.eval(), d.eval(), "rad2 (best)")[1])
         if self.cfg.baselines:
-            self.on_event("status", "baselines: IL, untrained discriminator, supervised scorer, PDM")
+            self.on_event("status", {"text": "baselines: IL, untrained discriminator, supervised scorer, PDM"})
             rolls.append(self.evaluate_policy("eval", self.pretrained, None, "IL (random candidate)", select="uniform")[1])
             rolls.append(self.evaluate_policy("eval", self.pretrained, self.untrained, "G + untrained D")[1])
             scorer = self.scorer if self.scorer is not None else self.train_supervised_scorer()
@@ -578,10 +598,13 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
               "split": {k: len(v) for k, v in data.items() if k != "clips"}}
     parents = {"datasets": [ds.version_ref],
                "runs": [info["id"]] + ([parent["id"]] if parent else []) + list(parent_runs)}
-    with start_run("rl", config=config, seed=seed, parents=parents, argv=argv) as run:
+    from rad2cli.backends import make_backend
+
+    backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
+    with backend, start_run("rl", config=config, seed=seed, parents=parents, argv=argv) as run:
         (run.path / "split.json").write_text(json.dumps({k: v for k, v in data.items() if k != "clips"}))
-        rec = RLRecipe(ds.ref, info["id"], cfg, seed, run, on_event)
-        on_event("status", f"packing {sum(len(v) for k, v in data.items() if k != 'clips')} clips")
+        rec = RLRecipe(ds.ref, info["id"], cfg, seed, run, on_event, backend=backend, dataset_path=str(ds.path))
+        on_event("status", {"text": f"packing {sum(len(v) for k, v in data.items() if k != 'clips')} clips"})
         rec.setup(data, gen, ckpt)
         if parent is not None:
             rec.load_state(Path(parent["path"]) / "checkpoints")
@@ -605,7 +628,7 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
                 m.update(rec.update_generator())
                 rec.batch += 1
                 if rec.batch % cfg.eval_every == 0 or rec.batch == cfg.batches:
-                    on_event("status", f"evaluating after batch {rec.batch}")
+                    on_event("status", {"text": f"evaluating after batch {rec.batch}"})
                     m.update(rec.periodic_eval())
                 m["time/batch_s"] = sum(v for k, v in m.items() if k.startswith("time/") and k != "time/batch_s")
                 run.log_metrics(rec.batch, m)
@@ -615,7 +638,7 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
             if not rec.history or rec.history[-1]["batch"] != rec.batch:
                 run.log_metrics(rec.batch, rec.periodic_eval())
             rec.save_state()
-            on_event("status", "final evaluation on the eval subsets")
+            on_event("status", {"text": "final evaluation on the eval subsets"})
             table, roll, traces = rec.final_tables()
         finally:
             live.close()
@@ -672,6 +695,6 @@ def run_ablation_cell(job) -> str:
     rl_id, _, _ = train_rl(ds, job.base, cfg, seed=job.seed, argv=list(job.argv) if job.argv else None,
                            parent_runs=(job.ablation,))
     run_id, _, _ = evaluate(rl_id, f"{ds}:eval", clips=job.clips, cfg=job.eval_cfg, seed=job.seed,
-                            on_status=job.on_status, argv=list(job.argv) if job.argv else None,
+                            on_event=job.on_event, argv=list(job.argv) if job.argv else None,
                             parent_runs=(job.ablation,), extra_config={"ablate": job.tag})
     return run_id

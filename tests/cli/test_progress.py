@@ -86,3 +86,47 @@ def test_wide_tables_are_whole_in_a_log(capsys):
     out = capsys.readouterr().out
     assert "column_19" in out and "value_19" in out and "…" not in out
     assert "x" * 300 in out  # a long line is not wrapped
+
+
+def test_events_on_plain_lines():
+    """stage / advance / status and a recipe's start / step, through the one adapter."""
+    from rad2cli.cli.progress import progress_events
+
+    out, clock = io.StringIO(), Clock()
+    p = PlainProgress("generating", out, every_s=10.0, clock=clock)
+    ev = progress_events(p, "pretrain", "step", "step", lambda e: f"loss {e['loss']:.1f}",
+                         epoch=lambda e: p.print(f"epoch {e['epoch']}"))
+    ev("stage", {"name": "generating", "total": 4, "unit": "clips"})  # the same name: no new line
+    for _ in range(3):
+        ev("advance", {"n": 1})
+    clock.t += 10
+    ev("advance", {"n": 1})
+    ev("status", {"text": "writing"})  # a stage that keeps the counter
+    ev("stage", {"name": "indexing", "total": None, "unit": "clips"})  # a new counter
+    ev("advance", {"n": 64})
+    ev("start", {"total": 10, "done": 2})
+    clock.t += 1
+    ev("epoch", {"epoch": 0, "val/ade": 1.0})
+    ev("step", {"step": 3, "loss": 0.5, "epoch": 0})  # held back (1 s after the last line), printed on close
+    ev("batch", {"batch": 1})  # not this recipe's counter: ignored
+    p.close()
+    assert out.getvalue().splitlines() == [
+        "[     10 s] generating: 4/4 (100 %)",
+        "[     10 s] writing: 4/4 (100 %)",
+        "[     10 s] indexing",
+        "[     10 s] pretrain: 2/10 (20 %)",
+        "[     11 s] epoch 0",
+        "[     11 s] pretrain: 3/10 (30 %) loss 0.5",
+    ]
+
+
+def test_rad2_ingest_reports_stage_and_count_in_a_log(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from rad2cli.cli.main import app
+
+    monkeypatch.setenv("RAD2_HOME", str(tmp_path))
+    res = CliRunner().invoke(app, ["ingest", "synthetic", "--clips", "4", "--name", "ev", "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].endswith("] generating: 4/4 (100 %)"), res.stderr

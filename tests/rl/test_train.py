@@ -53,26 +53,6 @@ def test_a_discriminator_update_raises_the_score_of_positive_advantage_choices(t
     assert torch.all(after[adv > 0] > before[adv > 0]) and torch.all(after[adv < 0] < before[adv < 0])
 
 
-@pytest.fixture(scope="module")
-def curated(tiny_chain):
-    import os
-
-    home = tiny_chain["home"]
-    old = os.environ.get("RAD2_HOME")
-    os.environ["RAD2_HOME"] = str(home)
-    try:
-        res = runner.invoke(app, ["curate", "--dataset", "tiny", "--generator", tiny_chain["pretrain"], "--rollouts", "3",
-                                  "-M", "6", "-K", "2", "--eval-clips", "2", "--std-threshold", "0", "--rho-min",
-                                  "0.999", "--rho-max", "1.001", "--name", "rlcur"])
-        assert res.exit_code == 0, res.output
-    finally:
-        if old is None:
-            os.environ.pop("RAD2_HOME")
-        else:
-            os.environ["RAD2_HOME"] = old
-    return {**tiny_chain, "curated": "rlcur"}
-
-
 TINY = ["--group-size", 2, "-M", 4, "-K", 1, "--clips-per-batch", 2, "--val-clips", 1, "--eval-every", 2,
         "--disc-steps", 1, "--no-baselines", "--filter-std", 0, "--scorer-steps", 3, "--scorer-clips", 2]
 
