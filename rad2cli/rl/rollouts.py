@@ -1,7 +1,8 @@
 """Where an RL batch's rollouts run: tasks of a few clips each, in this process or on Ray workers.
 
 The learner stays in the driver. A batch is always rolled out in the same tasks —
-``clips_per_task`` clips, all G rollouts of each (:func:`shard_envs`) — one after
+``clips_per_task`` clips, all G rollouts of each, balanced by clip length
+(:func:`shard_envs`) — one after
 another in this process on the local backend, or as Ray tasks. That is what makes the
 results the same on both backends and for any number of workers: every environment
 draws from its own seed (run seed, clip, rollout index), and torch's batched kernels
@@ -94,15 +95,27 @@ def run_collect_task(task: CollectTask) -> RolloutResult:
                          task.start_step, task.branch, task.explore, task.temperature, task.seed)
 
 
-def shard_envs(scene_idx: np.ndarray, clips_per_task: int) -> list[np.ndarray]:
-    """Environment indices per task: the batch's distinct clips (in order of first
-    appearance) in runs of ``clips_per_task``, each task all environments of its clips.
-    Depends only on the batch, never on the number of workers."""
+def shard_envs(scene_idx: np.ndarray, clips_per_task: int, lengths: np.ndarray | None = None) -> list[np.ndarray]:
+    """Environment indices per task: each task all environments of up to
+    ``clips_per_task`` of the batch's distinct clips. With ``lengths`` (steps per scene
+    row) the clips are balanced across the tasks: longest first, dealt out in snake order
+    (0, 1, …, n−1, n−1, …, 0, …), so that parallel tasks take about as long (the slowest
+    task bounds a batch on Ray); else in order of first appearance. Depends only on the
+    batch, never on the number of workers."""
     scene_idx = np.asarray(scene_idx, np.int64)
     _, first = np.unique(scene_idx, return_index=True)
     order = scene_idx[np.sort(first)]
     per = max(1, int(clips_per_task))
-    return [np.flatnonzero(np.isin(scene_idx, order[lo:lo + per])) for lo in range(0, len(order), per)]
+    n = -(-len(order) // per)
+    if lengths is None or n <= 1:
+        groups = [order[lo:lo + per] for lo in range(0, len(order), per)]
+    else:
+        ranked = order[np.argsort(-np.asarray(lengths)[order], kind="stable")]
+        i = np.arange(len(ranked))
+        lap, pos = np.divmod(i, n)
+        task = np.where(lap % 2 == 0, pos, n - 1 - pos)
+        groups = [ranked[task == t] for t in range(n)]
+    return [np.flatnonzero(np.isin(scene_idx, g)) for g in groups]
 
 
 _VERSIONS = itertools.count(1)
@@ -173,7 +186,7 @@ def collect_batch(scene, scene_idx, rollout_idx, start_step, branch, explore: st
     B = len(scene_idx)
     rollout_idx = np.asarray(rollout_idx, np.int64)
     start = np.broadcast_to(np.asarray(start_step, np.int64), (B,))
-    shards = shard_envs(scene_idx, clips_per_task)
+    shards = shard_envs(scene_idx, clips_per_task, scene.num_steps)
     br = [None if branch is None else (np.asarray(branch[0])[e], np.asarray(branch[1])[e]) for e in shards]
     if remote is None:
         planner, provider = local

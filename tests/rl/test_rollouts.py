@@ -20,6 +20,11 @@ def test_shards_hold_whole_groups_in_order_of_first_appearance():
     shards = shard_envs(scene_idx, 2)
     assert [s.tolist() for s in shards] == [[0, 1, 2, 3, 6], [4, 5]]
     assert [s.tolist() for s in shard_envs(scene_idx, 10)] == [list(range(7))]
+    # balanced by length: clips 0..5 of 60, 50, 40, 30, 20, 10 steps into 2 tasks of 3,
+    # dealt longest first in snake order: task 0 gets 60, 30, 20 (= 110), task 1 50, 40, 10 (= 100)
+    lengths = np.array([60, 50, 40, 30, 20, 10])
+    shards = shard_envs(np.repeat(np.arange(6), 2), 3, lengths)
+    assert [sorted({int(e) // 2 for e in s}) for s in shards] == [[0, 3, 4], [1, 2, 5]]
 
 
 def test_merge_pads_steps_maps_clips_and_orders_decisions_as_one_call():
