@@ -12,8 +12,11 @@ Median of ``--repeats`` runs.
 Before/after: ``--compare OLD`` (a folder holding an older ``rad2cli`` package, e.g.
 ``git archive <commit> rad2cli | tar -x -C OLD``) runs the measurement in subprocesses,
 alternating old and current code ``--rounds`` times (a shared CPU's load drifts), and
-reports the medians and their ratio. The old ``build_samples`` had no ``cache`` argument
-and always cached. Also reports ``rasterize_steps`` alone, per thread count.
+reports median [min, max] over the rounds and the ratios of medians. The old
+``build_samples`` had no ``cache`` argument and always cached: pretraining built every
+sample up front, so its draw path is compared with that. Also reports ``rasterize_steps``
+alone, per thread count. ``build_samples`` includes packing the clips
+(:func:`~rad2cli.sim.scene.pack_scenes`), which the draw path does once per chunk of clips.
 
 For stable CPU timings set MALLOC_MMAP_THRESHOLD_=1073741824 MALLOC_TRIM_THRESHOLD_=1073741824.
 """
@@ -109,20 +112,30 @@ def compare(a) -> None:
             env = {**os.environ, "PYTHONPATH": path}
             out = subprocess.run(args, env=env, capture_output=True, text=True, check=True).stdout
             res[tag].append(json.loads(out))
-    med = {tag: statistics.median(r["build_samples_per_s"] for r in rows) for tag, rows in res.items()}
+
+    def spread(tag, key, th=None):  # median [min, max] over the rounds (None where the code lacks the path)
+        vals = [r[key] if th is None else r[key].get(th) for r in res[tag]]
+        return None if None in vals else [statistics.median(vals), min(vals), max(vals)]
+
+    by_threads = "rasterize_steps_samples_per_s_by_threads"
+    metrics = {"build": ("build_samples_per_s",), "draw": ("draw_path_samples_per_s",)}
+    metrics.update({f"rasterize_{th}": (by_threads, th) for th in res["after"][0][by_threads]})
+    table = {f"{tag}_{name}_samples_per_s": spread(tag, *m) for name, m in metrics.items() for tag in ("before", "after")}
+
+    def ratio(new, old):
+        return None if new is None or old is None else round(new[0] / old[0], 2)
+
+    # old code without lazy draws built every sample up front: its draw path is build_samples
+    before_draw = table["before_draw_samples_per_s"] or table["before_build_samples_per_s"]
     print(json.dumps({
         "benchmark": "sample_building",
         "samples": res["after"][0]["samples"],
         "rounds": a.rounds,
-        "before_build_samples_per_s": med["before"],
-        "after_build_samples_per_s": med["after"],
-        "speedup": round(med["after"] / med["before"], 2),
-        "after_draw_path_samples_per_s": statistics.median(r["draw_path_samples_per_s"] for r in res["after"]),
-        "before_rasterize_per_s": statistics.median(r["rasterize_steps_samples_per_s_by_threads"]["1"]
-                                                   for r in res["before"]),
-        "after_rasterize_per_s_by_threads": {
-            th: statistics.median(r["rasterize_steps_samples_per_s_by_threads"][th] for r in res["after"])
-            for th in res["after"][0]["rasterize_steps_samples_per_s_by_threads"]},
+        "speedup": ratio(table["after_build_samples_per_s"], table["before_build_samples_per_s"]),
+        "speedup_rasterize_1_thread": ratio(table["after_rasterize_1_samples_per_s"],
+                                            table["before_rasterize_1_samples_per_s"]),
+        "speedup_draw_path": ratio(table["after_draw_samples_per_s"], before_draw),
+        "median_min_max": table,
         "runs": res,
     }, indent=1))
 

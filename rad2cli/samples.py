@@ -2,10 +2,10 @@
 
 Used by pretraining (with pose-perturbation augmentation) and by open-loop evaluation
 (at the logged pose). Each draw rasterises the reference rasters of the drawn steps (around
-the logged ego pose, :func:`rad2cli.sim.raster.rasterize_steps`) and warps them to the
+the logged ego pose, :func:`rad2cli.sim.raster.rasterize_samples`) and warps them to the
 (possibly perturbed) ego pose, exactly as the closed-loop simulator does. Nothing is cached
 unless asked (``build_samples(..., cache=True)``): a raster is ~131 kB, so 36k cached
-samples took 4.7 GB, while drawing one costs about a millisecond.
+samples took 4.7 GB, while drawing one costs about half a millisecond.
 
 :class:`SampleSource` streams the samples of many clips: it indexes them once (clip,
 step), then loads clips from the dataset a chunk at a time, keeping at most two chunks in
@@ -26,7 +26,7 @@ from rad2cli.events import Events, emit
 from rad2cli.geometry import to_local, to_world, wrap_angle
 from rad2cli.sim.bev_codec import decode, to_planar
 from rad2cli.sim.observation import build_observation, logged_future
-from rad2cli.sim.raster import prepare_clip, rasterize_steps
+from rad2cli.sim.raster import rasterize_samples, rasterize_steps
 from rad2cli.sim.scene import SceneBatch, ego_motion_from_log, pack_scenes
 from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig
 from rad2cli.sim.warp import relative_transform, warp
@@ -84,23 +84,12 @@ class SampleSet:
 def reference_rasters(scene: SceneBatch, scene_idx: np.ndarray, step: np.ndarray, cfg: BEVConfig,
                       threads: int = 1, prepared: dict | None = None) -> np.ndarray:
     """(B, P, H, W, 4) planar uint8 rasters around the logged ego pose at (scene_idx, step)
-    (B,) each, rasterised one clip at a time (all of a clip's steps in one call).
+    (B,) each, all rasterised in one call (:func:`~rad2cli.sim.raster.rasterize_samples`).
     ``prepared``: a dict clip index -> ClipMap, read and filled (reuse it across calls)."""
     scene_idx, step = np.asarray(scene_idx, np.int64), np.asarray(step, np.int64)
-    out = None
-    for s in np.unique(scene_idx).tolist():
-        sel = np.flatnonzero(scene_idx == s)
-        cm = None
-        if prepared is not None:
-            cm = prepared.get(s)
-            if cm is None:
-                cm = prepared[s] = prepare_clip(scene, s, cfg)
-        piece = to_planar(rasterize_steps(scene, s, step[sel], scene.ego_log[s, step[sel]], cfg, threads=threads,
-                                          prepared=cm))
-        if out is None:
-            out = np.empty((len(step),) + piece.shape[1:], np.uint8)
-        out[sel] = piece
-    return out
+    bev = rasterize_samples(scene, scene_idx, step, scene.ego_log[scene_idx, step], cfg, threads=threads,
+                            prepared=prepared)
+    return to_planar(bev)
 
 
 def sample_steps(scene: SceneBatch, every: int, plan: PlanConfig = PlanConfig(), min_future: int = 1) -> list[np.ndarray]:
