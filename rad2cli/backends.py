@@ -182,13 +182,16 @@ class RayBackend:
             return queues[longest].pop() if queues[longest] else None  # steal from the back
 
         def fill() -> None:
-            for w in range(n):
-                while load[w] < self.in_flight:
-                    i = take(w)
-                    if i is None:
-                        return
-                    pending[self._workers[w].run.remote(fn_ref, items[i])] = (i, w)
-                    load[w] += 1
+            # level by level (every worker one task, then a second, ...): with fewer tasks
+            # than workers × in_flight the first worker must not queue them all
+            for level in range(1, self.in_flight + 1):
+                for w in range(n):
+                    if load[w] < level:
+                        i = take(w)
+                        if i is None:
+                            return
+                        pending[self._workers[w].run.remote(fn_ref, items[i])] = (i, w)
+                        load[w] += 1
 
         fill()
         while pending:

@@ -126,6 +126,8 @@ def test_ray_map_keeps_order_and_steals_work(ray_session):
         pids = be.map(_keyed_pid, items)
         assert len(pids) == 6 and len(set(pids)) == 2
         assert set(pids) == set(be.worker_pids())
+        # as few tasks as workers: each worker takes one (the first does not queue both)
+        assert len(set(be.map(_keyed_pid, [_Keyed(0.5, "a")] * 2))) == 2
         with pytest.raises(Rad2InputError) as e:  # the worker's own error, not a wrapped traceback
             be.map(_bad_input, [5])
         assert str(e.value).splitlines() == [str(Rad2InputError("clip 5 is broken", clip="5"))]
