@@ -60,8 +60,10 @@ def ablate_cmd(
         cfg = AblateConfig(base=base, grid=parse_grids(grid, preset), dataset=dataset, clips=clips, seeds=seeds,
                            seed=seed, budget=budget, clips_group=clips_group, planner=planner, eval_set=tuple(set_))
     with progress("ablating") as prog:
-        run_id, summary, results = ablate(cfg, resume=resume, fresh=fresh, on_event=progress_events(prog),
-                                          argv=sys.argv, backend=backend, ray_address=ray_address, workers=workers)
+        # rl cells report their batches on the same line as the cell (eval cells their stages)
+        on_event = progress_events(prog, "rl batches", "batch", "batch")
+        run_id, summary, results = ablate(cfg, resume=resume, fresh=fresh, on_event=on_event, argv=sys.argv,
+                                          backend=backend, ray_address=ray_address, workers=workers)
     con = console()
     print_summary(summary, cfg.keys, title=f"ablation {run_id} (clips {cfg.clips_group})", console=con)
     reused = int(results["reused"].sum())

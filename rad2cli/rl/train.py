@@ -693,7 +693,7 @@ def run_ablation_cell(job) -> str:
         cfg = replace(cfg, batches=int(job.budget), minutes=None)
     ds = job.dataset.split(":")[0]
     rl_id, _, _ = train_rl(ds, job.base, cfg, seed=job.seed, argv=list(job.argv) if job.argv else None,
-                           parent_runs=(job.ablation,))
+                           parent_runs=(job.ablation,), on_event=job.on_event)
     run_id, _, _ = evaluate(rl_id, f"{ds}:eval", clips=job.clips, cfg=job.eval_cfg, seed=job.seed,
                             on_event=job.on_event, argv=list(job.argv) if job.argv else None,
                             parent_runs=(job.ablation,), extra_config={"ablate": job.tag})
