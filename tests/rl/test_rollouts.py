@@ -123,7 +123,17 @@ def test_one_task_is_one_in_process_call(batch):
     _assert_same(ref, _collect(batch, 3))
 
 
-def test_ray_tasks_give_the_local_record(ray_session, batch):
+@pytest.fixture
+def one_thread():
+    """The driver's torch on one thread, as every Ray worker runs: torch's multi-threaded
+    reductions round differently in the last bit, so bit-equality needs equal threads."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_ray_tasks_give_the_local_record(ray_session, batch, one_thread):
     """One worker here, two in the end-to-end test below."""
     from rad2cli.backends import RayBackend
 
@@ -133,7 +143,7 @@ def test_ray_tasks_give_the_local_record(ray_session, batch):
         _assert_same(ref, _collect(batch, 1, be))
 
 
-def test_rl_on_ray_trains_exactly_as_local(ray_session, curated, monkeypatch):
+def test_rl_on_ray_trains_exactly_as_local(ray_session, curated, monkeypatch, one_thread):
     """Two batches: the second is collected with the weights the first update produced, so
     equal final weights mean each batch's weights reached the workers."""
     from safetensors.torch import load_file
