@@ -122,13 +122,12 @@ _VERSIONS = itertools.count(1)
 
 
 def put_weights(backend, gen, disc, gen_ref=None) -> tuple[tuple, object, int]:
-    """((generator ref, discriminator ref), generator ref, version) for this batch: the
-    discriminator's weights go into the object store every batch, the generator's only
-    when ``gen_ref`` is None (they changed: OGO updates them once per buffer turnover).
-    Without a ``put`` (the local backend) the references are the state dicts."""
+    """((generator ref, discriminator ref), generator ref, version) for this batch on a Ray
+    backend: the discriminator's weights go into the object store every batch, the
+    generator's only when ``gen_ref`` is None (they changed: OGO updates them once per
+    buffer turnover)."""
     def put(model):
-        state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-        return backend.put(state) if hasattr(backend, "put") else state
+        return backend.put({k: v.detach().clone() for k, v in model.state_dict().items()})
 
     gen_ref = put(gen) if gen_ref is None else gen_ref
     return (gen_ref, put(disc)), gen_ref, next(_VERSIONS)

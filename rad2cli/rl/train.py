@@ -38,6 +38,7 @@ import pandas as pd
 import torch
 
 from rad2cli.errors import Rad2InputError
+from rad2cli.events import emit
 from rad2cli.rl.config import RLConfig
 
 HEADLINE_SAFETY = ("CR", "AF-CR", "Safety@1", "Safety@2")
@@ -88,11 +89,10 @@ class RLRecipe:
 
     def __init__(self, dataset: str, generator_run: str, cfg: RLConfig, seed: int, run, on_event=None, *,
                  backend=None, dataset_path: str | None = None):
-        self.cfg, self.seed, self.run, self.on_event = cfg, seed, run, on_event or (lambda kind, info: None)
+        self.cfg, self.seed, self.run, self.on_event = cfg, seed, run, on_event
         self.dataset_ref, self.generator_run = dataset, generator_run
         self.backend, self.dataset_path, self.disc_arch = backend, dataset_path, None
         self.gen_ref = None  # the generator's weights in Ray's object store, put again only when they change
-        self.timings: dict[str, float] = {}
 
     # ------------------------------------------------------------------ setup
     def setup(self, data, gen, ckpt_path: Path) -> None:
@@ -137,7 +137,7 @@ class RLRecipe:
         self.history: list[dict] = []
         self.scorer = None
         if c.disc_init == "scorer":
-            self.on_event("status", {"text": "supervised scorer (the discriminator's initialisation)"})
+            emit(self.on_event, "status", text="supervised scorer (the discriminator's initialisation)")
             self.scorer = self.train_supervised_scorer()
             self.disc.load_state_dict(self.scorer.state_dict())
 
@@ -462,7 +462,7 @@ class RLRecipe:
             g, d = load_generator(ck / "generator_best.safetensors"), load_discriminator(ck / "discriminator_best.safetensors")
             rolls.append(self.evaluate_policy("eval", g.eval(), d.eval(), "rad2 (best)")[1])
         if self.cfg.baselines:
-            self.on_event("status", {"text": "baselines: IL, untrained discriminator, supervised scorer, PDM"})
+            emit(self.on_event, "status", text="baselines: IL, untrained discriminator, supervised scorer, PDM")
             rolls.append(self.evaluate_policy("eval", self.pretrained, None, "IL (random candidate)", select="uniform")[1])
             rolls.append(self.evaluate_policy("eval", self.pretrained, self.untrained, "G + untrained D")[1])
             scorer = self.scorer if self.scorer is not None else self.train_supervised_scorer()
@@ -577,7 +577,6 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
     from rad2cli.sim.results import write_tables
     from rad2cli.tracking.runs import find_run, start_run
 
-    on_event = on_event or (lambda kind, info: None)
     parent = None
     if resume is not None:
         parent = find_run(resume)
@@ -604,7 +603,7 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
     with backend, start_run("rl", config=config, seed=seed, parents=parents, argv=argv) as run:
         (run.path / "split.json").write_text(json.dumps({k: v for k, v in data.items() if k != "clips"}))
         rec = RLRecipe(ds.ref, info["id"], cfg, seed, run, on_event, backend=backend, dataset_path=str(ds.path))
-        on_event("status", {"text": f"packing {sum(len(v) for k, v in data.items() if k != 'clips')} clips"})
+        emit(on_event, "status", text=f"packing {sum(len(v) for k, v in data.items() if k != 'clips')} clips")
         rec.setup(data, gen, ckpt)
         if parent is not None:
             rec.load_state(Path(parent["path"]) / "checkpoints")
@@ -616,7 +615,7 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
         live = _live(run)
         t_start = time.perf_counter()
         total = cfg.batches
-        on_event("start", {"total": total, "done": rec.batch})
+        emit(on_event, "start", total=total, done=rec.batch)
         try:
             while True:
                 if cfg.batches is not None and rec.batch >= cfg.batches:
@@ -628,17 +627,17 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
                 m.update(rec.update_generator())
                 rec.batch += 1
                 if rec.batch % cfg.eval_every == 0 or rec.batch == cfg.batches:
-                    on_event("status", {"text": f"evaluating after batch {rec.batch}"})
+                    emit(on_event, "status", text=f"evaluating after batch {rec.batch}")
                     m.update(rec.periodic_eval())
                 m["time/batch_s"] = sum(v for k, v in m.items() if k.startswith("time/") and k != "time/batch_s")
                 run.log_metrics(rec.batch, m)
                 live(rec.batch, m)
                 rec.save_state()
-                on_event("batch", {"batch": rec.batch, **m})
+                emit(on_event, "batch", batch=rec.batch, **m)
             if not rec.history or rec.history[-1]["batch"] != rec.batch:
                 run.log_metrics(rec.batch, rec.periodic_eval())
             rec.save_state()
-            on_event("status", {"text": "final evaluation on the eval subsets"})
+            emit(on_event, "status", text="final evaluation on the eval subsets")
             table, roll, traces = rec.final_tables()
         finally:
             live.close()
