@@ -143,6 +143,9 @@ class AblateConfig:
     """Planner row reported (None: the child's evaluated policy, its table's first row)."""
     eval_set: tuple[str, ...] = ()
     """Fixed EvalConfig overrides applied to every cell before the cell's own."""
+    rl_set: tuple[str, ...] = ()
+    """Fixed RL config overrides (``key=value``, no ``rl.`` prefix) applied to every rl cell
+    before the cell's own (CLI: ``--set rl.KEY=VALUE``)."""
 
     def __post_init__(self) -> None:
         if self.seeds < 1:
@@ -157,6 +160,8 @@ class AblateConfig:
         keys = [k for k, _ in self.grid]
         if len(set(keys)) != len(keys):
             raise Rad2InputError(f"--grid names a key twice: {', '.join(keys)}", field="grid")
+        if self.rl_set and self.runner != "rl":
+            raise Rad2InputError("--set rl.* applies to rl cells; this grid varies no rl.* key", field="set")
 
     @property
     def runner(self) -> str:
@@ -184,6 +189,8 @@ class CellJob:
     budget: int | None
     eval_cfg: object
     """The EvalConfig of this cell (fixed overrides, then the cell's)."""
+    rl_set: tuple[str, ...] = ()
+    """Fixed RL config overrides applied before ``cell.rl`` (:attr:`AblateConfig.rl_set`)."""
     tag: dict = field(default_factory=dict)
     """Put in the child's config under ``ablate`` (key, cell, seed) so it can be found again."""
     argv: tuple[str, ...] | None = None
@@ -303,6 +310,8 @@ def cell_key(cfg: AblateConfig, base_id: str, cell: Cell, seed: int, eval_cfg) -
     ev = {k: v for k, v in asdict(eval_cfg).items() if k not in NOT_IN_RESULT}
     spec = {"runner": cfg.runner, "base": base_id, "dataset": cfg.dataset, "clips": cfg.clips, "budget": cfg.budget,
             "eval": ev, "rl": list(cell.rl), "seed": int(seed)}
+    if cfg.rl_set:  # absent when empty, so the keys of earlier ablations still match
+        spec["rl_set"] = list(cfg.rl_set)
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -524,6 +533,7 @@ def resume_config(ablation_id: str) -> AblateConfig:
     try:
         c["grid"] = tuple((k, tuple(v)) for k, v in c["grid"])
         c["eval_set"] = tuple(c.get("eval_set") or ())
+        c["rl_set"] = tuple(c.get("rl_set") or ())
         return AblateConfig(**{k: c[k] for k in AblateConfig.__dataclass_fields__ if k in c})
     except (KeyError, TypeError, ValueError) as e:
         raise Rad2InputError(f"ablation {info['id']} has an unreadable config ({e})", file=Path(info["path"]) / "run.json",
@@ -588,6 +598,8 @@ class CellTask:
     argv: tuple[str, ...] | None = None
     position: tuple[int, int] = (0, 1)
     """(index, count) of this cell × seed in the ablation, for progress messages."""
+    rl_set: tuple[str, ...] = ()
+    """Fixed RL config overrides applied before the cell's own."""
 
     @property
     def label(self) -> str:
@@ -614,7 +626,7 @@ def run_cell_task(task: CellTask, on_event: Events | None = None) -> dict:
         cell = Cell(tuple(task.assignments))
         job = CellJob(ablation=task.ablation, base=task.base, cell=cell, seed=task.seed, dataset=task.dataset,
                       clips=task.clips, budget=task.budget, eval_cfg=_eval_config(tuple(task.eval_set), cell),
-                      tag=dict(task.tag), argv=task.argv, on_event=on_event)
+                      tag=dict(task.tag), argv=task.argv, on_event=on_event, rl_set=tuple(task.rl_set))
     except Exception as e:  # noqa: BLE001 - reported as the cell's failure, like the runner's own
         return {"run": "", "status": "failed", "reused": False, "error": f"{type(e).__name__}: {e}".splitlines()[0][:300]}
     return _run_cell(runner, job, None, task.clips_group, task.planner)
@@ -682,6 +694,10 @@ def ablate(cfg: AblateConfig, *, resume: str | None = None, fresh: bool = False,
         open_dataset(cfg.dataset)
     cells = cfg.cells()
     eval_cfgs = [cell_eval_config(cfg, c) for c in cells]  # all checked before anything runs
+    if cfg.rl_set:
+        from rad2cli.overrides import apply_overrides
+
+        apply_overrides(RUNNER_CONFIGS["rl"](), list(cfg.rl_set), option="--set rl.")
     seeds = [cfg.seed + s for s in range(cfg.seeds)]
     jobs = [(c, e, s, cell_key(cfg, base["id"], c, s, e)) for c, e in zip(cells, eval_cfgs) for s in seeds]
     parents = {"runs": [base["id"]] + ([find_run(resume)["id"]] if resume else [])}
@@ -701,7 +717,7 @@ def ablate(cfg: AblateConfig, *, resume: str | None = None, fresh: bool = False,
         root = str(home().resolve())
         tasks = [CellTask(runner=cfg.runner, ablation=run.id, base=base["id"], assignments=jobs[i][0].assignments,
                           seed=jobs[i][2], dataset=cfg.dataset, clips=cfg.clips, budget=cfg.budget,
-                          eval_set=tuple(cfg.eval_set),
+                          eval_set=tuple(cfg.eval_set), rl_set=tuple(cfg.rl_set),
                           tag={"key": jobs[i][3], "cell": jobs[i][0].label, "seed": jobs[i][2], "ablation": run.id},
                           clips_group=cfg.clips_group, planner=cfg.planner, home=root,
                           argv=tuple(argv) if argv is not None else None, position=(i, len(jobs))) for i in todo]

@@ -1,5 +1,6 @@
 """The whole chain on the embedded default (``rad2 demo``): ingest synthetic → pretrain →
-eval → curate → rl → a small inference-scaling ablation of the RL run."""
+eval → curate → rl → a small ablation: inference-time M of the RL run, and one trained
+preset (the discriminator's initialisation) at a budget of a few batches per cell."""
 
 from __future__ import annotations
 
@@ -14,15 +15,15 @@ class DemoConfig:
     30 minutes on a 2-core laptop: a demonstration of every stage, not the RL benchmark
     (README, "Joint RL", has the full-size recipe)."""
 
-    clips: int = 800
+    clips: int = 320
     """Synthetic clips generated (training + held out)."""
-    val_clips: int = 160
+    val_clips: int = 64
     """Held-out clips for validation and evaluation of pretraining."""
     epochs: int = 2
     """Pretraining epochs."""
     max_steps: int | None = None
     """Cap on pretraining optimiser steps."""
-    eval_clips: int | None = 100
+    eval_clips: int | None = 48
     """Evaluate pretraining on this many of the held-out clips (None: all)."""
     candidates: int = 32
     """M at evaluation and in RL."""
@@ -30,21 +31,31 @@ class DemoConfig:
     """Dataset name."""
     curate_rollouts: int = 4
     """Rollouts per clip in curation."""
-    curate_candidates: int = 8
-    """M in curation (one drawn at random per decision)."""
-    curate_eval_clips: int = 64
+    curate_candidates: int = 1
+    """M in curation. Curation executes one candidate drawn uniformly at random, and one of M
+    i.i.d. draws picked at random is distributed as one draw: M = 1 screens the same policy
+    at a fraction of the generator's work."""
+    curate_eval_clips: int = 32
     """Eval clips per objective."""
-    rl_eval_clips: int | None = 32
+    rl_eval_clips: int | None = None
     """RL evaluation clips per objective (None: the whole eval subsets)."""
     rl_batches: int = 8
-    """RL batches (C = 16 clips × G = 4 rollouts each)."""
-    rl_clips_per_batch: int = 16
-    rl_scorer_clips: int = 64
+    """RL batches (one generator update, after the 8th: a full buffer turnover)."""
+    rl_clips_per_batch: int = 8
+    """Clips per RL batch (× G = 4 rollouts each)."""
+    rl_val_clips: int = 12
+    """Validation clips per objective held out from the train subsets (best checkpoint)."""
+    rl_scorer_clips: int = 32
     """Train clips rolled out for the supervised-scorer baseline (RLConfig.scorer_clips)."""
     rl_scorer_steps: int = 100
     """Its optimiser steps (RLConfig.scorer_steps)."""
     ablate_M: tuple[int, ...] = (8, 32)
     """Inference-time scaling: the RL run evaluated at these M (empty: no ablation)."""
+    ablate_preset: str | None = "disc_init"
+    """A trained preset (``rad2 ablate --preset``): one RL run per cell from the pretrained
+    generator, at the demo's RL sizes (None: none)."""
+    ablate_budget: int = 2
+    """RL batches per cell of the trained preset."""
     stages: tuple[str, ...] = field(default=("ingest", "pretrain", "eval", "curate", "rl", "ablate"))
 
 
@@ -88,21 +99,31 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
     from rad2cli.rl.train import train_rl
 
     stage(f"rl on {cds.ref}")
-    rrun, _, head = train_rl(cds.version_ref, prun, RLConfig(batches=cfg.rl_batches, candidates=cfg.candidates,
-                                                              clips_per_batch=cfg.rl_clips_per_batch,
-                                                              eval_every=cfg.rl_batches,
-                                                              eval_clips=cfg.rl_eval_clips,
-                                                              scorer_clips=cfg.rl_scorer_clips,
-                                                              scorer_steps=cfg.rl_scorer_steps),
-                             seed=seed, on_event=on_event)
+    rl_cfg = RLConfig(batches=cfg.rl_batches, candidates=cfg.candidates, clips_per_batch=cfg.rl_clips_per_batch,
+                      eval_every=cfg.rl_batches, eval_clips=cfg.rl_eval_clips, val_clips=cfg.rl_val_clips,
+                      scorer_clips=cfg.rl_scorer_clips, scorer_steps=cfg.rl_scorer_steps)
+    rrun, _, head = train_rl(cds.version_ref, prun, rl_cfg, seed=seed, on_event=on_event)
     out.update(rl=rrun, rl_headline=head)
-    if "ablate" not in cfg.stages or not cfg.ablate_M:
+    if "ablate" not in cfg.stages:
         return out
-    from rad2cli.ablate import AblateConfig, ablate
+    from rad2cli.ablate import PRESETS, AblateConfig, ablate
 
-    stage(f"ablate: {rrun} at M = {', '.join(map(str, cfg.ablate_M))}")
-    arun, table, _ = ablate(AblateConfig(base=rrun, grid=(("candidates", tuple(map(str, cfg.ablate_M))),),
-                                         dataset=f"{cds.version_ref}:eval", seed=seed,
-                                         eval_set=("baselines=", "record=0")), on_event=on_event)
-    out.update(ablate=arun, ablation=table)
+    evals = ("baselines=", "record=0")
+    if cfg.ablate_M:
+        stage(f"ablate: {rrun} at M = {', '.join(map(str, cfg.ablate_M))}")
+        arun, table, _ = ablate(AblateConfig(base=rrun, grid=(("candidates", tuple(map(str, cfg.ablate_M))),),
+                                             dataset=f"{cds.version_ref}:eval", seed=seed, eval_set=evals),
+                                on_event=on_event)
+        out.update(ablate=arun, ablation=table, ablation_keys=("candidates",))
+    if cfg.ablate_preset:
+        stage(f"ablate: preset {cfg.ablate_preset}, {cfg.ablate_budget} RL batches per cell from {prun}")
+        # the cells train at the demo's RL sizes and report the ablation's own evaluation on all
+        # eval clips; the RL runs' internal evaluation (their curves) is kept small
+        rl_set = (f"candidates={cfg.candidates}", f"clips_per_batch={cfg.rl_clips_per_batch}",
+                  f"val_clips={cfg.rl_val_clips}", f"eval_every={cfg.ablate_budget}", "eval_clips=8")
+        grid = PRESETS[cfg.ablate_preset]
+        trun, ttable, _ = ablate(AblateConfig(base=prun, grid=grid, dataset=f"{cds.version_ref}:eval", seed=seed,
+                                              budget=cfg.ablate_budget, eval_set=(f"candidates={cfg.candidates}", *evals),
+                                              rl_set=rl_set), on_event=on_event)
+        out.update(ablate_trained=trun, ablation_trained=ttable, ablation_trained_keys=tuple(k for k, _ in grid))
     return out

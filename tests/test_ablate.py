@@ -56,6 +56,8 @@ def test_config_checks():
         ab.AblateConfig(base="r", grid=g, clips_group="hard")
     with pytest.raises(Rad2InputError, match="names a key twice"):
         ab.AblateConfig(base="r", grid=g + g)
+    with pytest.raises(Rad2InputError, match=r"--set rl\.\* applies to rl cells"):
+        ab.AblateConfig(base="r", grid=g, rl_set=("group_size=2",))
     # a cell whose EvalConfig cannot be built is refused before anything runs
     with pytest.raises(Rad2InputError, match="candidates"):
         ab.cell_eval_config(ab.AblateConfig(base="r", grid=g, eval_set=("candidates=x",)), ab.Cell(("candidates=8",)))
@@ -249,7 +251,7 @@ def test_a_registered_rl_runner_gets_rl_and_eval_overrides(rad2_home, base_run, 
     fake, seen = FakeRunner(), []
 
     def rl_runner(job):
-        seen.append((job.cell.rl, job.eval_cfg.candidates, job.budget))
+        seen.append((job.rl_set + job.cell.rl, job.eval_cfg.candidates, job.budget))
         return fake(job)
 
     for d in (ab.RUNNERS, ab.RUNNER_CONFIGS, ab.RUNNER_COMMAND):
@@ -262,6 +264,12 @@ def test_a_registered_rl_runner_gets_rl_and_eval_overrides(rad2_home, base_run, 
     _, summary, _ = ab.ablate(ab.AblateConfig(base=base_run, grid=grid, budget=1000))
     assert seen == [(("group_size=2",), 4, 1000), (("group_size=8",), 4, 1000)]
     assert summary["rl.group_size"].tolist() == ["2", "8"]
+    # fixed rl settings (--set rl.KEY=V) come before the cell's own, and are part of the cell key
+    seen.clear()
+    ab.ablate(ab.AblateConfig(base=base_run, grid=grid, budget=1000, rl_set=("group_size=3",)))
+    assert seen == [(("group_size=3", "group_size=2"), 4, 1000), (("group_size=3", "group_size=8"), 4, 1000)]
+    with pytest.raises(Rad2InputError, match="group_size: 'x' is not a valid int"):
+        ab.ablate(ab.AblateConfig(base=base_run, grid=grid, rl_set=("group_size=x",)))
 
 
 def test_rl_presets_name_fields_of_rlconfig():
@@ -299,6 +307,7 @@ def _rad2(*args):
     (["ablate", "--base", "nope", "--preset", "M"], "unknown run 'nope'"),  # the preset parsed, then the run looked up
     (["ablate", "--resume", "nope"], "unknown run 'nope'"),
     (["ablate", "--base", "nope", "--grid", "candidates=2", "--clips-group", "hard"], "--clips-group"),
+    (["ablate", "--base", "nope", "--grid", "candidates=2", "--set", "rl.group_size=2"], "applies to rl cells"),
 ])
 def test_cli_bad_input_is_one_line_exit_2(rad2_home, args, needle, monkeypatch):
     monkeypatch.setitem(ab.RUNNERS, "rl", None)

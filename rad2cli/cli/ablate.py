@@ -15,7 +15,9 @@ def ablate_cmd(
     preset: Optional[str] = typer.Option(None, "--preset",
                                          help="A named grid: M (inference scaling, M = 8..128); pipeline, h_reuse, "
                                               "filter, disc_init, group_size, entropy (need rad2 rl)."),
-    set_: List[str] = typer.Option([], "--set", metavar="KEY=VALUE", help="Fixed EvalConfig setting for every cell (repeatable)."),
+    set_: List[str] = typer.Option([], "--set", metavar="KEY=VALUE",
+                                   help="Fixed setting for every cell (repeatable): an EvalConfig key, or rl.KEY for "
+                                        "the RL config of rl cells (e.g. rl.clips_per_batch=8)."),
     dataset: Optional[str] = typer.Option(None, "--dataset", help="Evaluation dataset, e.g. a curated NAME:eval (default: the base run's)."),
     clips: Optional[int] = typer.Option(None, "--clips", help="Evaluate a seeded sample of this many clips."),
     seeds: int = typer.Option(1, "--seeds", help="Seeds per cell (mean ± std over them)."),
@@ -45,6 +47,10 @@ def ablate_cmd(
     from rad2cli.errors import Rad2InputError
     from rad2cli.overrides import apply_overrides
 
+    from rad2cli.ablate import RL_PREFIX
+
+    rl_set = tuple(a.strip()[len(RL_PREFIX):] for a in set_ if a.strip().startswith(RL_PREFIX))
+    set_ = [a for a in set_ if not a.strip().startswith(RL_PREFIX)]
     check_cell_backend(backend, ray_address, workers, tuple(set_))
     if resume is not None:
         if base or grid or preset:
@@ -58,7 +64,8 @@ def ablate_cmd(
 
         apply_overrides(eval_config_cls()(), set_, option="--set")  # checked before any run starts
         cfg = AblateConfig(base=base, grid=parse_grids(grid, preset), dataset=dataset, clips=clips, seeds=seeds,
-                           seed=seed, budget=budget, clips_group=clips_group, planner=planner, eval_set=tuple(set_))
+                           seed=seed, budget=budget, clips_group=clips_group, planner=planner, eval_set=tuple(set_),
+                           rl_set=rl_set)
     with progress("ablating") as prog:
         # rl cells report their batches on the same line as the cell (eval cells their stages)
         on_event = progress_events(prog, "rl batches", "batch", "batch")

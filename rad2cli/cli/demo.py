@@ -17,15 +17,16 @@ def demo(
     eval_clips: Optional[int] = typer.Option(_D.eval_clips, "--eval-clips", help="Evaluate on this many held-out clips."),
     candidates: int = typer.Option(_D.candidates, "--candidates", "-M"),
     name: str = typer.Option("demo", "--name", help="Dataset name."),
-    rl_batches: int = typer.Option(_D.rl_batches, "--rl-batches", help="RL batches (16 clips x 4 rollouts each)."),
+    rl_batches: int = typer.Option(_D.rl_batches, "--rl-batches", help=f"RL batches ({_D.rl_clips_per_batch} clips x 4 rollouts each)."),
     quick: bool = typer.Option(False, "--quick", help="A few-minute smoke version of the whole chain."),
     seed: int = typer.Option(0, "--seed"),
 ):
     """Run the whole chain on synthetic logs, from ingest to RL.
 
-    ingest synthetic → pretrain → eval → curate → rl → inference-scaling ablation; prints
-    the open- and closed-loop tables and the headline table: IL baseline vs RAD-2 on the
-    curated eval subsets."""
+    ingest synthetic → pretrain → eval → curate → rl → ablate (inference-time M of the RL
+    run, and the discriminator-initialisation preset at a few RL batches per cell); prints
+    the open- and closed-loop tables, the headline table (IL baseline vs RAD-2 on the
+    curated eval subsets) and the ablation tables."""
     import time
 
     from rad2cli.cli.common import console
@@ -43,9 +44,10 @@ def demo(
     if quick:  # every stage, on a budget of minutes
         from dataclasses import replace
 
-        cfg = replace(cfg, clips=96, val_clips=16, epochs=1, max_steps=60, eval_clips=16, candidates=8,
-                      curate_rollouts=3, curate_candidates=8, curate_eval_clips=12, rl_batches=3, rl_clips_per_batch=4,
-                      rl_eval_clips=None, ablate_M=(4, 8))
+        cfg = replace(cfg, clips=64, val_clips=12, epochs=1, max_steps=20, eval_clips=12, candidates=8,
+                      curate_rollouts=3, curate_candidates=1, curate_eval_clips=6, rl_batches=2, rl_clips_per_batch=4,
+                      rl_eval_clips=None, rl_val_clips=2, rl_scorer_clips=8, rl_scorer_steps=20, ablate_M=(4, 8),
+                      ablate_preset=None)  # the trained preset's cells cost a minute each (tests cover them)
     with progress("demo", transient=False) as prog:
         def start(info):  # pretrain's steps or rl's batches
             what = (f"pretrain: {info['total']} steps on {info['train_samples']} samples" if "train_samples" in info
@@ -64,12 +66,22 @@ def demo(
         print_table(out["curation"], title=f"curation → {out['curated']}", console=con)
     if "rl_headline" in out:
         print_table(out["rl_headline"], title="IL baseline vs RAD-2 (safety/eval | efficiency/eval)", console=con)
-    runs = ", ".join(f"{k} {out[k]}" for k in ("pretrain", "eval", "curate", "rl", "ablate") if k in out)
+    from rad2cli.ablate import print_summary
+
+    for k in ("ablate", "ablate_trained"):
+        if k in out:
+            print_summary(out[k.replace("ablate", "ablation")], out[k.replace("ablate", "ablation") + "_keys"],
+                          title=f"ablation {out[k]} (all eval clips)", console=con)
+    runs = ", ".join(f"{k} {out[k]}" for k in ("pretrain", "eval", "curate", "rl", "ablate", "ablate_trained")
+                     if k in out)
     con.print(f"dataset {out['dataset']}; runs: {runs}; {time.perf_counter() - t0:.0f} s in all (runs/ under "
               f"$RAD2_HOME or the current folder)")
     con.print(f"see a rollout: rad2 view {out['eval']} --screenshot rollout.png   (or --web)")
     if "rl" in out:
         con.print(f"see RL training: rad2 view {out['rl']}")
+    for k in ("ablate", "ablate_trained"):
+        if k in out:
+            con.print(f"see the ablation's curves: rad2 view {out[k]}")
 
 
 def register(root: typer.Typer) -> None:

@@ -687,7 +687,7 @@ def run_ablation_cell(job) -> str:
 
     if job.dataset is None:
         raise Rad2InputError("rl cells need --dataset CURATED (a rad2 curate dataset)", field="dataset")
-    cfg = apply_overrides(RLConfig(baselines=False), list(job.cell.rl), option="--grid")
+    cfg = apply_overrides(RLConfig(baselines=False), [*job.rl_set, *job.cell.rl], option="--grid")
     if job.budget is not None:
         cfg = replace(cfg, batches=int(job.budget), minutes=None)
     ds = job.dataset.split(":")[0]

@@ -16,7 +16,7 @@ def test_rl_cells_train_evaluate_and_report_progress(curated, monkeypatch):
     tiny = ["rl.candidates=4", "rl.sample_steps=1", "rl.group_size=2", "rl.clips_per_batch=2", "rl.val_clips=1",
             "rl.disc_steps=1", "rl.filter_std=0"]
     args = ["ablate", "--base", curated["pretrain"], "--dataset", curated["curated"], "--budget", "1",
-            "--grid", "rl.disc_init=random,head", *[a for g in tiny for a in ("--grid", g)],
+            "--grid", "rl.disc_init=random,head", *[a for g in tiny for a in ("--set", g)],
             "--set", "candidates=4", "--set", "sample_steps=1", "--set", "record=0", "--set", "baselines="]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output
@@ -29,3 +29,6 @@ def test_rl_cells_train_evaluate_and_report_progress(curated, monkeypatch):
     kids = [c for c in children if abl in c.get("parents", {}).get("runs", [])]
     assert sorted(c["command"] for c in kids) == ["eval", "eval", "rl", "rl"]
     assert sorted(c["config"]["disc_init"] for c in kids if c["command"] == "rl") == ["head", "random"]
+    # the fixed --set rl.* settings reached every rl cell, and only the varied key labels the cells
+    assert all(c["config"]["clips_per_batch"] == 2 and c["config"]["group_size"] == 2 for c in kids if c["command"] == "rl")
+    assert "clips_per_batch" not in res.output
