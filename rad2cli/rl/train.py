@@ -41,6 +41,10 @@ from rad2cli.errors import Rad2InputError
 from rad2cli.events import emit
 from rad2cli.rl.config import RLConfig
 
+SCORER_FIELDS = ("h_reuse", "candidates", "sample_steps", "agents", "disc_pairwise", "scorer_clips", "scorer_steps",
+                 "scorer_lr", "scorer_batch")
+"""RLConfig fields the supervised scorer depends on (its rollouts, labels and training)."""
+
 HEADLINE_SAFETY = ("CR", "AF-CR", "Safety@1", "Safety@2")
 HEADLINE_EFFICIENCY = ("EP-Mean", "EP@1.0", "EP@0.9")
 
@@ -137,9 +141,7 @@ class RLRecipe:
         self.history: list[dict] = []
         self.scorer = None
         if c.disc_init == "scorer":
-            emit(self.on_event, "status", text="supervised scorer (the discriminator's initialisation)")
-            self.scorer = self.train_supervised_scorer()
-            self.disc.load_state_dict(self.scorer.state_dict())
+            self.disc.load_state_dict(self.supervised_scorer("the discriminator's initialisation").state_dict())
 
     def rng(self, *tag) -> np.random.Generator:
         """A generator for (seed, batch, tag): all randomness of a batch derives from it."""
@@ -465,7 +467,7 @@ class RLRecipe:
             emit(self.on_event, "status", text="baselines: IL, untrained discriminator, supervised scorer, PDM")
             rolls.append(self.evaluate_policy("eval", self.pretrained, None, "IL (random candidate)", select="uniform")[1])
             rolls.append(self.evaluate_policy("eval", self.pretrained, self.untrained, "G + untrained D")[1])
-            scorer = self.scorer if self.scorer is not None else self.train_supervised_scorer()
+            scorer = self.supervised_scorer("a baseline")
             rolls.append(self.evaluate_policy("eval", self.pretrained, scorer, "G + supervised scorer")[1])
             pdm_roll, _ = policy_table(self.eval_scene, self.providers["eval"], make_planner("pdm"), self.env_cfg,
                                        "argmax", self.seed + 1000, self.objective, self.cfg.env_batch)
@@ -474,7 +476,37 @@ class RLRecipe:
         tables = metrics_table(roll)
         return tables, roll, traces
 
+    def supervised_scorer(self, why: str):
+        """The supervised scorer of this run's key (:func:`scorer_key`): trained once, saved as
+        ``checkpoints/scorer.safetensors``, and loaded from any rl run with the same key instead
+        of trained again (ablation cells and seeds of a sweep share it; training is deterministic
+        on CPU, so the weights are the ones training would give)."""
+        from rad2cli.models.checkpoint import checkpoint_extra, load_discriminator, save_checkpoint
+
+        if self.scorer is not None:
+            return self.scorer
+        key = (self.run.info.get("config") or {}).get("scorer_key")
+        found = find_scorer(key) if key else None
+        if found is not None:
+            emit(self.on_event, "status", text=f"supervised scorer ({why}): reusing the one of run {found[0]}")
+            scorer = copy.deepcopy(self.untrained)
+            scorer.load_state_dict(load_discriminator(found[1]).state_dict())
+            stats = checkpoint_extra(found[1]).get("stats") or {}
+            self.run.update(scorer_from=found[0])
+        else:
+            emit(self.on_event, "status", text=f"supervised scorer ({why})")
+            with torch.random.fork_rng():  # trained or reused, the rest of the run sees the same torch RNG
+                scorer, stats = self.train_supervised_scorer()
+        self.run.log_metrics(self.batch, stats)
+        save_checkpoint(scorer, self.run.checkpoints_dir / "scorer.safetensors",
+                        {"run": found[0] if found else self.run.id, "key": key, "stats": stats})
+        self.scorer = scorer.eval()
+        return self.scorer
+
     def train_supervised_scorer(self):
+        """Roll the pretrained generator out on ``scorer_clips`` train clips, label every
+        candidate with its rule score, fit a copy of the untrained D to the labels; returns
+        (scorer, its loss and label statistics)."""
         from rad2cli.rl.scorer import rule_scores, train_scorer
         from rad2cli.sim.rollout import run_closed_loop
 
@@ -491,9 +523,37 @@ class RLRecipe:
         data = {"scene_idx": log.scene_idx, "step": log.step, "pose": log.pose, "motion": log.motion}
         losses = train_scorer(scorer, lambda r: self.observe("train", data, r), log, labels, c.scorer_steps,
                               c.scorer_lr, rng, batch=c.scorer_batch)
-        self.run.log_metrics(self.batch, {"scorer/loss_first": losses[0], "scorer/loss_last": losses[-1],
-                                          "scorer/label_mean": float(labels.mean())})
-        return scorer
+        return scorer, {"scorer/loss_first": float(losses[0]), "scorer/loss_last": float(losses[-1]),
+                        "scorer/label_mean": float(labels.mean())}
+
+
+def scorer_key(generator_ckpt: Path, dataset_ref: str, train_ids: list[str], cfg: RLConfig, seed: int) -> str:
+    """Hash of everything the supervised scorer depends on: the generator checkpoint (its
+    bytes' hash), the dataset version, the train clips in order, the seed, the package
+    version and the :data:`SCORER_FIELDS` of ``cfg``."""
+    import hashlib
+
+    from rad2cli import __version__
+
+    h = hashlib.sha256()
+    with open(generator_ckpt, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    spec = {"generator": h.hexdigest(), "dataset": dataset_ref, "train": list(train_ids), "seed": int(seed),
+            "version": __version__, **{k: getattr(cfg, k) for k in SCORER_FIELDS}}
+    return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def find_scorer(key: str) -> tuple[str, Path] | None:
+    """(run id, scorer checkpoint) of the newest rl run, finished or not, that saved a scorer of ``key``."""
+    from rad2cli.tracking.runs import list_runs
+
+    found = None
+    for info in list_runs(command="rl"):
+        p = Path(info["path"]) / "checkpoints" / "scorer.safetensors"
+        if (info.get("config") or {}).get("scorer_key") == key and p.is_file():
+            found = (info["id"], p)
+    return found
 
 
 def decision_numbers(env: np.ndarray) -> np.ndarray:
@@ -594,7 +654,8 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
     gen.check_sampling_args(cfg.candidates, cfg.sample_steps)
     ds, data = load_rl_data(dataset, cfg, seed)
     config = {"dataset": ds.ref, "generator_run": info["id"], "checkpoint": str(ckpt), **asdict(cfg),
-              "split": {k: len(v) for k, v in data.items() if k != "clips"}}
+              "split": {k: len(v) for k, v in data.items() if k != "clips"},
+              "scorer_key": scorer_key(ckpt, ds.version_ref, data["safety/train"] + data["efficiency/train"], cfg, seed)}
     parents = {"datasets": [ds.version_ref],
                "runs": [info["id"]] + ([parent["id"]] if parent else []) + list(parent_runs)}
     from rad2cli.backends import make_backend

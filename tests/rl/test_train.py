@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import copy
+import json
 
 import numpy as np
 import pytest
@@ -93,10 +94,13 @@ def test_rl_end_to_end_and_resume_is_exact(curated, monkeypatch):
     res = _rl(curated, monkeypatch, *base, "--batches", 2)
     assert res.exit_code == 0, res.output
     cut = _runs(home)[-1]
+    # the cut run loaded the first run's supervised scorer instead of training it again; the
+    # equal weights below show that reuse changes nothing
+    assert f"reusing the one of run {full.name}" in res.stderr
+    assert json.loads((cut / "run.json").read_text())["scorer_from"] == full.name
     res = _rl(curated, monkeypatch, "--resume", cut.name, "--batches", 3)
     assert res.exit_code == 0, res.output
     resumed = _runs(home)[-1]
-    import json
 
     info = json.loads((resumed / "run.json").read_text())
     assert info["config"]["group_size"] == 2 and info["config"]["batches"] == 3  # kept / overridden
