@@ -530,7 +530,7 @@ class RLRecipe:
 def scorer_key(generator_ckpt: Path, dataset_ref: str, train_ids: list[str], cfg: RLConfig, seed: int) -> str:
     """Hash of everything the supervised scorer depends on: the generator checkpoint (its
     bytes' hash), the dataset version, the train clips in order, the seed, the package
-    version and the :data:`SCORER_FIELDS` of ``cfg``."""
+    version, the D it is fitted from and the :data:`SCORER_FIELDS` of ``cfg``."""
     import hashlib
 
     from rad2cli import __version__
@@ -539,8 +539,10 @@ def scorer_key(generator_ckpt: Path, dataset_ref: str, train_ids: list[str], cfg
     with open(generator_ckpt, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
+    # the scorer is fitted from the untrained D: the generator's head with --disc-init head, else a seeded random init
     spec = {"generator": h.hexdigest(), "dataset": dataset_ref, "train": list(train_ids), "seed": int(seed),
-            "version": __version__, **{k: getattr(cfg, k) for k in SCORER_FIELDS}}
+            "version": __version__, "from": "head" if cfg.disc_init == "head" else "random",
+            **{k: getattr(cfg, k) for k in SCORER_FIELDS}}
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 

@@ -200,3 +200,25 @@ def test_extra_parent_runs_are_recorded(curated, monkeypatch):
     run_id, _, _ = train_rl(curated["curated"], curated["pretrain"], cfg, parent_runs=(ingest,))
     info = json.loads((curated["home"] / "runs" / run_id / "run.json").read_text())
     assert info["parents"]["runs"] == [curated["pretrain"], ingest]
+
+
+def test_the_scorer_key_names_what_the_scorer_depends_on(tmp_path):
+    from dataclasses import replace
+
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.train import scorer_key
+
+    ck = tmp_path / "g.safetensors"
+    ck.write_bytes(b"weights")
+    cfg = RLConfig()
+    key = scorer_key(ck, "d@v1", ["a", "b"], cfg, 0)
+    # RL-only settings leave it alone: ablation cells over them share one scorer
+    for same in (replace(cfg, disc_lr=1e-4), replace(cfg, batches=3, group_size=8), replace(cfg, disc_init="random")):
+        assert scorer_key(ck, "d@v1", ["a", "b"], same, 0) == key
+    changed = [scorer_key(ck, "d@v2", ["a", "b"], cfg, 0), scorer_key(ck, "d@v1", ["b", "a"], cfg, 0),
+               scorer_key(ck, "d@v1", ["a", "b"], cfg, 1), scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, h_reuse=4), 0),
+               scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, scorer_steps=10), 0),
+               scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, disc_init="head"), 0)]  # fitted from the head-initialised D
+    ck.write_bytes(b"other weights")
+    changed.append(scorer_key(ck, "d@v1", ["a", "b"], cfg, 0))
+    assert key not in changed and len(set(changed)) == len(changed)
