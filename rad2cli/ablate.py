@@ -704,7 +704,10 @@ def ablate(cfg: AblateConfig, *, resume: str | None = None, fresh: bool = False,
     done = {} if fresh else finished_children({k for *_, k in jobs}, RUNNER_COMMAND[cfg.runner])
     todo = [i for i, (*_, key) in enumerate(jobs) if key not in done]
     # the backend starts (Ray: joins or starts an instance) only when there is work, before the run exists
-    pool = make_backend(backend, ray_address, min(workers, len(todo)) if workers else None) if todo else LocalBackend()
+    # a cell runs for minutes: queue none behind another (with two per worker, a cell waited
+    # behind a 20-minute one while the other worker idled)
+    pool = (make_backend(backend, ray_address, min(workers, len(todo)) if workers else None, in_flight=1) if todo
+            else LocalBackend())
     config = {**asdict(cfg), "base": base["id"], "runner": cfg.runner, "cells": len(cells),
               "backend": pool.name if todo else backend, "workers": getattr(pool, "num_workers", 1)}
     with pool, start_run("ablate", config=config, seed=cfg.seed, parents=parents, argv=argv) as run:

@@ -230,12 +230,15 @@ class RayBackend:
         self.close()
 
 
-def make_backend(name: str = "local", address: str | None = None, num_workers: int | None = None) -> Backend:
-    """The backend named on the command line (``--backend``, ``--ray-address``, ``--workers``)."""
+def make_backend(name: str = "local", address: str | None = None, num_workers: int | None = None, *,
+                 in_flight: int = 2) -> Backend:
+    """The backend named on the command line (``--backend``, ``--ray-address``, ``--workers``).
+    ``in_flight``: tasks queued per Ray worker (1 for tasks of minutes, where a task queued
+    behind a long one would wait while another worker idles)."""
     if name == "local":
         if address is not None:
             raise Rad2InputError("--ray-address needs --backend ray", field="ray-address")
         return LocalBackend()
     if name == "ray":
-        return RayBackend(address, num_workers)
+        return RayBackend(address, num_workers, in_flight=in_flight)
     raise Rad2InputError(f"unknown backend {name!r}; expected one of {list(BACKENDS)}", field="backend")

@@ -133,6 +133,17 @@ def test_ray_map_keeps_order_and_steals_work(ray_session):
         assert str(e.value).splitlines() == [str(Rad2InputError("clip 5 is broken", clip="5"))]
 
 
+def test_one_task_in_flight_gives_the_next_task_to_the_idle_worker(ray_session):
+    # a long task, then two short ones: with two in flight the third is queued behind the
+    # long one at once; with one it goes to the worker that finished the short one
+    with RayBackend(num_workers=2, in_flight=2) as be:
+        pids = be.map(_pid_after, [1.0, 0.05, 0.05])
+        assert pids[2] == pids[0] != pids[1]
+    with RayBackend(num_workers=2, in_flight=1) as be:
+        pids = be.map(_pid_after, [1.0, 0.05, 0.05])
+        assert pids[2] == pids[1] != pids[0]
+
+
 def test_ray_retries_a_task_whose_worker_died(ray_session, tmp_path):
     marker = str(tmp_path / "died-once")
     with RayBackend(num_workers=1, max_retries=2) as be:
