@@ -61,7 +61,8 @@ class DemoConfig:
 
 def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | None = None):
     """Returns a dict: dataset, pretrain, eval (run ids), open_loop / closed_loop tables,
-    and when those stages ran curated (dataset ref), curate, rl, rl_headline, ablate.
+    and when those stages ran curated (dataset ref), curate, rl, rl_headline, ablate and
+    ablate_trained (run ids), ablations: [(ablation run id, summary table, its grid keys)].
 
     ``on_event`` (rad2cli.events): a "stage" as each step of the chain starts, and the
     events of the step (passed on to ingest, pretrain, eval, curate, rl and ablate)."""
@@ -114,16 +115,18 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
         arun, table, _ = ablate(AblateConfig(base=rrun, grid=(("candidates", tuple(map(str, cfg.ablate_M))),),
                                              dataset=f"{cds.version_ref}:eval", seed=seed, eval_set=evals),
                                 on_event=on_event)
-        out.update(ablate=arun, ablation=table, ablation_keys=("candidates",))
+        out.update(ablate=arun)
+        out.setdefault("ablations", []).append((arun, table, ("candidates",)))
     if cfg.ablate_preset:
         stage(f"ablate: preset {cfg.ablate_preset}, {cfg.ablate_budget} RL batches per cell from {prun}")
         # the cells train at the demo's RL sizes and report the ablation's own evaluation on all
         # eval clips; the RL runs' internal evaluation (their curves) is kept small
-        rl_set = (f"candidates={cfg.candidates}", f"clips_per_batch={cfg.rl_clips_per_batch}",
-                  f"val_clips={cfg.rl_val_clips}", f"eval_every={cfg.ablate_budget}", "eval_clips=8")
+        rl_set = (*(f"{k}={getattr(rl_cfg, k)}" for k in ("candidates", "clips_per_batch", "val_clips")),
+                  f"eval_every={cfg.ablate_budget}", "eval_clips=8")
         grid = PRESETS[cfg.ablate_preset]
         trun, ttable, _ = ablate(AblateConfig(base=prun, grid=grid, dataset=f"{cds.version_ref}:eval", seed=seed,
                                               budget=cfg.ablate_budget, eval_set=(f"candidates={cfg.candidates}", *evals),
                                               rl_set=rl_set), on_event=on_event)
-        out.update(ablate_trained=trun, ablation_trained=ttable, ablation_trained_keys=tuple(k for k, _ in grid))
+        out.update(ablate_trained=trun)
+        out.setdefault("ablations", []).append((trun, ttable, tuple(k for k, _ in grid)))
     return out

@@ -41,13 +41,12 @@ def ablate_cmd(
     are reused. With --backend ray each cell × seed is a Ray task. Table on screen, in results/ablation.md and .parquet; plots/ and a recording."""
     import sys
 
-    from rad2cli.ablate import AblateConfig, ablate, check_cell_backend, parse_grids, print_summary, resume_config
+    from rad2cli.ablate import (RL_PREFIX, AblateConfig, ablate, check_cell_backend, parse_grids, print_summary,
+                                resume_config)
     from rad2cli.cli.common import console
     from rad2cli.cli.progress import progress, progress_events
     from rad2cli.errors import Rad2InputError
     from rad2cli.overrides import apply_overrides
-
-    from rad2cli.ablate import RL_PREFIX
 
     rl_set = tuple(a.strip()[len(RL_PREFIX):] for a in set_ if a.strip().startswith(RL_PREFIX))
     set_ = [a for a in set_ if not a.strip().startswith(RL_PREFIX)]

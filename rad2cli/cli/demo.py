@@ -68,10 +68,8 @@ def demo(
         print_table(out["rl_headline"], title="IL baseline vs RAD-2 (safety/eval | efficiency/eval)", console=con)
     from rad2cli.ablate import print_summary
 
-    for k in ("ablate", "ablate_trained"):
-        if k in out:
-            print_summary(out[k.replace("ablate", "ablation")], out[k.replace("ablate", "ablation") + "_keys"],
-                          title=f"ablation {out[k]} (all eval clips)", console=con)
+    for run_id, table, keys in out.get("ablations", []):
+        print_summary(table, keys, title=f"ablation {run_id} (all eval clips)", console=con)
     runs = ", ".join(f"{k} {out[k]}" for k in ("pretrain", "eval", "curate", "rl", "ablate", "ablate_trained")
                      if k in out)
     con.print(f"dataset {out['dataset']}; runs: {runs}; {time.perf_counter() - t0:.0f} s in all (runs/ under "
@@ -79,9 +77,8 @@ def demo(
     con.print(f"see a rollout: rad2 view {out['eval']} --screenshot rollout.png   (or --web)")
     if "rl" in out:
         con.print(f"see RL training: rad2 view {out['rl']}")
-    for k in ("ablate", "ablate_trained"):
-        if k in out:
-            con.print(f"see the ablation's curves: rad2 view {out[k]}")
+    for run_id, _, _ in out.get("ablations", []):
+        con.print(f"see the ablation's curves: rad2 view {run_id}")
 
 
 def register(root: typer.Typer) -> None:
