@@ -25,6 +25,9 @@ def rl_cmd(
                                     help="Rollout length (s) from a random logged state of the clip; 0: whole clips."),
     branch: bool = typer.Option(_D.branch, "--branch",
                                 help="Branched groups: G rollouts share a prefix and split at one decision."),
+    credit_window: Optional[float] = typer.Option(
+        None, "--credit-window", help="Credit a safety group's advantages only to decisions from this long (s) before "
+                                      "its first critical step to the last (default: every decision, as the paper)."),
     reward_mix: str = typer.Option(_D.reward_mix, "--reward-mix",
                                    help="Reward r_coll + r_eff (sum, paper) or by the clip's objective (objective)."),
     adv_scale: str = typer.Option(_D.adv_scale, "--adv-scale",
@@ -95,7 +98,7 @@ def rl_cmd(
         raise Rad2InputError("give --dataset and --generator (or --resume RUN)", field="dataset")
     cfg = RLConfig(group_size=group_size, h_reuse=h_reuse, candidates=candidates, sample_steps=steps,
                    clips_per_batch=clips_per_batch, batches=batches if (batches or minutes) else 40, minutes=minutes,
-                   segment_s=segment_s or None, branch=branch, adv_scale=adv_scale, reward_mix=reward_mix, reward_ttc=reward_ttc, explore=explore, temperature=temperature, clip_eps=clip_eps, filter_std=filter_std, entropy_target=entropy_target,
+                   segment_s=segment_s or None, branch=branch, credit_window_s=credit_window, adv_scale=adv_scale, reward_mix=reward_mix, reward_ttc=reward_ttc, explore=explore, temperature=temperature, clip_eps=clip_eps, filter_std=filter_std, entropy_target=entropy_target,
                    disc_lr=disc_lr, disc_steps=disc_steps, disc_minibatch=disc_minibatch, ratio=ratio, gamma_safe_s=gamma_safe, rho_compress=rho_compress,
                    rho_extend=rho_extend, gen_lr=gen_lr, lag_m=lag_m, extend_ttc_s=extend_ttc, extend_efficiency_only=extend_efficiency_only, il_weight=il_weight, eval_every=eval_every, eval_clips=eval_clips,
                    val_clips=val_clips, agents=agents, disc_rl=not no_disc_rl, ogo=ogo, il_mix=not no_il_mix,
@@ -127,7 +130,7 @@ def rl_cmd(
 _FLAG_FIELDS = {  # RLConfig field -> the CLI parameter that sets it
     "group_size": "group_size", "h_reuse": "h_reuse", "candidates": "candidates", "sample_steps": "steps",
     "clips_per_batch": "clips_per_batch", "batches": "batches", "minutes": "minutes", "segment_s": "segment_s",
-    "branch": "branch", "adv_scale": "adv_scale", "reward_mix": "reward_mix",
+    "branch": "branch", "credit_window_s": "credit_window", "adv_scale": "adv_scale", "reward_mix": "reward_mix",
     "explore": "explore", "reward_ttc": "reward_ttc", "temperature": "temperature",
     "clip_eps": "clip_eps", "filter_std": "filter_std", "entropy_target": "entropy_target", "disc_lr": "disc_lr",
     "disc_steps": "disc_steps", "disc_minibatch": "disc_minibatch", "ratio": "ratio", "gamma_safe_s": "gamma_safe", "rho_compress": "rho_compress",

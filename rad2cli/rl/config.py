@@ -44,6 +44,11 @@ class RLConfig:
     its own candidate; only the decisions from the branch on are trained (the shared
     prefix carries no contrast). A deviation from the paper's independent rollouts: the
     group's reward differences then come from where they diverge."""
+    credit_window_s: float | None = None
+    """Credit a safety group's advantages only to the decisions from this long (s) before
+    its rollouts' first critical step (where r_coll is attained) to the last
+    (``rad2cli.rl.credit``); None: every decision, as the paper. A deviation aimed at the
+    thin credit measured on whole clips."""
     reward_mix: str = "objective"
     """The rollout reward: r_coll + r_eff on every clip ("sum", the paper) or by the clip's
     curated objective, r_coll on safety clips and r_eff on efficiency clips ("objective")."""
@@ -207,6 +212,8 @@ class RLConfig:
             bad("--temperature must be positive", "temperature")
         if self.segment_s is not None and not self.segment_s >= 0.5:
             bad("--segment-s must be at least 0.5 s", "segment_s")
+        if self.credit_window_s is not None and not self.credit_window_s >= 0:
+            bad("--credit-window must be at least 0 s", "credit_window_s")
         if self.clips_per_task < 1:
             bad("--clips-per-task must be at least 1", "clips_per_task")
         from rad2cli.simulate import check_backend

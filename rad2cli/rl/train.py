@@ -215,6 +215,14 @@ class RLRecipe:
                 full = ok.reshape(-1, G).all(1)  # groups whose every rollout reached the branch
                 p = pose.reshape(-1, G, 2)[full]
                 extra["rollout/branch_pose_spread_m"] = float(np.abs(p - p[:, :1]).max()) if len(p) else 0.0
+        if c.credit_window_s is not None:
+            from rad2cli.rl.credit import credit_window
+
+            safety = self.train_obj[scene_idx] == 0 if c.reward_mix == "objective" else np.ones(len(group), bool)
+            credited = credit_window(env, log.step, group, rw["critical_step"], safety, c.h_reuse,
+                                     int(round(c.credit_window_s / self.train_scene.dt)))
+            extra["rollout/credited_share"] = float(credited[trained].mean()) if trained.any() else 0.0
+            trained &= credited
         n_dec_group = np.bincount(group[env[trained]], minlength=len(rows))
         h = c.h_reuse
         ttc = np.nan_to_num(res.ttc, nan=res.t_max_s)

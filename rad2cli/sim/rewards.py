@@ -56,14 +56,30 @@ def r_coll(ttc: np.ndarray, mask: np.ndarray | None = None, t_max_s: float = 3.0
     mask (B, L): True for real steps; collided (B, L): steps in collision (count as
     T_t = 0). TTC is capped at ``t_max_s``; a rollout with no real step gets 0.
     """
+    t = _margin_ttc(ttc, mask, t_max_s, collided)
+    if t.shape[-1] == 0:
+        return np.zeros(t.shape[:-1])
+    return t.min(-1) - t_max_s
+
+
+def critical_step(ttc: np.ndarray, mask: np.ndarray | None = None, t_max_s: float = 3.0,
+                  collided: np.ndarray | None = None) -> np.ndarray:
+    """The step (B,) at which :func:`r_coll` is attained: the first of the rollout's
+    smallest capped TTC; −1 where the TTC never drops under ``t_max_s`` (r_coll = 0,
+    no step is to blame). Same arguments as :func:`r_coll`."""
+    t = _margin_ttc(ttc, mask, t_max_s, collided)
+    if t.shape[-1] == 0:
+        return np.full(t.shape[:-1], -1, np.int64)
+    return np.where(t.min(-1) < t_max_s, t.argmin(-1), -1).astype(np.int64)
+
+
+def _margin_ttc(ttc, mask, t_max_s, collided) -> np.ndarray:
     t = np.minimum(np.asarray(ttc, dtype=np.float64), t_max_s)
     if collided is not None:
         t = np.where(np.asarray(collided, bool), 0.0, t)
     if mask is not None:
         t = np.where(np.asarray(mask, bool), t, t_max_s)
-    if t.shape[-1] == 0:
-        return np.zeros(t.shape[:-1])
-    return t.min(-1) - t_max_s
+    return t
 
 
 def r_eff(rho: np.ndarray, rho_low: float = 1.05, rho_high: float = 1.10, rho_cap: float = 2.0) -> np.ndarray:
@@ -88,7 +104,9 @@ def mix_by_objective(rewards: dict[str, np.ndarray], safety: np.ndarray, mix: st
 
 
 def rollout_rewards(result, cfg: RewardConfig = RewardConfig()) -> dict[str, np.ndarray]:
-    """{"r_coll", "r_eff", "total", "rho"} (B,) of a finished rollout (``env.RolloutResult``).
+    """{"r_coll", "r_eff", "total", "rho", "critical_step"} (B,) of a finished rollout
+    (``env.RolloutResult``); ``critical_step`` is the clip step r_coll is attained at
+    (:func:`critical_step`, −1: none).
 
     The one place rewards are computed from a rollout: TTC over the simulated steps
     after the start (``result.step_mask``), T_max from the simulator, ρ from
@@ -106,4 +124,5 @@ def rollout_rewards(result, cfg: RewardConfig = RewardConfig()) -> dict[str, np.
     rc = r_coll(ttc, result.step_mask, result.t_max_s)
     out = combine(rc, r_eff(rho, cfg.rho_low, cfg.rho_high, cfg.rho_cap), cfg)
     out["rho"] = rho
+    out["critical_step"] = critical_step(ttc, result.step_mask, result.t_max_s)
     return out

@@ -169,14 +169,16 @@ def test_scorer_init_branched_groups_and_unscaled_advantages_run_from_the_cli(cu
     assert res.exit_code == 0, res.output
     head = _weights(_runs(home)[-1])
     res = _rl(curated, monkeypatch, *base, "--disc-init", "scorer", "--scorer-steps", 3, "--scorer-clips", 2, "--branch", "--reward-mix", "objective",
-              "--adv-scale", "none")
+              "--adv-scale", "none", "--credit-window", 2.0)
     assert res.exit_code == 0, res.output
     run = _runs(home)[-1]
     # progress goes to stderr as plain lines when it is not a terminal (a log stays readable)
     assert "] packing" in res.stderr and "supervised scorer" in res.stderr and "] rl: 1/1" in res.stderr
     m = read_metrics(run)
     names = set(m.name)
-    assert {"scorer/loss_first", "rollout/branch_pose_spread_m", "rollout/branch_share_trained"} <= names
+    assert {"scorer/loss_first", "rollout/branch_pose_spread_m", "rollout/branch_share_trained",
+            "rollout/credited_share"} <= names
+    assert 0 <= m[m.name == "rollout/credited_share"].value.iloc[0] <= 1
     # a group's rollouts share their prefix exactly: the poses at the branch decision agree
     assert m[m.name == "rollout/branch_pose_spread_m"].value.max() == 0.0
     assert 0 < m[m.name == "rollout/branch_share_trained"].value.iloc[0] <= 1
@@ -185,6 +187,8 @@ def test_scorer_init_branched_groups_and_unscaled_advantages_run_from_the_cli(cu
     assert any(not torch.equal(head[k], scorer[k]) for k in head)
     res = _rl(curated, monkeypatch, *base, "--adv-scale", "max")
     assert res.exit_code == 2 and "adv-scale" in res.stderr
+    res = _rl(curated, monkeypatch, *base, "--credit-window", -1)
+    assert res.exit_code == 2 and "credit-window" in res.stderr
 
 
 def test_extra_parent_runs_are_recorded(curated, monkeypatch):

@@ -2,7 +2,7 @@ import numpy as np
 
 import pytest
 
-from rad2cli.sim.rewards import RewardConfig, combine, r_coll, r_eff
+from rad2cli.sim.rewards import RewardConfig, combine, critical_step, r_coll, r_eff
 
 
 def test_r_coll_hand_computed():
@@ -16,6 +16,19 @@ def test_r_coll_collision_and_mask():
     mask = np.array([[True, True, True], [True, False, True]])
     np.testing.assert_allclose(r_coll(ttc, mask, 3.0, collided), [-3.0, 0.0])
     assert r_coll(np.zeros((1, 0))).shape == (1,)
+
+
+def test_critical_step_is_where_r_coll_is_attained():
+    ttc = np.array([[3.0, 2.0, 1.0, 1.0], [3.0, 3.0, 3.0, 3.0], [3.0, 2.5, 0.5, 2.0], [3.0, 1.0, 0.2, 3.0]])
+    collided = np.array([[False, False, False, False]] * 3 + [[False, False, False, True]])
+    mask = np.array([[True] * 4, [True] * 4, [True, True, False, True], [True] * 4])
+    # ties: the first step; no TTC under T_max: −1; a masked step is skipped; a collision counts as 0
+    np.testing.assert_array_equal(critical_step(ttc, mask, 3.0, collided), [2, -1, 3, 3])
+    rc = r_coll(ttc, mask, 3.0, collided)
+    crit = critical_step(ttc, mask, 3.0, collided)
+    t = np.where(collided, 0.0, ttc)
+    np.testing.assert_allclose(t[[0, 2, 3], crit[[0, 2, 3]]] - 3.0, rc[[0, 2, 3]])
+    assert critical_step(np.zeros((2, 0))).tolist() == [-1, -1]
 
 
 def test_r_eff_window():
