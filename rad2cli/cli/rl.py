@@ -26,8 +26,8 @@ def rl_cmd(
     branch: bool = typer.Option(_D.branch, "--branch",
                                 help="Branched groups: G rollouts share a prefix and split at one decision."),
     credit_window: Optional[float] = typer.Option(
-        None, "--credit-window", help="Credit a safety group's advantages only to decisions from this long (s) before "
-                                      "its first critical step to the last (default: every decision, as the paper)."),
+        None, "--credit-window", help="Credit a safety rollout's advantage only to its decisions from this long (s) "
+                                      "before its worst-TTC step (default: every decision, as the paper)."),
     reward_mix: str = typer.Option(_D.reward_mix, "--reward-mix",
                                    help="Reward r_coll + r_eff (sum, paper) or by the clip's objective (objective)."),
     adv_scale: str = typer.Option(_D.adv_scale, "--adv-scale",

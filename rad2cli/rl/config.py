@@ -45,10 +45,10 @@ class RLConfig:
     prefix carries no contrast). A deviation from the paper's independent rollouts: the
     group's reward differences then come from where they diverge."""
     credit_window_s: float | None = None
-    """Credit a safety group's advantages only to the decisions from this long (s) before
-    its rollouts' first critical step (where r_coll is attained) to the last
-    (``rad2cli.rl.credit``); None: every decision, as the paper. A deviation aimed at the
-    thin credit measured on whole clips."""
+    """Credit a safety rollout's advantage only to its decisions from this long (s) before
+    its critical step (where r_coll is attained) up to it; a rollout that never came under
+    T_max, to those around its group's critical steps (``rad2cli.rl.credit``). None: every
+    decision, as the paper. A deviation aimed at the thin credit measured on whole clips."""
     reward_mix: str = "objective"
     """The rollout reward: r_coll + r_eff on every clip ("sum", the paper) or by the clip's
     curated objective, r_coll on safety clips and r_eff on efficiency clips ("objective")."""
