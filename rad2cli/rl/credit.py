@@ -13,9 +13,10 @@ critical step] of its group, the clip times where its rivals went wrong (a group
 from one state on one decision grid, so those times are comparable). Decisions after
 the critical step cannot have caused it, and those long before it barely did.
 
-Groups whose rewards are not r_coll (efficiency clips under ``--reward-mix objective``:
+Rollouts whose reward is not r_coll (efficiency clips under ``--reward-mix objective``:
 r_eff is read at the end of the rollout) and groups with no critical step keep every
-decision.
+decision; under ``--reward-mix sum`` every reward holds r_coll and the window applies to
+all (its r_eff part then trains only the windowed decisions too).
 """
 
 from __future__ import annotations
