@@ -36,17 +36,14 @@ def credit_window(dec_env: np.ndarray, dec_step: np.ndarray, group: np.ndarray, 
     """
     dec_env = np.asarray(dec_env, np.int64)
     dec_step = np.asarray(dec_step, np.int64)
-    _, g = np.unique(np.asarray(group), return_inverse=True)
+    labels, g = np.unique(np.asarray(group), return_inverse=True)
     critical = np.asarray(critical, np.int64)
     has = critical >= 0
-    n = g.max() + 1 if len(g) else 0
-    first = np.full(n, np.iinfo(np.int64).max)
-    last = np.full(n, -1)
+    first = np.full(len(labels), np.iinfo(np.int64).max)  # no critical step: never windowed, see below
+    last = np.full(len(labels), -1)
     np.minimum.at(first, g[has], critical[has])
     np.maximum.at(last, g[has], critical[has])
-    lo = np.where(has, critical, first[g])  # (B,) a rollout's own window, else its group's
-    hi = np.where(has, critical, last[g])
-    windowed = (np.asarray(applies, bool) & (hi >= 0))[dec_env]
-    lo = np.where(windowed, lo[dec_env] - before_steps, 0)
-    inside = (dec_step + h_reuse > lo) & (dec_step <= hi[dec_env])
-    return ~windowed | inside
+    lo = np.where(has, critical, first[g])[dec_env]  # (D,) a rollout's own window, else its group's
+    hi = np.where(has, critical, last[g])[dec_env]
+    windowed = np.asarray(applies, bool)[dec_env] & (hi >= 0)
+    return ~windowed | ((dec_step + h_reuse > lo - before_steps) & (dec_step <= hi))

@@ -195,7 +195,8 @@ class RLRecipe:
                             self.seed, c.clips_per_task, local=(planner, self.providers["train"]), remote=remote)
         t1 = time.perf_counter()
         rw = rollout_rewards(res, RewardConfig(ttc_agents=c.reward_ttc))
-        rw["total"] = mix_by_objective(rw, self.train_obj[scene_idx] == 0, c.reward_mix)
+        is_safety = self.train_obj[scene_idx] == 0
+        rw["total"] = mix_by_objective(rw, is_safety, c.reward_mix)
         ga = group_advantages(rw["total"], group, c.filter_std if c.filter else 0.0, scale=c.adv_scale)
         log = res.decision_log
         env = log.env
@@ -218,8 +219,8 @@ class RLRecipe:
         if c.credit_window_s is not None:
             from rad2cli.rl.credit import credit_window
 
-            safety = self.train_obj[scene_idx] == 0 if c.reward_mix == "objective" else np.ones(len(group), bool)
-            credited = credit_window(env, log.step, group, rw["critical_step"], safety, c.h_reuse,
+            by_r_coll = is_safety if c.reward_mix == "objective" else np.ones(len(group), bool)
+            credited = credit_window(env, log.step, group, rw["critical_step"], by_r_coll, c.h_reuse,
                                      int(round(c.credit_window_s / self.train_scene.dt)))
             extra["rollout/credited_share"] = float(credited[trained].mean()) if trained.any() else 0.0
             trained &= credited

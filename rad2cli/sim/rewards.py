@@ -56,10 +56,7 @@ def r_coll(ttc: np.ndarray, mask: np.ndarray | None = None, t_max_s: float = 3.0
     mask (B, L): True for real steps; collided (B, L): steps in collision (count as
     T_t = 0). TTC is capped at ``t_max_s``; a rollout with no real step gets 0.
     """
-    t = _margin_ttc(ttc, mask, t_max_s, collided)
-    if t.shape[-1] == 0:
-        return np.zeros(t.shape[:-1])
-    return t.min(-1) - t_max_s
+    return _worst(_margin_ttc(ttc, mask, t_max_s, collided), t_max_s)[0]
 
 
 def critical_step(ttc: np.ndarray, mask: np.ndarray | None = None, t_max_s: float = 3.0,
@@ -67,10 +64,7 @@ def critical_step(ttc: np.ndarray, mask: np.ndarray | None = None, t_max_s: floa
     """The step (B,) at which :func:`r_coll` is attained: the first of the rollout's
     smallest capped TTC; −1 where the TTC never drops under ``t_max_s`` (r_coll = 0,
     no step is to blame). Same arguments as :func:`r_coll`."""
-    t = _margin_ttc(ttc, mask, t_max_s, collided)
-    if t.shape[-1] == 0:
-        return np.full(t.shape[:-1], -1, np.int64)
-    return np.where(t.min(-1) < t_max_s, t.argmin(-1), -1).astype(np.int64)
+    return _worst(_margin_ttc(ttc, mask, t_max_s, collided), t_max_s)[1]
 
 
 def _margin_ttc(ttc, mask, t_max_s, collided) -> np.ndarray:
@@ -80,6 +74,14 @@ def _margin_ttc(ttc, mask, t_max_s, collided) -> np.ndarray:
     if mask is not None:
         t = np.where(np.asarray(mask, bool), t, t_max_s)
     return t
+
+
+def _worst(t: np.ndarray, t_max_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(r_coll, critical step) of capped, masked TTC (B, L)."""
+    if t.shape[-1] == 0:
+        return np.zeros(t.shape[:-1]), np.full(t.shape[:-1], -1, np.int64)
+    low = t.min(-1)
+    return low - t_max_s, np.where(low < t_max_s, t.argmin(-1), -1).astype(np.int64)
 
 
 def r_eff(rho: np.ndarray, rho_low: float = 1.05, rho_high: float = 1.10, rho_cap: float = 2.0) -> np.ndarray:
@@ -121,8 +123,8 @@ def rollout_rewards(result, cfg: RewardConfig = RewardConfig()) -> dict[str, np.
         ttc = np.nan_to_num(result.ttc_front, nan=result.t_max_s)
     else:
         ttc = np.nan_to_num(result.ttc, nan=result.t_max_s)
-    rc = r_coll(ttc, result.step_mask, result.t_max_s)
+    rc, crit = _worst(_margin_ttc(ttc, result.step_mask, result.t_max_s, None), result.t_max_s)
     out = combine(rc, r_eff(rho, cfg.rho_low, cfg.rho_high, cfg.rho_cap), cfg)
     out["rho"] = rho
-    out["critical_step"] = critical_step(ttc, result.step_mask, result.t_max_s)
+    out["critical_step"] = crit
     return out
