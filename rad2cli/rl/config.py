@@ -101,6 +101,13 @@ class RLConfig:
     selection ratios outside [1 − ε, 1 + ε] (approx. KL 2.7: the clipped objective then
     trains on a few samples); 3e-5: 58 %, KL 0.40; 1e-5: 25 %, KL 0.04. 3e-5 (batch means
     KL 0.02–0.09, clip fraction 0.1–0.3) held the best validation CR."""
+    rule_mix: float = 0.0
+    """Weight of a supervised anchor in every discriminator step: binary cross-entropy of D's
+    scores of all M candidates against their rule labels (``rad2cli.rl.scorer.rule_scores``,
+    the supervised scorer's targets) at the buffer's own decisions, added to the TC-GRPO
+    loss. 0: off (the paper). The discriminator's counterpart of OGO's imitation mix: RL
+    moves the ranking while the open-loop rules hold it, at the states the policy itself
+    visits (with ``--no-disc-rl``, the anchor alone: the scorer refreshed on-policy)."""
     disc_minibatch: int = 64
     """Decisions per discriminator step (all M candidates of each are scored)."""
     disc_steps: int = 12
@@ -214,6 +221,8 @@ class RLConfig:
             bad("--segment-s must be at least 0.5 s", "segment_s")
         if self.credit_window_s is not None and not self.credit_window_s >= 0:
             bad("--credit-window must be at least 0 s", "credit_window_s")
+        if not self.rule_mix >= 0:
+            bad("--rule-mix must be at least 0", "rule_mix")
         if self.clips_per_task < 1:
             bad("--clips-per-task must be at least 1", "clips_per_task")
         from rad2cli.simulate import check_backend

@@ -241,6 +241,11 @@ class RLRecipe:
             "objective": self.train_obj[log.scene_idx].astype(np.int64), "min_ttc": min_ttc,
             "lag": np.nan_to_num(lag), "batch": np.full(len(log), self.batch),
         }
+        if c.rule_mix > 0:  # the anchor's targets at the policy's own states
+            from rad2cli.rl.scorer import rule_scores
+
+            batch["rule_label"] = rule_scores(self.train_scene, log.scene_idx, log.step, log.pose, log.candidates,
+                                              self.gen.plan_cfg).astype(np.float32)
         batch = {k: v[keep] for k, v in batch.items()}
         if len(batch["step"]):
             self.buffer.push(batch)
@@ -289,7 +294,7 @@ class RLRecipe:
         from rad2cli.rl.losses import clipped_objective, selection_probability
 
         c = self.cfg
-        if not c.disc_rl or len(self.buffer) == 0:
+        if not (c.disc_rl or c.rule_mix > 0) or len(self.buffer) == 0:
             return {}
         t0 = time.perf_counter()
         data = self.buffer.all()
@@ -300,8 +305,11 @@ class RLRecipe:
         for _ in range(c.disc_steps):
             rows = self.buffer.sample(c.disc_minibatch, rng)
             obs = self.observe("train", data, rows)
+            logit_all = None
+            if c.ratio == "selection" or c.rule_mix > 0:
+                logit_all = self.disc.logits(obs, torch.from_numpy(data["candidates"][rows]))
             if c.ratio == "selection":  # all M candidates: the chosen one's probability among its rivals
-                s_all = self.disc(obs, torch.from_numpy(data["candidates"][rows]))
+                s_all = torch.sigmoid(logit_all)
                 new = selection_probability(s_all, torch.from_numpy(data["chosen"][rows]), c.temperature,
                                             standardized=c.explore == "softmax-z")
                 old, s_ent = data["old_prob"][rows], s_all
@@ -313,16 +321,22 @@ class RLRecipe:
             beta = entropy_coefficient(self.lam, h_bar, c.entropy_target) if c.entropy else 0.0
             out = clipped_objective(new, torch.from_numpy(old).float(), torch.from_numpy(data["advantage"][rows]).float(),
                                     torch.from_numpy(data["weight"][rows]).float(), c.clip_eps, beta, entropy_scores=s_ent)
+            loss = out.loss if c.disc_rl else 0.0 * out.loss
+            anchor = torch.zeros(())
+            if c.rule_mix > 0:
+                anchor = torch.nn.functional.binary_cross_entropy_with_logits(
+                    logit_all, torch.from_numpy(data["rule_label"][rows]))
+                loss = loss + c.rule_mix * anchor
             self.disc_opt.zero_grad(set_to_none=True)
-            out.loss.backward()
+            loss.backward()
             gn = torch.nn.utils.clip_grad_norm_(self.disc.parameters(), 1.0)
             self.disc_opt.step()
-            if c.entropy:
+            if c.entropy and c.disc_rl:
                 self.lam = lambda_step(self.lam, h_bar, c.entropy_target, c.entropy_lr)
             logs.append({"disc/loss": float(out.loss.detach()), "disc/objective": out.objective,
                          "disc/ratio_mean": out.ratio_mean, "disc/clip_fraction": out.clip_fraction,
                          "disc/approx_kl": out.approx_kl, "disc/entropy": out.entropy, "disc/beta": beta,
-                         "disc/lambda": self.lam, "disc/grad_norm": float(gn)})
+                         "disc/lambda": self.lam, "disc/grad_norm": float(gn), "disc/rule_bce": float(anchor)})
         self.disc.eval()
         m = {k: float(np.mean([lg[k] for lg in logs])) for k in logs[0]}
         m["time/disc_update_s"] = time.perf_counter() - t0

@@ -191,6 +191,29 @@ def test_scorer_init_branched_groups_and_unscaled_advantages_run_from_the_cli(cu
     assert res.exit_code == 2 and "credit-window" in res.stderr
 
 
+def test_the_rule_anchor_trains_d_without_rl_and_is_logged(curated, monkeypatch):
+    """--rule-mix with --no-disc-rl: the anchor alone moves D off its head init (the scorer
+    refreshed at the policy's own states); a negative weight is one line, exit 2."""
+    from rad2cli.tracking.runs import read_metrics
+
+    home = curated["home"]
+    base = ["--dataset", curated["curated"], "--generator", curated["pretrain"], *TINY, "--batches", 1, "--no-disc-rl",
+            "--no-ogo", "--disc-init", "head", "--no-filter"]
+    res = _rl(curated, monkeypatch, *base)
+    assert res.exit_code == 0, res.output
+    head = _weights(_runs(home)[-1])
+    res = _rl(curated, monkeypatch, *base, "--rule-mix", 1.0)
+    assert res.exit_code == 0, res.output
+    run = _runs(home)[-1]
+    m = read_metrics(run)
+    bce = m[m.name == "disc/rule_bce"].value
+    assert len(bce) and (bce > 0).all()
+    anchored = _weights(run)
+    assert any(not torch.equal(head[k], anchored[k]) for k in head)
+    res = _rl(curated, monkeypatch, *base, "--rule-mix", -1)
+    assert res.exit_code == 2 and "rule-mix" in res.stderr
+
+
 def test_extra_parent_runs_are_recorded(curated, monkeypatch):
     import json
 
