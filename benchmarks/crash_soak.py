@@ -259,9 +259,10 @@ def soak(home: Path, kills: int = 20, seed: int = 0, stages: tuple[str, ...] = S
     fractions of each stage's uninterrupted wall time (default seeded uniform in 0.05..1)."""
     s = Soak(home)
     s.cli(["ingest", "synthetic", "--clips", "24", "--seed", "3", "--name", "tiny", "--workers", "2"])
-    t0 = time.perf_counter()
-    s.cli(stage_argv("ingest", None))
-    s.durations["ingest"] = time.perf_counter() - t0
+    if "ingest" in stages:
+        t0 = time.perf_counter()
+        s.cli(stage_argv("ingest", None))
+        s.durations["ingest"] = time.perf_counter() - t0
     pre = s.reference("pretrain", None)
     if "curate" in stages or "rl" in stages:
         s.reference("curate", pre)

@@ -336,7 +336,7 @@ class RLRecipe:
             logs.append({"disc/loss": float(out.loss.detach()), "disc/objective": out.objective,
                          "disc/ratio_mean": out.ratio_mean, "disc/clip_fraction": out.clip_fraction,
                          "disc/approx_kl": out.approx_kl, "disc/entropy": out.entropy, "disc/beta": beta,
-                         "disc/lambda": self.lam, "disc/grad_norm": float(gn), "disc/rule_bce": float(anchor)})
+                         "disc/lambda": self.lam, "disc/grad_norm": float(gn), "disc/rule_bce": float(anchor.detach())})
         self.disc.eval()
         m = {k: float(np.mean([lg[k] for lg in logs])) for k in logs[0]}
         m["time/disc_update_s"] = time.perf_counter() - t0

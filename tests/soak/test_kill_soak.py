@@ -50,10 +50,9 @@ def test_ingest_workers_die_with_their_killed_parent(tmp_path, monkeypatch):
 
 def test_short_kill_soak(tmp_path, monkeypatch):
     monkeypatch.setenv("RAD2_HOME", str(tmp_path))
-    # ingest while its workers generate, pretrain between checkpoints, curate mid-way
-    stats = crash_soak.soak(tmp_path, kills=3, seed=1, stages=("ingest", "pretrain", "curate"), log=print,
-                            at=[0.8, 0.75, 0.6])
-    assert sum(v.kills for v in stats.values()) == 3
+    # pretrain between checkpoints, curate mid-way (a killed ingest: the test above)
+    stats = crash_soak.soak(tmp_path, kills=2, seed=1, stages=("pretrain", "curate"), log=print, at=[0.75, 0.6])
+    assert sum(v.kills for v in stats.values()) == 2
     for stage, v in stats.items():
         assert v.corrupt == 0 and v.orphans == 0, (stage, v.problems)
         assert v.problems == [], (stage, v.problems)
