@@ -49,8 +49,12 @@ class _LRU:
     def put(self, key: str, arr: np.ndarray) -> None:
         self._d[key] = arr
         self._d.move_to_end(key)
+        self.trim()
+
+    def trim(self) -> None:
+        """Evict least-recently-used entries beyond the budget (entries may have grown)."""
         total = self.nbytes
-        while total > self.max_bytes and len(self._d) > 1:  # never evict what was just added
+        while total > self.max_bytes and len(self._d) > 1:  # never evict the most recent
             _, old = self._d.popitem(last=False)
             total -= old.nbytes
 
@@ -58,13 +62,14 @@ class _LRU:
         self._d.clear()
 
 
-def _gather(clip_arrays: dict[int, np.ndarray], scene: SceneBatch, scene_idx: np.ndarray,
-            steps: np.ndarray) -> np.ndarray:
+def _gather(clip_arrays: dict, scene: SceneBatch, scene_idx: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """Rows of per-clip arrays (T, ...) or :class:`_ClipRasters` at (scene_idx, step) (B,)."""
     first = next(iter(clip_arrays.values()))
     out = np.empty((len(steps),) + first.shape[1:], first.dtype)
     for s, arr in clip_arrays.items():
         sel = np.flatnonzero(scene_idx == s)
-        out[sel] = arr[np.clip(steps[sel], 0, min(int(scene.num_steps[s]), len(arr)) - 1)]
+        t = np.clip(steps[sel], 0, min(int(scene.num_steps[s]), len(arr)) - 1)
+        out[sel] = arr.rows[arr.slot[t]] if isinstance(arr, _ClipRasters) else arr[t]
     return out
 
 
@@ -75,17 +80,54 @@ def _broadcast_idx(scene_idx, steps) -> tuple[np.ndarray, np.ndarray]:
 
 
 class _ClipRasters:
-    """One clip's reference rasters, filled step by step: planar (T, P, H, W, 4) uint8 and
-    the (T,) mask of steps rasterised so far."""
+    """One clip's reference rasters, stored only for the steps rasterised so far: rows
+    (capacity, P, H, W, 4) planar uint8, grown by half again, and ``slot`` (T,), the row of
+    each step or −1. With H_reuse 8 about one step in 8 is ever observed, so the cache's
+    byte budget counts (and holds) only those."""
 
     def __init__(self, T: int, cfg: BEVConfig):
-        C = len(cfg.channels)
-        self.data = np.empty((T, num_planes(C), cfg.height_px, cfg.width_px, PLANE), np.uint8)
-        self.filled = np.zeros(T, bool)
+        self.row_shape = (num_planes(len(cfg.channels)), cfg.height_px, cfg.width_px, PLANE)
+        self.rows = np.empty((0,) + self.row_shape, np.uint8)
+        self.slot = np.full(T, -1, np.int64)
+        self.used = 0
+
+    def __len__(self) -> int:
+        return len(self.slot)
+
+    @property
+    def shape(self) -> tuple:
+        return (len(self.slot),) + self.row_shape
+
+    @property
+    def dtype(self):
+        return self.rows.dtype
+
+    @property
+    def filled(self) -> np.ndarray:
+        return self.slot >= 0
 
     @property
     def nbytes(self) -> int:
-        return self.data.nbytes
+        return self.rows.nbytes
+
+    def store(self, steps: np.ndarray, planes: np.ndarray) -> None:
+        """Keep ``planes`` (n, P, H, W, 4) of new ``steps`` (n,)."""
+        need = self.used + len(steps)
+        if need > len(self.rows):
+            cap = min(max(need, len(self.rows) * 3 // 2, 8), len(self.slot))
+            grown = np.empty((cap,) + self.row_shape, np.uint8)
+            grown[:self.used] = self.rows[:self.used]
+            self.rows = grown
+        self.rows[self.used:need] = planes
+        self.slot[steps] = np.arange(self.used, need)
+        self.used = need
+
+    def dense(self) -> np.ndarray:
+        """(T, P, H, W, 4) in step order (every step filled); stored so from now on."""
+        if not (self.used == len(self.slot) and np.array_equal(self.slot, np.arange(len(self.slot)))):
+            self.rows = self.rows[self.slot]
+            self.slot = np.arange(len(self.slot))
+        return self.rows
 
 
 class ReferenceBEV:
@@ -128,9 +170,9 @@ class ReferenceBEV:
         need = np.unique(steps[~e.filled[steps]])
         if need.size:
             r = rasterize_steps(scene, s, need, scene.ego_log[s, need], self.cfg, self.style)
-            e.data[need] = to_planar(r)
-            e.filled[need] = True
+            e.store(need, to_planar(r))
             self.rasterised += int(need.size)
+            self._cache.trim()
 
     def filled(self, scene: SceneBatch, scene_idx: int) -> np.ndarray | None:
         """(T,) steps of clip ``scene_idx`` rasterised so far (a copy), None if not cached
@@ -143,8 +185,8 @@ class ReferenceBEV:
         (T = its own length), rasterising the missing ones."""
         s = int(scene_idx)
         e = self._entry(scene, s)
-        self._fill(e, scene, s, np.arange(len(e.filled)))
-        return e.data
+        self._fill(e, scene, s, np.arange(len(e)))
+        return e.dense()
 
     def get(self, scene: SceneBatch, scene_idx, steps) -> np.ndarray:
         """(B, P, H, W, 4) planar references for scene indices (B,) (or one int) and steps
@@ -153,9 +195,8 @@ class ReferenceBEV:
         arrays = {}
         for s in np.unique(scene_idx).tolist():
             e = self._entry(scene, s)
-            T = len(e.filled)
-            self._fill(e, scene, s, np.clip(steps[scene_idx == s], 0, T - 1))
-            arrays[s] = e.data
+            self._fill(e, scene, s, np.clip(steps[scene_idx == s], 0, len(e) - 1))
+            arrays[s] = e
         return _gather(arrays, scene, scene_idx, steps)
 
     def clear(self) -> None:

@@ -90,7 +90,10 @@ def test_reference_cache_lru(road_scene):
     got = ref.get(road_scene, np.array([0, 1, 0]), np.array([3, 5, 100]))  # 100 clamps to the last step
     assert got.shape == (3, 2, 128, 128, 4)
     np.testing.assert_array_equal(got[2], a[59])
-    assert ref.nbytes <= 1.5 * 60 * 8 * 128 * 128  # clip 0 was evicted for clip 1
+    assert ref.nbytes == (60 + 8) * 8 * 128 * 128  # clip 1 holds only what was rasterised (8 rows reserved)
+    b = ref.clip(road_scene, 1)  # all its 40 steps: 100 rows do not fit, clip 0 goes
+    np.testing.assert_array_equal(b[5], got[1])
+    assert ref.nbytes == 40 * 8 * 128 * 128
     ref.clip(road_scene, 0)
     assert ref.misses == 3
 
@@ -138,7 +141,7 @@ def test_reference_cache_is_lazy(road_scene):
     mask = ref.filled(road_scene, 0)
     assert mask.shape == (60,) and np.flatnonzero(mask).tolist() == [4, 8]
     assert np.flatnonzero(ref.filled(road_scene, 1)).tolist() == [4]
-    assert ref.rasterised == 3 and ref.nbytes == (60 + 40) * 8 * 128 * 128
+    assert ref.rasterised == 3 and ref.nbytes == (8 + 8) * 8 * 128 * 128  # rows for the steps drawn, not the clips
     np.testing.assert_array_equal(to_chw(got[1], 8), rasterize(road_scene, 0, 8, road_scene.ego_log[0, 8], CFG))
     np.testing.assert_array_equal(to_chw(got[2], 8), rasterize(road_scene, 1, 4, road_scene.ego_log[1, 4], CFG))
     ref.get(road_scene, 0, np.array([8, 12, 200]))  # 8 is cached; 200 clamps to step 59
@@ -147,6 +150,21 @@ def test_reference_cache_is_lazy(road_scene):
     assert ref.filled(road_scene, 0).all() and ref.rasterised == 5 + 56
     np.testing.assert_array_equal(to_chw(full[30], 8), rasterize(road_scene, 0, 30, road_scene.ego_log[0, 30], CFG))
     np.testing.assert_array_equal(full[8], got[1])
+    np.testing.assert_array_equal(full[12], ref.get(road_scene, 0, np.array([12]))[0])  # the dense copy serves gets
+
+
+def test_a_sparse_cache_holds_more_clips_in_the_same_budget(road_scene):
+    """Every 8th step of both clips (13 rasters, 16 rows reserved) fits a 32-row budget that
+    one whole 60-step clip would overflow; the rows read back are the rasters of those steps."""
+    row = 8 * 128 * 128
+    ref = ReferenceBEV(CFG, max_bytes=16 * 2 * row)
+    for s, T in ((0, 60), (1, 40)):
+        ref.get(road_scene, s, np.arange(0, T, 8))
+    assert ref.misses == 2 and ref.nbytes <= 32 * row
+    got = ref.get(road_scene, np.array([0, 1]), np.array([56, 32]))
+    assert ref.misses == 2 and ref.rasterised == 8 + 5  # both clips still cached, nothing drawn twice
+    np.testing.assert_array_equal(to_chw(got[0], 8), rasterize(road_scene, 0, 56, road_scene.ego_log[0, 56], CFG))
+    np.testing.assert_array_equal(to_chw(got[1], 8), rasterize(road_scene, 1, 32, road_scene.ego_log[1, 32], CFG))
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float16", "uint8"])
