@@ -16,6 +16,11 @@ policies that score alike really differ.
 or, to aggregate ``rad2 rl`` runs made separately (e.g. one per core, in parallel):
 
     RAD2_HOME=... python benchmarks/rl_results.py --from-runs RUN0 RUN1 RUN2
+
+and, for runs made with ``--no-baselines``, the baselines of other rl runs of the same seeds
+(the same pretrained generator, dataset and scorer settings give the same baselines):
+
+    RAD2_HOME=... python benchmarks/rl_results.py --from-runs RUN0 RUN1 RUN2 --baselines-from B0 B1 B2
 """
 
 from __future__ import annotations
@@ -33,6 +38,8 @@ def main() -> None:
     ap.add_argument("--dataset")
     ap.add_argument("--generator")
     ap.add_argument("--from-runs", nargs="+", default=None, help="aggregate these finished rl runs instead")
+    ap.add_argument("--baselines-from", nargs="+", default=None,
+                    help="with --from-runs: take the baseline rows (every method but rad2) of these rl runs, by seed")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--batches", type=int, default=30)
     ap.add_argument("--set", action="append", default=[], help="RLConfig override key=value")
@@ -56,6 +63,14 @@ def main() -> None:
             runs.append(info["id"])
         a.seeds = [int(h["seed"].iloc[0]) for h in heads]
         a.batches = find_run(runs[0])["config"].get("batches")
+        for r in a.baselines_from or []:
+            info = find_run(r)
+            if info["seed"] not in a.seeds:
+                ap.error(f"--baselines-from {r}: seed {info['seed']} is not a seed of --from-runs")
+            res = Path(info["path"]) / "results"
+            h, ro = pd.read_parquet(res / "headline.parquet"), pd.read_parquet(res / "rollouts.parquet")
+            heads.append(h[~h.method.str.startswith("rad2")].assign(seed=info["seed"]))
+            rolls.append(ro[~ro.planner.str.startswith("rad2")].assign(seed=info["seed"]))
     else:
         if not (a.dataset and a.generator):
             ap.error("give --dataset and --generator, or --from-runs")
