@@ -321,7 +321,7 @@ class RLRecipe:
             beta = entropy_coefficient(self.lam, h_bar, c.entropy_target) if c.entropy else 0.0
             out = clipped_objective(new, torch.from_numpy(old).float(), torch.from_numpy(data["advantage"][rows]).float(),
                                     torch.from_numpy(data["weight"][rows]).float(), c.clip_eps, beta, entropy_scores=s_ent)
-            loss = out.loss if c.disc_rl else 0.0 * out.loss
+            loss = out.loss if c.disc_rl else torch.zeros(())  # the anchor alone: the RL terms stay diagnostics
             anchor = torch.zeros(())
             if c.rule_mix > 0:
                 anchor = torch.nn.functional.binary_cross_entropy_with_logits(
