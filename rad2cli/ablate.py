@@ -72,11 +72,12 @@ PRESETS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
 """Named grids: preset → ((key, values), ...). Presets over ``rl.*`` keys need ``rad2 rl``."""
 
 LABELLED_AXES: dict[str, dict[str, tuple[str, ...]]] = {
-    # paper Tab. "training pipeline": which parts of the joint recipe run (IL = the base run)
+    # paper Tab. "training pipeline": which parts of the joint recipe run (IL = the base run; rows
+    # without "disc" leave D untrained, so without the rule anchor too)
     "rl.pipeline": {
-        "IL": ("rl.ogo=false", "rl.disc_rl=false", "rl.disc_init=head"),
-        "IL+OGO": ("rl.ogo=true", "rl.il_mix=false", "rl.disc_rl=false", "rl.disc_init=head"),
-        "IL+OGO+IL": ("rl.ogo=true", "rl.il_mix=true", "rl.disc_rl=false", "rl.disc_init=head"),
+        "IL": ("rl.ogo=false", "rl.disc_rl=false", "rl.disc_init=head", "rl.rule_mix=0"),
+        "IL+OGO": ("rl.ogo=true", "rl.il_mix=false", "rl.disc_rl=false", "rl.disc_init=head", "rl.rule_mix=0"),
+        "IL+OGO+IL": ("rl.ogo=true", "rl.il_mix=true", "rl.disc_rl=false", "rl.disc_init=head", "rl.rule_mix=0"),
         "IL+disc": ("rl.ogo=false", "rl.disc_rl=true"),
         "IL+OGO+IL+disc": ("rl.ogo=true", "rl.il_mix=true", "rl.disc_rl=true"),
     },

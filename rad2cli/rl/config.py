@@ -95,19 +95,23 @@ class RLConfig:
     """Drop groups whose reward std is under ``filter_std`` (clip filtering)."""
     filter_std: float = 0.02
     """Reward std threshold of clip filtering (reward units)."""
-    disc_lr: float = 3e-5
-    """AdamW learning rate of the discriminator. Measured: D's scores of a decision's M
-    candidates differ by ±0.002 at the start, so one AdamW step at 3e-4 moved 97 % of the
-    selection ratios outside [1 − ε, 1 + ε] (approx. KL 2.7: the clipped objective then
-    trains on a few samples); 3e-5: 58 %, KL 0.40; 1e-5: 25 %, KL 0.04. 3e-5 (batch means
-    KL 0.02–0.09, clip fraction 0.1–0.3) held the best validation CR."""
-    rule_mix: float = 0.0
+    disc_lr: float = 1e-4
+    """AdamW learning rate of the discriminator: 1e-4 with the rule anchor (``rule_mix``, the
+    setting measured over 3 seeds). Without it (``--rule-mix 0``) use 3e-5: D's scores of a
+    decision's M candidates differ by ±0.002 at the start, so one AdamW step at 3e-4 moved
+    97 % of the selection ratios outside [1 − ε, 1 + ε] (approx. KL 2.7: the clipped
+    objective then trains on a few samples); 3e-5: 58 %, KL 0.40; 1e-5: 25 %, KL 0.04. 3e-5
+    (batch means KL 0.02–0.09, clip fraction 0.1–0.3) held the best validation CR of pure RL."""
+    rule_mix: float = 10.0
     """Weight of a supervised anchor in every discriminator step: binary cross-entropy of D's
     scores of all M candidates against their rule labels (``rad2cli.rl.scorer.rule_scores``,
     the supervised scorer's targets) at the buffer's own decisions, added to the TC-GRPO
-    loss. 0: off (the paper). The discriminator's counterpart of OGO's imitation mix: RL
-    moves the ranking while the open-loop rules hold it, at the states the policy itself
-    visits (with ``--no-disc-rl``, the anchor alone: the scorer refreshed on-policy)."""
+    loss; 0: off (the paper). The discriminator's counterpart of OGO's imitation mix: the
+    open-loop rules hold the ranking at the states the policy itself visits while RL moves
+    it (with ``--no-disc-rl``, the anchor alone). Measured, 3 seeds, 16 batches at
+    ``disc_lr`` 1e-4 (README "Joint RL"): safety CR 0.276 ± 0.033 with weight 10, against
+    0.328 ± 0.017 for the anchor alone, 0.380 ± 0.059 for the scorer D starts from and
+    0.539 ± 0.013 for IL; weight 1 (RL's share 10× larger) 0.383 on seed 0."""
     disc_minibatch: int = 64
     """Decisions per discriminator step (all M candidates of each are scored)."""
     disc_steps: int = 12

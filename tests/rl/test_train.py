@@ -164,7 +164,7 @@ def test_scorer_init_branched_groups_and_unscaled_advantages_run_from_the_cli(cu
 
     home = curated["home"]
     base = ["--dataset", curated["curated"], "--generator", curated["pretrain"], *TINY, "--batches", 1, "--no-disc-rl",
-            "--no-ogo"]
+            "--no-ogo", "--rule-mix", 0]
     res = _rl(curated, monkeypatch, *base, "--disc-init", "head")
     assert res.exit_code == 0, res.output
     head = _weights(_runs(home)[-1])
@@ -199,7 +199,7 @@ def test_the_rule_anchor_trains_d_without_rl_and_is_logged(curated, monkeypatch)
     home = curated["home"]
     base = ["--dataset", curated["curated"], "--generator", curated["pretrain"], *TINY, "--batches", 1, "--no-disc-rl",
             "--no-ogo", "--disc-init", "head", "--no-filter"]
-    res = _rl(curated, monkeypatch, *base)
+    res = _rl(curated, monkeypatch, *base, "--rule-mix", 0)
     assert res.exit_code == 0, res.output
     head = _weights(_runs(home)[-1])
     res = _rl(curated, monkeypatch, *base, "--rule-mix", 1.0)
@@ -240,7 +240,8 @@ def test_the_scorer_key_names_what_the_scorer_depends_on(tmp_path):
     cfg = RLConfig()
     key = scorer_key(ck, "d@v1", ["a", "b"], cfg, 0)
     # RL-only settings leave it alone: ablation cells over them share one scorer
-    for same in (replace(cfg, disc_lr=1e-4), replace(cfg, batches=3, group_size=8), replace(cfg, disc_init="random")):
+    for same in (replace(cfg, disc_lr=3e-5), replace(cfg, batches=3, group_size=8), replace(cfg, disc_init="random"),
+                 replace(cfg, rule_mix=0.0)):
         assert scorer_key(ck, "d@v1", ["a", "b"], same, 0) == key
     changed = [scorer_key(ck, "d@v2", ["a", "b"], cfg, 0), scorer_key(ck, "d@v1", ["b", "a"], cfg, 0),
                scorer_key(ck, "d@v1", ["a", "b"], cfg, 1), scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, h_reuse=4), 0),
