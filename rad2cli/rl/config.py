@@ -108,10 +108,11 @@ class RLConfig:
     the supervised scorer's targets) at the buffer's own decisions, added to the TC-GRPO
     loss; 0: off (the paper). The discriminator's counterpart of OGO's imitation mix: the
     open-loop rules hold the ranking at the states the policy itself visits while RL moves
-    it (with ``--no-disc-rl``, the anchor alone). Measured, 3 seeds, 16 batches at
-    ``disc_lr`` 1e-4 (README "Joint RL"): safety CR 0.276 ± 0.033 with weight 10, against
-    0.328 ± 0.017 for the anchor alone, 0.380 ± 0.059 for the scorer D starts from and
-    0.539 ± 0.013 for IL; weight 1 (RL's share 10× larger) 0.383 on seed 0."""
+    it (with ``--no-disc-rl``, the anchor alone). Measured, 5 seeds, 16 batches at
+    ``disc_lr`` 1e-4 (README "Joint RL"): safety CR 0.292 ± 0.034 with weight 10, against
+    0.305 ± 0.045 for the anchor alone (more efficient: EP@1.0 0.69 against 0.62), 0.391 ±
+    0.050 for the scorer D starts from and 0.536 ± 0.022 for IL; weight 1 (RL's share 10×
+    larger) 0.383 on seed 0."""
     disc_minibatch: int = 64
     """Decisions per discriminator step (all M candidates of each are scored)."""
     disc_steps: int = 12
