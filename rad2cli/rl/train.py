@@ -241,12 +241,12 @@ class RLRecipe:
             "objective": self.train_obj[log.scene_idx].astype(np.int64), "min_ttc": min_ttc,
             "lag": np.nan_to_num(lag), "batch": np.full(len(log), self.batch),
         }
-        if c.rule_mix > 0:  # the anchor's targets at the policy's own states
+        batch = {k: v[keep] for k, v in batch.items()}
+        if c.rule_mix > 0:  # the anchor's targets at the policy's own states (the kept decisions only)
             from rad2cli.rl.scorer import rule_scores
 
-            batch["rule_label"] = rule_scores(self.train_scene, log.scene_idx, log.step, log.pose, log.candidates,
-                                              self.gen.plan_cfg).astype(np.float32)
-        batch = {k: v[keep] for k, v in batch.items()}
+            batch["rule_label"] = rule_scores(self.train_scene, batch["scene_idx"], batch["step"], batch["pose"],
+                                              batch["candidates"], self.gen.plan_cfg).astype(np.float32)
         if len(batch["step"]):
             self.buffer.push(batch)
         steps = int(res.steps.sum())

@@ -63,13 +63,12 @@ class _LRU:
 
 
 def _gather(clip_arrays: dict, scene: SceneBatch, scene_idx: np.ndarray, steps: np.ndarray) -> np.ndarray:
-    """Rows of per-clip arrays (T, ...) or :class:`_ClipRasters` at (scene_idx, step) (B,)."""
+    """Rows at (scene_idx, step) (B,) of per-clip arrays (T, ...) or :class:`_ClipRasters`."""
     first = next(iter(clip_arrays.values()))
     out = np.empty((len(steps),) + first.shape[1:], first.dtype)
     for s, arr in clip_arrays.items():
         sel = np.flatnonzero(scene_idx == s)
-        t = np.clip(steps[sel], 0, min(int(scene.num_steps[s]), len(arr)) - 1)
-        out[sel] = arr.rows[arr.slot[t]] if isinstance(arr, _ClipRasters) else arr[t]
+        out[sel] = arr[np.clip(steps[sel], 0, min(int(scene.num_steps[s]), len(arr)) - 1)]
     return out
 
 
@@ -93,6 +92,10 @@ class _ClipRasters:
 
     def __len__(self) -> int:
         return len(self.slot)
+
+    def __getitem__(self, steps: np.ndarray) -> np.ndarray:
+        """(n, P, H, W, 4) rasters of filled ``steps`` (n,), indexed like a (T, ...) array."""
+        return self.rows[self.slot[steps]]
 
     @property
     def shape(self) -> tuple:
