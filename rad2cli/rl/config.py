@@ -130,6 +130,9 @@ class RLConfig:
     """Fine-tune the generator on retimed targets once per buffer turnover (``--ogo``). Off
     by default: measured (3 seeds) the first generator update raised validation safety CR
     from 0.48 to 0.75–0.92 by speeding the generator up (progress ratio 1.0 → 1.2–1.5)."""
+    ogo_targets: str = "all"
+    """Which decisions OGO fine-tunes on: "all" of the buffer's (the executed plan as its own
+    target where neither rule applies) or only the "retimed" ones."""
     gamma_safe_s: float = 2.0
     """γ_safe: a decision whose latched interval's min TTC is under this is compressed (s)."""
     rho_compress: float = 0.8
@@ -218,6 +221,8 @@ class RLConfig:
             bad("--adv-scale must be std or none", "adv_scale")
         if self.reward_ttc not in ("all", "front"):
             bad("--reward-ttc must be all or front", "reward_ttc")
+        if self.ogo_targets not in ("all", "retimed"):
+            bad("--ogo-targets must be all or retimed", "ogo_targets")
         if self.explore not in ("softmax", "softmax-z"):
             bad("--explore must be softmax or softmax-z", "explore")
         if not self.temperature > 0:

@@ -14,11 +14,18 @@ Past the path's end it is extended straight along its last segment. A stationary
 trajectory (s(T) ≈ 0) stays put.
 
 Which decisions get a target (:func:`ogo_labels`): the latched interval's minimum TTC
-under γ_safe → compress; otherwise, when the ego lags the expert by more than
+under γ_safe → compress; otherwise, when the plan lags the expert by more than
 ``lag_m`` and nothing is in conflict within the extension horizon (min TTC at least
-``extend_ttc_s``, default T_max) → extend; others get none. Measured: extending every
-lagging decision with TTC just over γ_safe (lag 1 m) extended 41 % of the buffer and
-the rollout collision rate doubled after the first generator update.
+``extend_ttc_s``, default T_max) → extend; others get none.
+
+"Lags" is a pace deficit (:func:`pace_lag`): the logged expert's travel over the horizon
+from its own logged state minus the chosen plan's travel, and an extension never asks
+for more than the expert's travel (:func:`extension_ratio`: min(ρ′, expert / plan)).
+Measured before (the lag as the ego's cumulative progress deficit since the clip's
+start, extension always by ρ′): once the ego had fallen 2 m behind, every later decision
+counted as lagging even at the expert's pace; 28 % of the buffer was extended against
+5 % compressed, and one generator update (16 steps) took the rollouts' mean progress
+ratio from 1.05 to 1.34 and validation safety CR from 0.33 to 0.71.
 """
 
 from __future__ import annotations
@@ -70,6 +77,22 @@ def retime(traj: np.ndarray, ratio: np.ndarray, dt_s: float) -> tuple[np.ndarray
     s_new = s + 0.5 * dA[:, None] * t[None] ** 2
     s_new = np.maximum.accumulate(np.maximum(s_new, 0.0), axis=1)  # stop, never reverse
     return points_at(traj, s, s_new), dA
+
+
+def pace_lag(plan: np.ndarray, expert: np.ndarray, expert_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lag (D,), expert travel (D,)) in metres: how far the chosen plans (D, Tp, 2) travel
+    less over the horizon than the logged expert (D, Tp, 2, from the expert's own logged
+    pose at the decision step, masked (D, Tp) past the log's end)."""
+    e = np.asarray(expert, np.float64)
+    pts = np.concatenate([np.zeros(e.shape[:1] + (1, 2)), e], 1)
+    exp_travel = (np.linalg.norm(np.diff(pts, axis=1), axis=-1) * np.asarray(expert_mask, bool)).sum(1)
+    return exp_travel - path_arclength(np.asarray(plan, np.float64))[:, -1], exp_travel
+
+
+def extension_ratio(plan_travel_m: np.ndarray, expert_travel_m: np.ndarray, rho_extend: float) -> np.ndarray:
+    """(D,) travel scale of an extension: ρ′, but never past the expert's travel (and ≥ 1)."""
+    cap = np.asarray(expert_travel_m, np.float64) / np.maximum(np.asarray(plan_travel_m, np.float64), 1e-6)
+    return np.clip(cap, 1.0, rho_extend)
 
 
 def ogo_labels(min_ttc_s: np.ndarray, lag_m: np.ndarray, gamma_safe_s: float, lag_threshold_m: float,

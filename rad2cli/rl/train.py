@@ -230,7 +230,13 @@ class RLRecipe:
         T = ttc.shape[1]
         win = np.minimum(log.step[:, None] + np.arange(h)[None], T - 1)
         min_ttc = ttc[env[:, None], win].min(1)
-        lag = res.step_expert_progress[env, log.step] - res.step_progress[env, log.step]
+        from rad2cli.rl.ogo import pace_lag
+        from rad2cli.sim.observation import logged_future
+
+        exp_pose = self.train_scene.ego_log[log.scene_idx, log.step]
+        exp_fut, exp_mask = logged_future(self.train_scene, log.scene_idx, log.step, exp_pose, self.gen.plan_cfg)
+        chosen = log.candidates[np.arange(len(log)), log.chosen]
+        lag, exp_travel = pace_lag(chosen, exp_fut.numpy(), exp_mask.numpy())
         keep = keep_env[env] & trained
         batch = {
             "scene_idx": log.scene_idx, "step": log.step, "pose": log.pose, "motion": log.motion,
@@ -239,7 +245,7 @@ class RLRecipe:
             "old_prob": log.prob.astype(np.float64),
             "advantage": ga.advantages[env], "weight": 1.0 / np.maximum(n_dec_group[group[env]], 1),
             "objective": self.train_obj[log.scene_idx].astype(np.int64), "min_ttc": min_ttc,
-            "lag": np.nan_to_num(lag), "batch": np.full(len(log), self.batch),
+            "lag": lag, "expert_travel": exp_travel, "batch": np.full(len(log), self.batch),
         }
         batch = {k: v[keep] for k, v in batch.items()}
         if c.rule_mix > 0:  # the anchor's targets at the policy's own states (the kept decisions only)
@@ -359,7 +365,7 @@ class RLRecipe:
         return obs, target, mask
 
     def update_generator(self) -> dict[str, float]:
-        from rad2cli.rl.ogo import ogo_labels, retime
+        from rad2cli.rl.ogo import extension_ratio, ogo_labels, path_arclength, retime
 
         c = self.cfg
         if not c.ogo or not self.buffer.full_turnover:
@@ -370,12 +376,16 @@ class RLRecipe:
 
         labels = ogo_labels(data["min_ttc"], data["lag"], c.gamma_safe_s, c.lag_m, c.extend_ttc_s,
                             extendable=data["objective"] == EFFICIENCY if c.extend_efficiency_only else None)
-        rows = np.flatnonzero(labels != 0)
+        # every decision is a target (the executed plan where no rule applies): fine-tuned on the
+        # retimed decisions alone, G generalised their direction to every state (README "Joint RL")
+        rows = np.arange(len(labels)) if c.ogo_targets == "all" else np.flatnonzero(labels != 0)
         m = {"ogo/compressed_share": float((labels < 0).mean()), "ogo/extended_share": float((labels > 0).mean())}
         if len(rows) == 0:
             return m
-        ratio = np.where(labels[rows] < 0, c.rho_compress, c.rho_extend)
-        targets, _ = retime(_chosen(data, rows).astype(np.float64), ratio, self.gen.plan_cfg.waypoint_dt_s)
+        plan = _chosen(data, rows).astype(np.float64)
+        ext = extension_ratio(path_arclength(plan)[:, -1], data["expert_travel"][rows], c.rho_extend)
+        ratio = np.where(labels[rows] < 0, c.rho_compress, np.where(labels[rows] > 0, ext, 1.0))
+        targets, _ = retime(plan, ratio, self.gen.plan_cfg.waypoint_dt_s)
         rng = self.rng(3)
         tg = torch.Generator().manual_seed(int(rng.integers(2**31)))
         self.gen.train()

@@ -146,6 +146,23 @@ def test_ogo_labels():
     assert lab.tolist() == [1, 0, -1]
 
 
+def test_pace_lag_is_the_horizon_travel_deficit_and_extension_stops_at_the_expert():
+    from rad2cli.rl.ogo import extension_ratio, pace_lag
+
+    t = 0.5 * np.arange(1, 9)
+    expert = np.stack([10.0 * t, np.zeros(8)], -1)  # 40 m over the horizon
+    plan = np.stack([np.stack([9.0 * t, np.zeros(8)], -1),  # 36 m: 4 m behind the expert's pace
+                     np.stack([12.0 * t, np.zeros(8)], -1)])  # 48 m: ahead
+    mask = np.ones((2, 8), bool)
+    mask[1, 4:] = False  # the log ends after 2 s: only 20 m of expert travel count
+    lag, exp_travel = pace_lag(plan, np.stack([expert, expert]), mask)
+    np.testing.assert_allclose(exp_travel, [40.0, 20.0])
+    np.testing.assert_allclose(lag, [4.0, -28.0])
+    # ρ′ = 1.15 would ask for 41.4 m: capped at the expert's 40 m; a plan ahead is never shrunk by an extension
+    np.testing.assert_allclose(extension_ratio(np.array([36.0, 38.0, 48.0]), np.array([40.0, 80.0, 40.0]), 1.15),
+                               [40 / 36, 1.15, 1.0])
+
+
 def test_selection_probability_is_the_softmax_of_the_chosen_and_ignores_a_shared_shift():
     from rad2cli.rl.losses import selection_probability
 

@@ -250,3 +250,33 @@ def test_the_scorer_key_names_what_the_scorer_depends_on(tmp_path):
     ck.write_bytes(b"other weights")
     changed.append(scorer_key(ck, "d@v1", ["a", "b"], cfg, 0))
     assert key not in changed and len(set(changed)) == len(changed)
+
+
+def test_ogo_fine_tunes_on_every_buffer_decision_or_only_the_retimed_ones(curated, monkeypatch):
+    """With no decision retimed (γ_safe 0 s: nothing compressed; an unreachable lag: nothing
+    extended), --ogo-targets all still fine-tunes G on every decision's executed plan,
+    and "retimed" leaves G exactly as pretrained."""
+    from safetensors.torch import load_file
+
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.train import train_rl
+    from rad2cli.tracking.runs import read_metrics
+
+    home = curated["home"]
+    monkeypatch.setenv("RAD2_HOME", str(home))
+    pre = load_file(str(home / "runs" / curated["pretrain"] / "checkpoints" / "best.safetensors"))
+    changed = {}
+    for targets in ("all", "retimed"):
+        cfg = RLConfig(group_size=2, candidates=4, sample_steps=1, clips_per_batch=2, val_clips=1, eval_every=1,
+                       disc_steps=1, baselines=False, filter_std=0.0, scorer_steps=2, scorer_clips=2, batches=1,
+                       buffer_batches=1, ogo=True, ogo_targets=targets, gamma_safe_s=0.0, lag_m=1e9)
+        run_id, _, _ = train_rl(curated["curated"], curated["pretrain"], cfg)
+        m = read_metrics(home / "runs" / run_id).set_index("name").value
+        assert m["ogo/compressed_share"] == 0 and m["ogo/extended_share"] == 0
+        gen = load_file(str(home / "runs" / run_id / "checkpoints" / "generator_last.safetensors"))
+        changed[targets] = any(not torch.equal(gen[k], pre[k]) for k in pre)
+        if targets == "all":
+            assert 0 < m["ogo/targets"] <= m["rollout/decisions"]
+        else:
+            assert "ogo/targets" not in m
+    assert changed == {"all": True, "retimed": False}
