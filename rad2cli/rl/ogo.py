@@ -39,6 +39,15 @@ def path_arclength(traj: np.ndarray) -> np.ndarray:
     return np.cumsum(np.linalg.norm(np.diff(pts, axis=1), axis=-1), 1)
 
 
+def horizon_travel(traj: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Travel (...,) from the origin through waypoints (..., Tp, 2); a waypoint masked False
+    (..., Tp) adds no travel (logged futures past the clip's end)."""
+    traj = np.asarray(traj, np.float64)
+    pts = np.concatenate([np.zeros(traj.shape[:-2] + (1, 2)), traj], -2)
+    step = np.linalg.norm(np.diff(pts, axis=-2), axis=-1)
+    return (step if mask is None else step * np.asarray(mask, bool)).sum(-1)
+
+
 def points_at(traj: np.ndarray, s: np.ndarray, s_query: np.ndarray) -> np.ndarray:
     """Points (D, Q, 2) at travel s_query (D, Q) along paths (D, Tp, 2) with travel s (D, Tp);
     beyond the end, straight on along the last segment."""
@@ -83,10 +92,8 @@ def pace_lag(plan: np.ndarray, expert: np.ndarray, expert_mask: np.ndarray) -> t
     """(lag (D,), expert travel (D,)) in metres: how far the chosen plans (D, Tp, 2) travel
     less over the horizon than the logged expert (D, Tp, 2, from the expert's own logged
     pose at the decision step, masked (D, Tp) past the log's end)."""
-    e = np.asarray(expert, np.float64)
-    pts = np.concatenate([np.zeros(e.shape[:1] + (1, 2)), e], 1)
-    exp_travel = (np.linalg.norm(np.diff(pts, axis=1), axis=-1) * np.asarray(expert_mask, bool)).sum(1)
-    return exp_travel - path_arclength(np.asarray(plan, np.float64))[:, -1], exp_travel
+    exp_travel = horizon_travel(expert, expert_mask)
+    return exp_travel - horizon_travel(plan), exp_travel
 
 
 def extension_ratio(plan_travel_m: np.ndarray, expert_travel_m: np.ndarray, rho_extend: float) -> np.ndarray:

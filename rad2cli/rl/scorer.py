@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from rad2cli.geometry import to_world
+from rad2cli.rl.ogo import horizon_travel
 from rad2cli.sim.collision import boxes_overlap
 from rad2cli.sim.metrics import path_headings
 from rad2cli.sim.observation import logged_future
@@ -54,8 +55,7 @@ def rule_scores(scene, scene_idx, step, pose, candidates, plan) -> np.ndarray:
     risk = (boxes_overlap(ahead[:, :, None], abox[:, None]) & av[:, None]).any((2, 3))
     travel = step_len.sum(-1)
     exp_traj, exp_mask = logged_future(scene, s, t, pose, plan)
-    e = np.concatenate([np.zeros((D, 1, 2)), exp_traj.numpy().astype(np.float64)], 1)
-    exp_travel = (np.linalg.norm(np.diff(e, axis=1), axis=-1) * exp_mask.numpy()).sum(-1)
+    exp_travel = horizon_travel(exp_traj.numpy(), exp_mask.numpy())
     prog = np.where(exp_travel[:, None] > 0.5, np.minimum(travel / np.maximum(exp_travel[:, None], 1e-6), 1.0), 1.0)
     return (~hit) * (0.6 * prog + 0.4 * (~risk))
 

@@ -365,7 +365,7 @@ class RLRecipe:
         return obs, target, mask
 
     def update_generator(self) -> dict[str, float]:
-        from rad2cli.rl.ogo import extension_ratio, ogo_labels, path_arclength, retime
+        from rad2cli.rl.ogo import extension_ratio, horizon_travel, ogo_labels, retime
 
         c = self.cfg
         if not c.ogo or not self.buffer.full_turnover:
@@ -383,7 +383,7 @@ class RLRecipe:
         if len(rows) == 0:
             return m
         plan = _chosen(data, rows).astype(np.float64)
-        ext = extension_ratio(path_arclength(plan)[:, -1], data["expert_travel"][rows], c.rho_extend)
+        ext = extension_ratio(horizon_travel(plan), data["expert_travel"][rows], c.rho_extend)
         ratio = np.where(labels[rows] < 0, c.rho_compress, np.where(labels[rows] > 0, ext, 1.0))
         targets, _ = retime(plan, ratio, self.gen.plan_cfg.waypoint_dt_s)
         rng = self.rng(3)
