@@ -129,7 +129,10 @@ class RLConfig:
     ogo: bool = False
     """Fine-tune the generator on retimed targets once per buffer turnover (``--ogo``). Off
     by default: measured (3 seeds) the first generator update raised validation safety CR
-    from 0.48 to 0.75–0.92 by speeding the generator up (progress ratio 1.0 → 1.2–1.5)."""
+    from 0.48 to 0.75–0.92 by speeding the generator up (progress ratio 1.0 → 1.2–1.5); with
+    the targets mended (pace lag, capped extension, whole buffer) it still speeds G up over
+    two updates (3,000-clip benchmark, 3 seeds: eval safety CR 0.50 against the scorer's
+    0.44, at-fault CR 0.48 against IL's 0.27; README "Joint RL")."""
     ogo_targets: str = "all"
     """Which decisions OGO fine-tunes on: "all" of the buffer's (the executed plan as its own
     target where neither rule applies) or only the "retimed" ones."""
