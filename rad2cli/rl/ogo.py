@@ -35,16 +35,20 @@ import numpy as np
 
 def path_arclength(traj: np.ndarray) -> np.ndarray:
     """Travel (D, Tp) along each path from the origin through its waypoints (D, Tp, 2)."""
-    pts = np.concatenate([np.zeros(traj.shape[:1] + (1, 2)), traj], 1)
-    return np.cumsum(np.linalg.norm(np.diff(pts, axis=1), axis=-1), 1)
+    return np.cumsum(_step_lengths(traj), -1)
+
+
+def _step_lengths(traj: np.ndarray) -> np.ndarray:
+    """Lengths (..., Tp) of the segments from the origin through waypoints (..., Tp, 2)."""
+    traj = np.asarray(traj, np.float64)
+    pts = np.concatenate([np.zeros(traj.shape[:-2] + (1, 2)), traj], -2)
+    return np.linalg.norm(np.diff(pts, axis=-2), axis=-1)
 
 
 def horizon_travel(traj: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """Travel (...,) from the origin through waypoints (..., Tp, 2); a waypoint masked False
     (..., Tp) adds no travel (logged futures past the clip's end)."""
-    traj = np.asarray(traj, np.float64)
-    pts = np.concatenate([np.zeros(traj.shape[:-2] + (1, 2)), traj], -2)
-    step = np.linalg.norm(np.diff(pts, axis=-2), axis=-1)
+    step = _step_lengths(traj)
     return (step if mask is None else step * np.asarray(mask, bool)).sum(-1)
 
 

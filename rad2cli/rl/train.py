@@ -230,13 +230,6 @@ class RLRecipe:
         T = ttc.shape[1]
         win = np.minimum(log.step[:, None] + np.arange(h)[None], T - 1)
         min_ttc = ttc[env[:, None], win].min(1)
-        from rad2cli.rl.ogo import pace_lag
-        from rad2cli.sim.observation import logged_future
-
-        exp_pose = self.train_scene.ego_log[log.scene_idx, log.step]
-        exp_fut, exp_mask = logged_future(self.train_scene, log.scene_idx, log.step, exp_pose, self.gen.plan_cfg)
-        chosen = log.candidates[np.arange(len(log)), log.chosen]
-        lag, exp_travel = pace_lag(chosen, exp_fut.numpy(), exp_mask.numpy())
         keep = keep_env[env] & trained
         batch = {
             "scene_idx": log.scene_idx, "step": log.step, "pose": log.pose, "motion": log.motion,
@@ -245,9 +238,17 @@ class RLRecipe:
             "old_prob": log.prob.astype(np.float64),
             "advantage": ga.advantages[env], "weight": 1.0 / np.maximum(n_dec_group[group[env]], 1),
             "objective": self.train_obj[log.scene_idx].astype(np.int64), "min_ttc": min_ttc,
-            "lag": lag, "expert_travel": exp_travel, "batch": np.full(len(log), self.batch),
+            "batch": np.full(len(log), self.batch),
         }
         batch = {k: v[keep] for k, v in batch.items()}
+        # OGO's pace signal, for the kept decisions only: the logged expert's travel over the horizon
+        from rad2cli.rl.ogo import pace_lag
+        from rad2cli.sim.observation import logged_future
+
+        sk, tk = batch["scene_idx"], batch["step"]
+        exp_fut, exp_mask = logged_future(self.train_scene, sk, tk, self.train_scene.ego_log[sk, tk], self.gen.plan_cfg)
+        batch["lag"], batch["expert_travel"] = pace_lag(_chosen(batch, np.arange(len(sk))), exp_fut.numpy(),
+                                                        exp_mask.numpy())
         if c.rule_mix > 0:  # the anchor's targets at the policy's own states (the kept decisions only)
             from rad2cli.rl.scorer import rule_scores
 
