@@ -67,8 +67,9 @@ def rl_cmd(
     no_il_mix: bool = typer.Option(False, "--no-il-mix", help="OGO without the imitation loss."),
     no_filter: bool = typer.Option(False, "--no-filter", help="Keep every group (no clip filtering)."),
     no_entropy: bool = typer.Option(False, "--no-entropy", help="No adaptive entropy bonus."),
-    no_baselines: bool = typer.Option(False, "--no-baselines", help="Skip the baseline evaluations at the end."),
-    disc_pairwise: bool = typer.Option(_D.disc_pairwise, "--disc-pairwise",
+    baselines: bool = typer.Option(_D.baselines, "--baselines/--no-baselines",
+                                   help="Evaluate the baselines at the end (--baselines with --resume adds them to a run made without)."),
+    disc_pairwise: bool = typer.Option(_D.disc_pairwise, "--disc-pairwise/--no-disc-pairwise",
                                        help="Give D candidate-agent clearance features (not in the paper's D)."),
     scorer_steps: int = typer.Option(_D.scorer_steps, "--scorer-steps",
                                      help="Supervised scorer: optimiser steps (baseline and --disc-init scorer)."),
@@ -105,7 +106,7 @@ def rl_cmd(
                    disc_lr=disc_lr, rule_mix=rule_mix, disc_steps=disc_steps, disc_minibatch=disc_minibatch, ratio=ratio, gamma_safe_s=gamma_safe, rho_compress=rho_compress,
                    rho_extend=rho_extend, gen_lr=gen_lr, lag_m=lag_m, ogo_targets=ogo_targets, extend_ttc_s=extend_ttc, extend_efficiency_only=extend_efficiency_only, il_weight=il_weight, eval_every=eval_every, eval_clips=eval_clips,
                    val_clips=val_clips, agents=agents, disc_rl=not no_disc_rl, ogo=ogo, il_mix=not no_il_mix,
-                   filter=not no_filter, entropy=not no_entropy, baselines=not no_baselines, disc_init=disc_init, scorer_steps=scorer_steps, scorer_clips=scorer_clips, scorer_lr=scorer_lr,
+                   filter=not no_filter, entropy=not no_entropy, baselines=baselines, disc_init=disc_init, scorer_steps=scorer_steps, scorer_clips=scorer_clips, scorer_lr=scorer_lr,
                    disc_pairwise=disc_pairwise, backend=backend, ray_address=ray_address, workers=workers,
                    clips_per_task=clips_per_task)
     if resume is not None:  # the resumed run's settings, except those given on this command line
@@ -140,7 +141,7 @@ _FLAG_FIELDS = {  # RLConfig field -> the CLI parameter that sets it
     "disc_steps": "disc_steps", "disc_minibatch": "disc_minibatch", "ratio": "ratio", "gamma_safe_s": "gamma_safe", "rho_compress": "rho_compress",
     "rho_extend": "rho_extend", "gen_lr": "gen_lr", "lag_m": "lag_m", "ogo_targets": "ogo_targets", "extend_ttc_s": "extend_ttc", "extend_efficiency_only": "extend_efficiency_only", "il_weight": "il_weight", "eval_every": "eval_every", "eval_clips": "eval_clips",
     "val_clips": "val_clips", "agents": "agents", "disc_rl": "no_disc_rl", "ogo": "ogo", "il_mix": "no_il_mix",
-    "filter": "no_filter", "entropy": "no_entropy", "baselines": "no_baselines", "disc_init": "disc_init", "scorer_steps": "scorer_steps", "scorer_clips": "scorer_clips", "scorer_lr": "scorer_lr", "disc_pairwise": "disc_pairwise",
+    "filter": "no_filter", "entropy": "no_entropy", "baselines": "baselines", "disc_init": "disc_init", "scorer_steps": "scorer_steps", "scorer_clips": "scorer_clips", "scorer_lr": "scorer_lr", "disc_pairwise": "disc_pairwise",
     "backend": "backend", "ray_address": "ray_address", "workers": "workers", "clips_per_task": "clips_per_task",
 }
 

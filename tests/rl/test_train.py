@@ -7,6 +7,7 @@ import copy
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -108,6 +109,16 @@ def test_rl_end_to_end_and_resume_is_exact(curated, monkeypatch):
     assert all(torch.equal(a[k], b[k]) for k in a)
     # the best checkpoint so far travels with the resumed run (its best score refers to it)
     assert (resumed / "checkpoints" / "discriminator_best.safetensors").is_file()
+    # a run made --no-baselines, resumed at its last batch with --baselines, trains nothing more
+    # and adds the baseline rows
+    res = _rl(curated, monkeypatch, "--resume", full.name, "--baselines")
+    assert res.exit_code == 0, res.output
+    added = _runs(home)[-1]
+    assert json.loads((added / "run.json").read_text())["config"]["baselines"] is True
+    c = _weights(added)
+    assert all(torch.equal(a[k], c[k]) for k in a)
+    methods = set(pd.read_parquet(added / "results" / "headline.parquet").method)
+    assert {"rad2 (last)", "IL (random candidate)", "G + supervised scorer", "pdm"} <= methods, methods
     # rad2 eval works on an rl run (generator + discriminator, argmax) on the eval subsets
     monkeypatch.setenv("RAD2_HOME", str(home))
     res = runner.invoke(app, ["eval", full.name, "-M", "4", "-K", "1", "--record", "0", "--baseline", "pdm"])
