@@ -26,6 +26,7 @@ import argparse
 import json
 import os
 import statistics
+from dataclasses import replace
 import sys
 import time
 from pathlib import Path
@@ -86,6 +87,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--disc-pairwise", action=argparse.BooleanOptionalAction, default=True,
+                    help="D with candidate-agent clearance features, as rad2 rl builds it (default; --no-disc-pairwise: the paper's D)")
     ap.add_argument("--wait-policy", choices=["active", "passive"], default=None,
                     help="OMP_WAIT_POLICY for this process (default: the environment's)")
     args = ap.parse_args()
@@ -97,7 +100,7 @@ def main() -> None:
     k = args.steps or cfg.sample_steps
     dev = args.device
     gen = Generator(cfg, plan, obs_cfg, bev_cfg).to(dev).eval()
-    disc = Discriminator(cfg, plan, obs_cfg, bev_cfg).to(dev).eval()
+    disc = Discriminator(replace(cfg, disc_pairwise=args.disc_pairwise), plan, obs_cfg, bev_cfg).to(dev).eval()
     obs = random_obs(args.batch, obs_cfg, bev_cfg, dev)
     seed = torch.Generator(device=dev).manual_seed(0)
 
@@ -136,6 +139,7 @@ def main() -> None:
         "malloc_env_set": "MALLOC_MMAP_THRESHOLD_" in os.environ,
         "batch": args.batch,
         "num_candidates": m,
+        "disc_pairwise": args.disc_pairwise,
         "sample_steps": k,
         "generator_params": sum(p.numel() for p in gen.parameters()),
         "discriminator_params": sum(p.numel() for p in disc.parameters()),

@@ -89,7 +89,7 @@ class ModelConfig:
     """Hidden width of the score MLP Φ over [O_m; O_b; O_a; O_a∩m]."""
     disc_pairwise: bool = False
     """Add candidate–agent clearance features to Q_τ (see rad2cli.models.discriminator);
-    ``rad2 rl --disc-pairwise`` turns it on."""
+    ``rad2 rl`` turns it on unless ``--no-disc-pairwise`` (off here: the paper's D)."""
 
     def __post_init__(self) -> None:
         if self.d_model < 8 or self.d_model % self.num_heads != 0:

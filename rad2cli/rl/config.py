@@ -73,12 +73,17 @@ class RLConfig:
     # -- TC-GRPO (discriminator) --------------------------------------------------
     disc_rl: bool = True
     """Train the discriminator with TC-GRPO (False: keep its initial weights)."""
-    disc_pairwise: bool = False
+    disc_pairwise: bool = True
     """Give D candidate–agent clearance features (``ModelConfig.disc_pairwise``, a deviation
-    from the paper's D). Measured on the validation share: a supervised scorer with them
-    fits its rule labels better (safety CR 0.375 against 0.417 after 200 steps), but
-    TC-GRPO with them drove D faster to the fastest candidates (safety CR 0.625 against
-    0.479 after 8 batches), so the paper's D is the default."""
+    from the paper's D; ``--no-disc-pairwise``: the paper's D). The rule labels are decided
+    by where each candidate meets each agent; from cross-attention over one [cls] token D
+    learns that only roughly (argmax of the supervised scorer: safety CR 0.33 on train clips,
+    against 0.26 for the rule itself with constant-velocity agents and 0.08 with the logged
+    futures, ``benchmarks/selection_bounds.py``). Measured on the 3,000-clip benchmark with
+    the rule anchor (validation share, seed 0, batches 8 / 16): safety CR 0.208 / 0.208,
+    composite 2.271 / 2.208, against 0.292 / 0.208 and 2.062 / 2.167 without (README "Joint
+    RL"). Before the anchor existed, pure TC-GRPO with them chased the fastest candidates
+    sooner (validation safety CR 0.625 against 0.479 after 8 batches)."""
     disc_init: str = "scorer"
     """"head": the discriminator's encoders start from the generator's; "random": from scratch;
     "scorer": from the supervised rule-based scorer baseline (head init, then
