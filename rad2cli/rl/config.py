@@ -137,7 +137,10 @@ class RLConfig:
     from 0.48 to 0.75–0.92 by speeding the generator up (progress ratio 1.0 → 1.2–1.5); with
     the targets mended (pace lag, capped extension, whole buffer) it still speeds G up over
     two updates (3,000-clip benchmark, 3 seeds: eval safety CR 0.50 against the scorer's
-    0.44, at-fault CR 0.48 against IL's 0.27; README "Joint RL")."""
+    0.44, at-fault CR 0.48 against IL's 0.27; README "Joint RL"). With D's clearance
+    features (``disc_pairwise``) it no longer costs safety on the eval clips (CR 0.242
+    against 0.224, EP@1.0 0.55 against 0.44, 3 seeds) but did on the validation share,
+    which decides (safety CR 0.25 against 0.17 after 16 batches)."""
     ogo_targets: str = "all"
     """Which decisions OGO fine-tunes on: "all" of the buffer's (the executed plan as its own
     target where neither rule applies) or only the "retimed" ones."""
