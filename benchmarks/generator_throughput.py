@@ -26,9 +26,9 @@ import argparse
 import json
 import os
 import statistics
-from dataclasses import replace
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 if "--wait-policy" in sys.argv:  # must be in the environment before OpenMP starts (torch import)
