@@ -63,7 +63,7 @@ def rl_cmd(
     agents: str = typer.Option(_D.agents, "--agents", help="Other road users: log or idm."),
     no_disc_rl: bool = typer.Option(False, "--no-disc-rl", help="Do not train the discriminator by TC-GRPO (the --rule-mix anchor still trains it unless 0)."),
     ogo: bool = typer.Option(_D.ogo, "--ogo/--no-ogo",
-                             help="Fine-tune the generator by OGO (off by default: measured to speed G up into collisions)."),
+                             help="Fine-tune the generator by OGO (full RAD-2; off by default: less safe on the validation share, README 'Joint RL')."),
     no_il_mix: bool = typer.Option(False, "--no-il-mix", help="OGO without the imitation loss."),
     no_filter: bool = typer.Option(False, "--no-filter", help="Keep every group (no clip filtering)."),
     no_entropy: bool = typer.Option(False, "--no-entropy", help="No adaptive entropy bonus."),
