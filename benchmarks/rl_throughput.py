@@ -12,6 +12,15 @@ head (``disc_init="head"``: no supervised scorer to train first).
 
 Set OMP_NUM_THREADS=1 so that ``local`` uses one core like one Ray worker.
 
+``policy_bound`` (per setup, from its last checkpoints): what the policy alone costs and
+the most this CPU could give. The generator's sampling plus the discriminator's scoring of
+one decision batch (B = 64 random observations, M, K) is counted in FLOPs (torch's
+FlopCounterMode) and timed; a batch's policy time is estimated as decisions / 64 × that
+time (its share of the collection time), and its floor as decisions × FLOPs per decision
+over this CPU's float32 matmul throughput (a 1024³ matmul at the same thread count). The
+collection can never beat ``env_steps_per_s_ceiling`` = env-steps per batch / that floor
+(the simulator counted as free).
+
 ``--setups``: one run per setup, ``local`` or ``ray:N`` (N Ray workers on a local
 instance), same seed and tasks; the first ``--warmup`` batches are left out of the medians
 (a Ray worker reads and packs the train scene and builds the planner on its first task).
@@ -72,11 +81,67 @@ def run_setup(a, setup: str) -> dict:
         return None if not len(v) else {"median": round(float(np.median(v)), 3), "min": round(float(v.min()), 3),
                                          "max": round(float(v.max()), 3), "n": int(len(v))}
 
+    by_step = lambda name: m[m.name == name].set_index("step").value  # noqa: E731
+    collect = by_step("time/collect_s")
+    bound = policy_bound(find_run(run_id)["path"], a.M, a.K, stat("rollout/decisions")["median"],
+                         float((collect * by_step("rollout/env_steps_per_s")).median()), float(collect.median()))
     return {"setup": setup, "run": run_id, "B": a.clips_per_batch * a.group_size, "M": a.M, "K": a.K,
             "h_reuse": cfg.h_reuse, "clips_per_task": a.clips_per_task,
             "collect_env_steps_per_s": stat("rollout/env_steps_per_s"), "collect_s": stat("time/collect_s"),
             "disc_update_s": stat("time/disc_update_s"), "gen_update_s": stat("time/gen_update_s"),
-            "decisions_per_batch": stat("rollout/decisions"), "load_average": os.getloadavg()}
+            "decisions_per_batch": stat("rollout/decisions"), "policy_bound": bound,
+            "load_average": os.getloadavg()}
+
+
+def policy_bound(run_path, M: int, K: int, decisions: float, env_steps: float, collect_s: float, batch: int = 64,
+                 repeats: int = 5) -> dict:
+    """The policy's cost per collection batch and this CPU's floor for it (module docstring).
+    decisions, env_steps, collect_s: medians per batch of the run at ``run_path``."""
+    import statistics
+    import sys
+    import time
+    from pathlib import Path
+
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from rad2cli.models.checkpoint import load_model
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from generator_throughput import random_obs
+
+    ck = Path(run_path) / "checkpoints"
+    gen, disc = load_model(ck / "generator_last.safetensors").eval(), load_model(ck / "discriminator_last.safetensors").eval()
+    obs = random_obs(batch, gen.obs_cfg, gen.bev_cfg, "cpu")
+    g = torch.Generator().manual_seed(0)
+
+    def decide():
+        return disc(obs, gen.sample(obs, M, K, generator=g)).argmax(1)
+
+    def median_s(fn, n):
+        fn()
+        ts = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+        return statistics.median(ts)
+
+    with torch.inference_mode():
+        with FlopCounterMode(display=False) as fc:
+            decide()
+        flop_per_decision = fc.get_total_flops() / batch
+        t_batch = median_s(decide, repeats)
+        x, w = torch.randn(1024, 1024), torch.randn(1024, 1024)
+        matmul = 2 * 1024**3 / median_s(lambda: x @ w, 20)
+    floor_s = decisions * flop_per_decision / matmul
+    policy_s = decisions / batch * t_batch
+    return {"threads": torch.get_num_threads(), "gflop_per_decision": round(flop_per_decision / 1e9, 4),
+            "decision_batch_s": round(t_batch, 4), "matmul_gflop_per_s": round(matmul / 1e9, 1),
+            "achieved_over_matmul": round(flop_per_decision * batch / t_batch / matmul, 3),
+            "policy_s_per_batch": round(policy_s, 2), "policy_share_of_collect": round(policy_s / collect_s, 3),
+            "policy_floor_s_per_batch": round(floor_s, 2), "env_steps_per_batch": round(env_steps),
+            "env_steps_per_s_ceiling": round(env_steps / floor_s, 1)}
 
 
 if __name__ == "__main__":

@@ -114,10 +114,21 @@ class LogAgents:
         """Boxes (R, N, L, 5) at t..t+L−1 (L = ``K`` look-ahead steps) and validity (R, N, L)."""
         sc, s = self.scene, self.scene_idx[rows]
         futc, in_clip = _future_steps(sc, s, t, K)
-        fpose = np.swapaxes(sc.agent_pose[s[:, None], :, futc], 1, 2)  # (R, N, L, 3)
-        fsize = np.broadcast_to(sc.agent_size[s][:, :, None, :], fpose.shape[:3] + (2,))
-        fvalid = np.swapaxes(sc.agent_valid[s[:, None], :, futc], 1, 2) & in_clip[:, None, :]
-        return np.concatenate([fpose, fsize], -1), fvalid
+        pose, valid = sc.agent_pose, sc.agent_valid
+        if not (pose.flags.c_contiguous and valid.flags.c_contiguous):
+            fpose = np.swapaxes(pose[s[:, None], :, futc], 1, 2)  # (R, N, L, 3)
+            fsize = np.broadcast_to(sc.agent_size[s][:, :, None, :], fpose.shape[:3] + (2,))
+            return np.concatenate([fpose, fsize], -1), np.swapaxes(valid[s[:, None], :, futc], 1, 2) & in_clip[:, None, :]
+        # one flat row gather, already in (R, N, L) order: about twice as fast as the
+        # slice-between-indices gather and its transposed copy (the same numbers)
+        N, T = pose.shape[1:3]
+        flat = ((s[:, None, None] * N + np.arange(N)[None, :, None]) * T + futc[:, None, :]).ravel()
+        boxes = np.empty((len(s), N, futc.shape[1], 5))
+        boxes[..., :3] = pose.reshape(-1, 3).take(flat, axis=0).reshape(boxes.shape[:3] + (3,))
+        boxes[..., 3:] = sc.agent_size[s][:, :, None, :]
+        fvalid = valid.reshape(-1).take(flat).reshape(boxes.shape[:3])
+        fvalid &= in_clip[:, None, :]
+        return boxes, fvalid
 
     def tracks(self) -> tuple[AgentTracks, np.ndarray]:
         """The arrays and the row of each environment in them."""

@@ -369,8 +369,9 @@ class BEVWarpEnv:
         on = sc.on_drivable(s, ego[:, :2])
         self.off_road[a] |= ~on
         self.step_off_road[a, t] = ~on
-        self.s_now[a] = self._route_s(ego[:, :2], a)
-        self.s_ref[a] = self._route_s(sc.ego_log[s, t, :2], a)
+        # the simulated and the logged pose in one projection (the same numbers as two)
+        arc = sc.route_projection(s, np.stack([ego[:, :2], sc.ego_log[s, t, :2]], 1))[0]
+        self.s_now[a], self.s_ref[a] = arc[:, 0], arc[:, 1]
         self.step_progress[a, t] = self.s_now[a] - self.s0[a]
         self.step_expert_progress[a, t] = self.s_ref[a] - self.s_ref0[a]
         finished = t >= self.end[a]

@@ -69,15 +69,18 @@ class SceneBatch:
         return tuple(c.clip_id for c in self.clips)
 
     def route_projection(self, scene_idx: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Project world points xy (B, 2) onto the routes of scenes scene_idx (B,).
+        """Project world points xy (B, 2), or (B, Q, 2) for Q points per scene, onto the
+        routes of scenes scene_idx (B,).
 
-        Returns arc length along the route (B,) m and signed lateral offset (B,) m (left
-        positive), on the segments around the nearest route point.
+        Returns arc length along the route (B,) or (B, Q) m and signed lateral offset (left
+        positive), on the segments around the nearest route point. Each point's answer does
+        not depend on the others projected with it (one call for several is exact).
         """
         scene_idx = np.asarray(scene_idx, np.int64)
-        arc, lat = project_to_polylines(xy[:, None, :], self.route[scene_idx], window=3,
+        xy = np.asarray(xy)
+        arc, lat = project_to_polylines(xy if xy.ndim == 3 else xy[:, None, :], self.route[scene_idx], window=3,
                                         arc_length=self.route_s[scene_idx])
-        return arc[:, 0], lat[:, 0]
+        return (arc, lat) if xy.ndim == 3 else (arc[:, 0], lat[:, 0])
 
     def route_points(self, scene_idx: np.ndarray, arc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Route positions (B, Q, 2) and headings (B, Q) at arc lengths arc (B, Q) (clamped)."""

@@ -45,3 +45,16 @@ def test_packed_drivable_lookup_matches_the_raster_pixel_for_pixel(scene):
         r, c = rng.integers(0, g.shape[0], 500), rng.integers(0, g.shape[1], 500)
         xy = origin + (np.stack([c, r], -1) + 0.5) * res
         assert scene.on_drivable(np.full(500, s), xy).tolist() == (g[r, c] > 0).tolist()
+
+
+def test_route_projection_of_several_points_per_scene_equals_one_at_a_time(scene):
+    """(B, Q, 2) in one call gives bit for bit what Q calls of (B, 2) give (the environment
+    projects the simulated and the logged pose together)."""
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-5, 60, (2, 3, 2)) + np.array([[[0, 0]], [[0, 100.0]]])
+    arc, lat = scene.route_projection(np.array([0, 1]), xy)
+    assert arc.shape == lat.shape == (2, 3)
+    for q in range(3):
+        a1, l1 = scene.route_projection(np.array([0, 1]), xy[:, q])
+        assert np.array_equal(arc[:, q], a1) and np.array_equal(lat[:, q], l1)
+    np.testing.assert_allclose(arc[0], xy[0, :, 0].clip(0), atol=1e-9)  # clip a's route runs along +x from 0
