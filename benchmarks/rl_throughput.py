@@ -97,9 +97,7 @@ def policy_bound(run_path, M: int, K: int, decisions: float, env_steps: float, c
                  repeats: int = 5) -> dict:
     """The policy's cost per collection batch and this CPU's floor for it (module docstring).
     decisions, env_steps, collect_s: medians per batch of the run at ``run_path``."""
-    import statistics
     import sys
-    import time
     from pathlib import Path
 
     import torch
@@ -108,7 +106,7 @@ def policy_bound(run_path, M: int, K: int, decisions: float, env_steps: float, c
     from rad2cli.models.checkpoint import load_model
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from generator_throughput import random_obs
+    from generator_throughput import random_obs, timed
 
     ck = Path(run_path) / "checkpoints"
     gen, disc = load_model(ck / "generator_last.safetensors").eval(), load_model(ck / "discriminator_last.safetensors").eval()
@@ -118,22 +116,13 @@ def policy_bound(run_path, M: int, K: int, decisions: float, env_steps: float, c
     def decide():
         return disc(obs, gen.sample(obs, M, K, generator=g)).argmax(1)
 
-    def median_s(fn, n):
-        fn()
-        ts = []
-        for _ in range(n):
-            t0 = time.perf_counter()
-            fn()
-            ts.append(time.perf_counter() - t0)
-        return statistics.median(ts)
-
     with torch.inference_mode():
         with FlopCounterMode(display=False) as fc:
             decide()
         flop_per_decision = fc.get_total_flops() / batch
-        t_batch = median_s(decide, repeats)
+        t_batch = timed(decide, repeats, "cpu")
         x, w = torch.randn(1024, 1024), torch.randn(1024, 1024)
-        matmul = 2 * 1024**3 / median_s(lambda: x @ w, 20)
+        matmul = 2 * 1024**3 / timed(lambda: x @ w, 20, "cpu")
     floor_s = decisions * flop_per_decision / matmul
     policy_s = decisions / batch * t_batch
     return {"threads": torch.get_num_threads(), "gflop_per_decision": round(flop_per_decision / 1e9, 4),

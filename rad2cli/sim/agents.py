@@ -115,12 +115,9 @@ class LogAgents:
         sc, s = self.scene, self.scene_idx[rows]
         futc, in_clip = _future_steps(sc, s, t, K)
         pose, valid = sc.agent_pose, sc.agent_valid
-        if not (pose.flags.c_contiguous and valid.flags.c_contiguous):
-            fpose = np.swapaxes(pose[s[:, None], :, futc], 1, 2)  # (R, N, L, 3)
-            fsize = np.broadcast_to(sc.agent_size[s][:, :, None, :], fpose.shape[:3] + (2,))
-            return np.concatenate([fpose, fsize], -1), np.swapaxes(valid[s[:, None], :, futc], 1, 2) & in_clip[:, None, :]
-        # one flat row gather, already in (R, N, L) order: about twice as fast as the
-        # slice-between-indices gather and its transposed copy (the same numbers)
+        # one flat row gather, already in (R, N, L) order: about twice as fast as indexing
+        # (s, :, steps) and transposing (the same numbers). Packed scenes are contiguous, so
+        # the flat views below are free.
         N, T = pose.shape[1:3]
         flat = ((s[:, None, None] * N + np.arange(N)[None, :, None]) * T + futc[:, None, :]).ravel()
         boxes = np.empty((len(s), N, futc.shape[1], 5))

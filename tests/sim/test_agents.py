@@ -11,7 +11,7 @@ from rad2cli.sim.scene import pack_scenes
 def test_log_agents_future_reads_the_log_clamped_at_its_end(clip_factory):
     """Boxes (R, N, L, 5) = logged pose and size at t..t+L-1; past a clip's last step the
     last pose repeats and validity is False; the same numbers from a non-contiguous scene
-    (the general gather) as from the packed one (the flat gather)."""
+    as from the packed (contiguous) one."""
     scene = pack_scenes([clip_factory("a"), clip_factory("b")])
     rows = np.array([0, 1, 1])
     agents = LogAgents(scene, np.array([0, 1, 1]))
