@@ -102,7 +102,7 @@ def project_to_polylines(points: np.ndarray, lines: np.ndarray, window: int | No
     is fine (zero-length segments never win). ``window=None`` checks every segment;
     ``window=w`` only the w segments on each side of the nearest vertex (same answer
     unless the polyline doubles back within that distance; much faster for long lines:
-    the vertex search is one squared distance per vertex on x/y planes, and only the
+    the vertex search is a compiled loop (``rad2cli.nearest``), and only the
     2w candidate segments are gathered). ``arc_length`` (B, R): the lines' cumulative arc
     length at each vertex (``polyline_arclength``) when the caller has it (a packed
     route's ``route_s``); computed here otherwise (windowed mode only uses it).
@@ -119,13 +119,10 @@ def project_to_polylines(points: np.ndarray, lines: np.ndarray, window: int | No
         a, ab, L = lines[b, j], seg[b, j], seg_len[b, j]  # (B, Q, S, 2), (B, Q, S)
         s_j = s0[b, j]
     else:
+        from rad2cli.nearest import nearest_vertex  # numba: loaded only for windowed projections
+
         lx, ly = lines[..., 0], lines[..., 1]  # (B, R)
-        dx = points[:, :, None, 0] - lx[:, None]
-        dy = points[:, :, None, 1] - ly[:, None]
-        dx *= dx
-        dy *= dy
-        dx += dy  # squared distance to every vertex (B, Q, R)
-        near = np.argmin(dx, -1)
+        near = nearest_vertex(points, lines)  # (B, Q)
         j = np.clip(near[..., None] + np.arange(-window, window)[None, None], 0, R - 2)  # (B, Q, 2w)
         a = lines[b, j]
         ab = lines[b, j + 1] - a  # (B, Q, 2w, 2)

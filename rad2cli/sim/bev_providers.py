@@ -68,7 +68,14 @@ def _gather(clip_arrays: dict, scene: SceneBatch, scene_idx: np.ndarray, steps: 
     out = np.empty((len(steps),) + first.shape[1:], first.dtype)
     for s, arr in clip_arrays.items():
         sel = np.flatnonzero(scene_idx == s)
-        out[sel] = arr[np.clip(steps[sel], 0, min(int(scene.num_steps[s]), len(arr)) - 1)]
+        at = np.clip(steps[sel], 0, min(int(scene.num_steps[s]), len(arr)) - 1)
+        if isinstance(arr, _ClipRasters):
+            # row by row: one copy of each raster (``out[sel] = ...`` copies twice, through a temporary)
+            src, rows = arr.rows, arr.slot[at].tolist()
+            for i, r in zip(sel.tolist(), rows):
+                out[i] = src[r]
+        else:
+            out[sel] = arr[at]
     return out
 
 

@@ -34,7 +34,9 @@ the sequential H-step loops is the cost, not arithmetic):
   candidates last (the feedback is one (B, 2, 6) @ (B, 6, n) matmul per step) and writes
   the backward pass in homogeneous form (one 7 × 7 value matrix, two matmuls per step);
 - with numba installed, ``ILQRConfig.backend = "auto"`` runs the same algorithm compiled
-  per environment (``ilqr_kernel``, ~7× faster at B = 64); results agree to rounding.
+  per environment (``ilqr_kernel``, ~7× faster at B = 64), the batch split across the
+  2-thread pool of :mod:`rad2cli.sim.parallel` (environments are independent, so the
+  split does not change a digit); results agree with the numpy path to rounding.
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ import numpy as np
 
 from rad2cli.geometry import wrap_angle
 from rad2cli.sim.dynamics import VehicleParams, _advance, jacobians
+from rad2cli.sim.parallel import parallel_range
 
 
 @dataclass(frozen=True)
@@ -315,6 +318,8 @@ def _ref_terms(ref: np.ndarray, cfg: ILQRConfig):
 
 
 _KERNEL: dict = {}
+_THREADS = 2
+"""Pool threads the compiled kernel's batch is split across (the warp's pool and count)."""
 
 
 def _kernel(backend: str):
@@ -399,10 +404,18 @@ def _track_compiled(kernel, state0, ref, U0, warm, prev_u, has_prev, rate_at_0, 
     w = np.array([cfg.w_lon, cfg.lon_huber_m, cfg.w_lat, cfg.w_yaw, cfg.w_speed, cfg.w_accel, cfg.w_steer,
                   cfg.w_accel_rate, cfg.w_steer_rate, cfg.terminal_scale])
     c = np.ascontiguousarray
-    return kernel.track_batch(c(state0), c(ref), c(U0), c(W), warm is not None, c(prev_u), has_prev, rate_at_0, veh,
-                              -1.0 if steer_rate is None else float(steer_rate), w,
-                              np.asarray(cfg.line_search, dtype=np.float64), int(cfg.iterations), float(cfg.rtol),
-                              float(cfg.mu_init), float(cfg.mu_max))
+    per_env = [c(state0), c(ref), c(U0), c(W), c(prev_u), c(has_prev)]
+    settings = (rate_at_0, veh, -1.0 if steer_rate is None else float(steer_rate), w,
+                np.asarray(cfg.line_search, dtype=np.float64), int(cfg.iterations), float(cfg.rtol),
+                float(cfg.mu_init), float(cfg.mu_max))
+    out = np.empty(U0.shape)
+
+    def job(lo, hi):  # environments are solved independently, so any split gives the same numbers
+        s0, r, u0, ws, pu, hp = (a[lo:hi] for a in per_env)
+        out[lo:hi] = kernel.track_batch(s0, r, u0, ws, warm is not None, pu, hp, *settings)
+
+    parallel_range(job, len(out), _THREADS)  # the kernel releases the GIL
+    return out
 
 
 def _track_numpy(state0, ref, U0, warm, prev_u, has_prev, rate_at_0, steer_rate, params, cfg):

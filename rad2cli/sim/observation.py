@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from rad2cli.geometry import to_local, wrap_angle
+from rad2cli.nearest import nearest_vertex, piece_distances
 from rad2cli.sim.scene import SceneBatch
 from rad2cli.sim.types import Observation, ObsConfig, PlanConfig
 
@@ -52,13 +53,10 @@ def map_features(scene: SceneBatch, scene_idx: np.ndarray, ego_pose: np.ndarray,
     Returns pts (B, Nm, P, 2) ego-frame, kind (B, Nm) int64, mask (B, Nm) bool; nearest first.
     """
     B = len(scene_idx)
-    pts = scene.map_pts[scene_idx]  # (B, E, P, 2) world
     # Distances are frame-independent: select in world coordinates, transform only the kept.
-    d = pts - ego_pose[:, None, None, :2]
-    dist = np.sqrt((d[..., 0] ** 2 + d[..., 1] ** 2).min(-1))
-    dist[~scene.map_mask[scene_idx] | (dist > cfg.map_range_m)] = np.inf
+    dist = piece_distances(scene.map_pts, scene.map_mask, scene_idx, ego_pose[:, :2], cfg.map_range_m)
     idx, present = _nearest(dist, cfg.num_map)
-    sel = np.take_along_axis(pts, idx[:, :, None, None], 1)  # (B, Nm, P, 2)
+    sel = scene.map_pts[scene_idx[:, None], idx]  # (B, Nm, P, 2) world
     Nm, P = sel.shape[1], sel.shape[2]
     sel = to_local(sel.reshape(B, Nm * P, 2), ego_pose).reshape(B, Nm, P, 2)
     sel = _resample_points(sel, cfg.map_points) * present[:, :, None, None]
@@ -129,9 +127,7 @@ def route_features(scene: SceneBatch, scene_idx: np.ndarray, ego_pose: np.ndarra
     rows = np.arange(B)
     if R > 1:
         # Nearest route point, then the exact projection onto the two segments beside it.
-        d2 = ((route - p[:, None]) ** 2).sum(-1)
-        d2[np.arange(R)[None] >= n[:, None]] = np.inf
-        k = np.argmin(d2, 1)
+        k = nearest_vertex(p[:, None], route, n)[:, 0]
         j = np.stack([np.clip(k - 1, 0, R - 2), np.clip(k, 0, R - 2)], 1)  # (B, 2) segment indices
         a = route[rows[:, None], j]
         ab = route[rows[:, None], j + 1] - a
