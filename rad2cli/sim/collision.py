@@ -1,4 +1,5 @@
-"""Oriented-box collision, at-fault attribution and time-to-collision (numpy, batched).
+"""Oriented-box collision, at-fault attribution and time-to-collision (numpy, batched; the
+TTC's first-overlap search is compiled, :mod:`rad2cli.sim.ttc_kernel`).
 
 A box is ``(..., 5)``: centre x (m), centre y (m), yaw (rad), length (m), width (m), in
 the world frame. Boxes that touch (share an edge or a corner) count as overlapping; a
@@ -8,6 +9,8 @@ box with a NaN field overlaps nothing (NaN padding is safe).
 from __future__ import annotations
 
 import numpy as np
+
+from rad2cli.sim.ttc_kernel import first_overlaps
 
 
 def _trig(boxes: np.ndarray):
@@ -181,30 +184,20 @@ def time_to_collision(
     """
     L = min(int(round(t_max_s / dt_s)) + 1, agent_future.shape[2])
     ego = project_ego_boxes(ego_state, ego_yaw_rate, ego_size, L, dt_s)  # (B, L, 5)
-    fut = np.asarray(agent_future, dtype=np.float64)[:, :, :L]
-    valid = np.asarray(agent_future_valid, dtype=bool)[:, :, :L]
+    full = np.ascontiguousarray(agent_future, dtype=np.float64)  # the kernel reads steps < L only: no copy
+    fut = full[:, :, :L]
     B = len(ego)
-    hit_k = np.zeros((B, L), dtype=bool)
-    hit_sub = np.zeros((B, L), dtype=bool)
     if fut.size:
-        # Only valid pairs within the largest possible sum of circumscribed radii in x and
-        # in y can overlap; the exact test runs on those (the same answer as
-        # boxes_overlap(...) & valid, without gathering every pair).
         big = lambda v: np.fmax.reduce(v, axis=None)  # noqa: E731  (max ignoring NaN padding)
         reach = 0.5 * (np.hypot(big(ego[..., 3]), big(ego[..., 4])) + np.hypot(big(fut[..., 3]), big(fut[..., 4])))
-        near = np.abs(fut[..., 0] - ego[:, None, :, 0]) <= reach
-        near &= np.abs(fut[..., 1] - ego[:, None, :, 1]) <= reach
-        near &= valid
-        b, n, k = np.nonzero(near)
-        if len(b):
-            hit = boxes_overlap(ego[b, k], fut[b, n, k])
-            hit_k[b[hit], k[hit]] = True
-            if subset is not None:
-                sub = hit & np.asarray(subset, bool)[b, n]
-                hit_sub[b[sub], k[sub]] = True
+        sub = np.zeros((B, fut.shape[1]), bool) if subset is None else np.ascontiguousarray(subset, bool)
+        first, first_sub = first_overlaps(np.ascontiguousarray(ego), full,
+                                          np.ascontiguousarray(agent_future_valid, dtype=bool), float(reach), sub,
+                                          subset is not None)
+    else:
+        first = first_sub = np.full(B, L, np.int64)
 
-    def first_s(h):
-        first = np.where(h.any(1), np.argmax(h, 1), L)
+    def first_s(first):
         return np.minimum(np.round(first * dt_s, 9), t_max_s)
 
-    return first_s(hit_k) if subset is None else (first_s(hit_k), first_s(hit_sub))
+    return first_s(first) if subset is None else (first_s(first), first_s(first_sub))

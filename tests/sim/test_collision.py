@@ -153,3 +153,26 @@ def test_ttc_of_a_subset_ignores_a_follower_closing_in():
     # the subset answer is the answer for those agents alone
     alone = time_to_collision(ego, np.zeros(1), np.array([[4.0, 2.0]]), fut[:, 1:], np.ones((1, 1, 31), bool))
     assert ttc_front[0] == alone[0]
+
+
+def test_ttc_and_subset_ttc_equal_the_definition_with_a_longer_future():
+    """The compiled search stops early per environment; with a random agent subset and
+    agent futures longer than the look-ahead, both answers are still the definition's."""
+    rng = np.random.default_rng(7)
+    B, N, K = 40, 9, 45  # K > 31 look-ahead steps: only the first 31 count
+    ego = np.stack([rng.uniform(0, 20, B), rng.uniform(0, 20, B), rng.uniform(-3, 3, B), rng.uniform(0, 15, B)], -1)
+    fut = np.stack([rng.uniform(0, 40, (B, N, K)), rng.uniform(0, 40, (B, N, K)), rng.uniform(-3, 3, (B, N, K)),
+                    rng.uniform(0.5, 6, (B, N, K)), rng.uniform(0.5, 2.5, (B, N, K))], -1)
+    valid = rng.random((B, N, K)) < 0.7
+    subset = rng.random((B, N)) < 0.4
+    yaw_rate, size = rng.normal(0, 0.3, B), np.tile([4.5, 2.0], (B, 1))
+    boxes = project_ego_boxes(ego, yaw_rate, size, 31)
+    pair = boxes_overlap(boxes[:, None], fut[:, :, :31]) & valid[:, :, :31]  # (B, N, 31)
+
+    def first(hit):
+        return np.where(hit.any(1), np.argmax(hit, 1) * 0.1, 3.0)
+
+    ttc, ttc_sub = time_to_collision(ego, yaw_rate, size, fut, valid, subset=subset)
+    np.testing.assert_allclose(ttc, first(pair.any(1)), atol=1e-9)
+    np.testing.assert_allclose(ttc_sub, first((pair & subset[:, :, None]).any(1)), atol=1e-9)
+    assert 0 < (ttc < ttc_sub).sum() and 0 < (ttc_sub < 3.0).sum() < B  # the subset answer is often later
