@@ -38,6 +38,7 @@ import numpy as np
 
 from rad2cli.geometry import wrap_angle
 from rad2cli.sim.scene import SceneBatch
+from rad2cli.sim.ttc_kernel import log_future
 from rad2cli.sim.types import AGENT_KINDS
 
 AGENT_MODES = ("log", "idm")
@@ -114,18 +115,8 @@ class LogAgents:
         """Boxes (R, N, L, 5) at t..t+L−1 (L = ``K`` look-ahead steps) and validity (R, N, L)."""
         sc, s = self.scene, self.scene_idx[rows]
         futc, in_clip = _future_steps(sc, s, t, K)
-        pose, valid = sc.agent_pose, sc.agent_valid
-        # one flat row gather, already in (R, N, L) order: about twice as fast as indexing
-        # (s, :, steps) and transposing (the same numbers). Packed scenes are contiguous, so
-        # the flat views below are free.
-        N, T = pose.shape[1:3]
-        flat = ((s[:, None, None] * N + np.arange(N)[None, :, None]) * T + futc[:, None, :]).ravel()
-        boxes = np.empty((len(s), N, futc.shape[1], 5))
-        boxes[..., :3] = pose.reshape(-1, 3).take(flat, axis=0).reshape(boxes.shape[:3] + (3,))
-        boxes[..., 3:] = sc.agent_size[s][:, :, None, :]
-        fvalid = valid.reshape(-1).take(flat).reshape(boxes.shape[:3])
-        fvalid &= in_clip[:, None, :]
-        return boxes, fvalid
+        c = np.ascontiguousarray
+        return log_future(c(sc.agent_pose), c(sc.agent_size), c(sc.agent_valid), c(s), c(futc), c(in_clip))
 
     def tracks(self) -> tuple[AgentTracks, np.ndarray]:
         """The arrays and the row of each environment in them."""

@@ -157,6 +157,11 @@ def reference_from_waypoints(
     speed = np.linalg.norm(vel, axis=-1)
 
     heading = np.arctan2(vel[..., 1], vel[..., 0])
+    kernel = _kernel("auto")
+    if kernel is not None:  # the sequential hold, compiled (same operations)
+        yaw = kernel.hold_yaw(np.ascontiguousarray(heading), speed, np.ascontiguousarray(state0[:, 2]),
+                              float(stationary_speed_mps))
+        return np.concatenate([pos, yaw[..., None], speed[..., None]], -1)
     yaw = np.empty((B, horizon_steps))
     prev = state0[:, 2].copy()
     for k in range(horizon_steps):  # sequential hold; H small, vectorised over B

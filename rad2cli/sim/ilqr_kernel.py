@@ -388,3 +388,24 @@ def track_batch(state0, ref, U0, W, use_w, prev_u, has_prev, rate0, veh, rate, w
         _track_one(z0, ref[b], U0[b], W[b], use_w, has_prev[b], rate0, veh, rate, w, alphas, iterations, rtol,
                    mu_init, mu_max, out[b], ws)
     return out
+
+
+@_jit
+def hold_yaw(heading, speed, yaw0, stationary):
+    """The sequential yaw hold of ``ilqr.reference_from_waypoints`` (same operations): yaw
+    (B, H) unwrapped from yaw0 (B,), keeping the previous yaw where the speed is under
+    ``stationary`` or the heading turns by more than 90°; such a turn also zeroes the
+    speed (B, H) in place."""
+    B, H = heading.shape
+    yaw = np.empty((B, H))
+    for b in range(B):
+        prev = yaw0[b]
+        for k in range(H):
+            turn = _wrap_mod(heading[b, k] - prev)
+            back = abs(turn) > 0.5 * np.pi
+            if back:
+                speed[b, k] = 0.0
+            if not (speed[b, k] < stationary or back):
+                prev = prev + turn
+            yaw[b, k] = prev
+    return yaw

@@ -1,4 +1,6 @@
-"""Compiled first-overlap search of :func:`rad2cli.sim.collision.time_to_collision` (numba).
+"""Compiled pieces of the time-to-collision (numba): the logged agents' future boxes
+(:meth:`rad2cli.sim.agents.LogAgents.future`, one pass instead of numpy's flat-index
+gathers) and the first-overlap search of :func:`rad2cli.sim.collision.time_to_collision`.
 
 Per environment, look-ahead step k = 0, 1, … and agent n: the numpy path's near filter
 (centres within the largest possible sum of circumscribed radii in x and in y, valid
@@ -16,6 +18,30 @@ import math
 
 import numba
 import numpy as np
+
+
+@numba.njit(cache=True, nogil=True)
+def log_future(pose, size, valid, s, steps, in_clip):
+    """Boxes (R, N, L, 5) and validity (R, N, L) of packed agents (pose (S, N, T, 3), size
+    (S, N, 2), valid (S, N, T)) of scenes s (R,) at clamped steps (R, L); a step outside
+    its clip (in_clip (R, L) False) is invalid."""
+    R, L = steps.shape
+    N = pose.shape[1]
+    boxes = np.empty((R, N, L, 5))
+    ok = np.empty((R, N, L), np.bool_)
+    for r in range(R):
+        c = s[r]
+        for n in range(N):
+            ln, wd = size[c, n, 0], size[c, n, 1]
+            for k in range(L):
+                t = steps[r, k]
+                boxes[r, n, k, 0] = pose[c, n, t, 0]
+                boxes[r, n, k, 1] = pose[c, n, t, 1]
+                boxes[r, n, k, 2] = pose[c, n, t, 2]
+                boxes[r, n, k, 3] = ln
+                boxes[r, n, k, 4] = wd
+                ok[r, n, k] = valid[c, n, t] and in_clip[r, k]
+    return boxes, ok
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
