@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from rad2cli.geometry import to_local, wrap_angle
+from rad2cli.geometry import to_local
 from rad2cli.nearest import nearest_vertex, piece_distances
+from rad2cli.sim.observation_kernel import agent_history
 from rad2cli.sim.scene import SceneBatch
 from rad2cli.sim.types import Observation, ObsConfig, PlanConfig
 
@@ -89,24 +90,9 @@ def agent_features(scene: SceneBatch, scene_idx: np.ndarray, step: np.ndarray, e
     dist[~valid_now | (dist > cfg.agent_range_m)] = np.inf
     idx, present = _nearest(dist, cfg.num_agents)  # (B, Na)
 
-    Th = cfg.history_steps
-    hs = step[:, None] + np.arange(1 - Th, 1)[None]  # (B, Th)
-    hs_c = np.clip(hs, 0, T - 1)
-    g = (rows[:, None, None], idx[:, :, None], hs_c[:, None, :])  # -> (B, Na, Th)
-    pose = a_pose[g]
-    vel = a_vel[g]
-    mask = a_valid[g] & (hs >= 0)[:, None, :] & present[:, :, None]
-
-    Na = idx.shape[1]
-    xy = to_local(pose[..., :2].reshape(B, Na * Th, 2), ego_pose).reshape(B, Na, Th, 2)
-    dyaw = wrap_angle(pose[..., 2] - ego_pose[:, None, None, 2])
-    c, s = np.cos(ego_pose[:, 2])[:, None, None], np.sin(ego_pose[:, 2])[:, None, None]
-    vx = c * vel[..., 0] + s * vel[..., 1]
-    vy = -s * vel[..., 0] + c * vel[..., 1]
-    size = np.take_along_axis(a_size[rows], idx[:, :, None], 1)  # (B, Na, 2)
-    size = np.broadcast_to(size[:, :, None, :], (B, Na, Th, 2))
-    feats = np.concatenate([xy, np.cos(dyaw)[..., None], np.sin(dyaw)[..., None], vx[..., None],
-                            vy[..., None], size], -1) * mask[..., None]
+    c = np.ascontiguousarray
+    feats, mask = agent_history(c(a_pose), c(a_vel), c(a_valid), c(a_size), c(rows), c(idx), c(present), c(step),
+                                c(ego_pose), int(cfg.history_steps))
     kind = np.take_along_axis(a_kind[rows], idx, 1) * present
     return feats, kind, mask
 

@@ -151,3 +151,49 @@ def test_logged_future(road_scene):
                             PlanConfig(horizon_s=1.0, waypoint_dt_s=0.25))
     np.testing.assert_allclose(wp3[0, :, 0].numpy(), [2.5, 5.0, 7.5, 10.0], atol=1e-5)
     assert m3.all()
+
+
+def _agent_features_numpy(scene, scene_idx, step, ego_pose, cfg):
+    """The agent features as numpy expressions (the definition the compiled pass follows)."""
+    from rad2cli.geometry import wrap_angle
+    from rad2cli.sim.observation import _nearest
+
+    B, (N, T) = len(scene_idx), scene.agent_pose.shape[1:3]
+    now = scene.agent_pose[scene_idx[:, None], np.arange(N)[None], step[:, None]]
+    dist = np.hypot(now[..., 0] - ego_pose[:, None, 0], now[..., 1] - ego_pose[:, None, 1])
+    dist[~scene.agent_valid[scene_idx[:, None], np.arange(N)[None], step[:, None]] | (dist > cfg.agent_range_m)] = np.inf
+    idx, present = _nearest(dist, cfg.num_agents)
+    Th = cfg.history_steps
+    hs = step[:, None] + np.arange(1 - Th, 1)[None]
+    g = (scene_idx[:, None, None], idx[:, :, None], np.clip(hs, 0, T - 1)[:, None, :])
+    pose, vel = scene.agent_pose[g], scene.agent_vel[g]
+    mask = scene.agent_valid[g] & (hs >= 0)[:, None, :] & present[:, :, None]
+    Na = idx.shape[1]
+    xy = to_local(pose[..., :2].reshape(B, Na * Th, 2), ego_pose).reshape(B, Na, Th, 2)
+    dyaw = wrap_angle(pose[..., 2] - ego_pose[:, None, None, 2])
+    c, s = np.cos(ego_pose[:, 2])[:, None, None], np.sin(ego_pose[:, 2])[:, None, None]
+    vx, vy = c * vel[..., 0] + s * vel[..., 1], -s * vel[..., 0] + c * vel[..., 1]
+    size = np.broadcast_to(np.take_along_axis(scene.agent_size[scene_idx], idx[:, :, None], 1)[:, :, None], (B, Na, Th, 2))
+    feats = np.concatenate([xy, np.cos(dyaw)[..., None], np.sin(dyaw)[..., None], vx[..., None], vy[..., None], size],
+                           -1) * mask[..., None]
+    return feats, mask
+
+
+def test_agent_features_equal_the_numpy_definition_bit_for_bit():
+    """Synthetic clips at random steps (the first steps too, where the history starts
+    before the clip) and perturbed poses: the compiled history pass gives numpy's numbers."""
+    from rad2cli.data.sources.synthetic import generate
+    from rad2cli.sim.observation import agent_features
+    from rad2cli.sim.scene import pack_scenes
+
+    scene = pack_scenes(list(generate(6, seed=2)))
+    rng = np.random.default_rng(0)
+    B = 48
+    scene_idx = rng.integers(0, 6, B)
+    step = np.where(np.arange(B) < 8, np.arange(B) % 4, rng.integers(0, 90, B))
+    ego_pose = scene.ego_log[scene_idx, step] + rng.normal(0, [1.0, 1.0, 0.3], (B, 3))
+    cfg = ObsConfig()
+    feats, _, mask = agent_features(scene, scene_idx, step, ego_pose, cfg)
+    want_feats, want_mask = _agent_features_numpy(scene, scene_idx, step, ego_pose, cfg)
+    assert np.array_equal(mask, want_mask) and mask.any() and not mask.all()
+    assert np.array_equal(feats.view(np.uint64), want_feats.view(np.uint64))  # signed zeros too
