@@ -62,21 +62,26 @@ class _LRU:
         self._d.clear()
 
 
-def _gather(clip_arrays: dict, scene: SceneBatch, scene_idx: np.ndarray, steps: np.ndarray) -> np.ndarray:
-    """Rows at (scene_idx, step) (B,) of per-clip arrays (T, ...) or :class:`_ClipRasters`."""
+def _gather(clip_arrays: dict, scene: SceneBatch, scene_idx: np.ndarray, steps: np.ndarray, views: bool = False):
+    """Rows at (scene_idx, step) (B,) of per-clip arrays (T, ...) or :class:`_ClipRasters`:
+    one (B, ...) array, or with ``views`` a list of the B rows as views (no copy)."""
+    rows = [None] * len(steps) if views else None
     first = next(iter(clip_arrays.values()))
-    out = np.empty((len(steps),) + first.shape[1:], first.dtype)
+    out = None if views else np.empty((len(steps),) + first.shape[1:], first.dtype)
     for s, arr in clip_arrays.items():
         sel = np.flatnonzero(scene_idx == s)
         at = np.clip(steps[sel], 0, min(int(scene.num_steps[s]), len(arr)) - 1)
-        if isinstance(arr, _ClipRasters):
+        src, at = (arr.rows, arr.slot[at]) if isinstance(arr, _ClipRasters) else (arr, at)
+        if views:
+            for i, r in zip(sel.tolist(), at.tolist()):
+                rows[i] = src[r]
+        elif isinstance(arr, _ClipRasters):
             # row by row: one copy of each raster (``out[sel] = ...`` copies twice, through a temporary)
-            src, rows = arr.rows, arr.slot[at].tolist()
-            for i, r in zip(sel.tolist(), rows):
+            for i, r in zip(sel.tolist(), at.tolist()):
                 out[i] = src[r]
         else:
-            out[sel] = arr[at]
-    return out
+            out[sel] = src[at]
+    return rows if views else out
 
 
 def _broadcast_idx(scene_idx, steps) -> tuple[np.ndarray, np.ndarray]:
@@ -198,16 +203,17 @@ class ReferenceBEV:
         self._fill(e, scene, s, np.arange(len(e)))
         return e.dense()
 
-    def get(self, scene: SceneBatch, scene_idx, steps) -> np.ndarray:
+    def get(self, scene: SceneBatch, scene_idx, steps, views: bool = False):
         """(B, P, H, W, 4) planar references for scene indices (B,) (or one int) and steps
-        (B,); steps are clamped to each clip's last step. Only these steps are rasterised."""
+        (B,); steps are clamped to each clip's last step. Only these steps are rasterised.
+        ``views``: a list of the B rasters as views into the cache instead (no copy)."""
         scene_idx, steps = _broadcast_idx(scene_idx, steps)
         arrays = {}
         for s in np.unique(scene_idx).tolist():
             e = self._entry(scene, s)
             self._fill(e, scene, s, np.clip(steps[scene_idx == s], 0, len(e) - 1))
             arrays[s] = e
-        return _gather(arrays, scene, scene_idx, steps)
+        return _gather(arrays, scene, scene_idx, steps, views)
 
     def clear(self) -> None:
         self._cache.clear()
@@ -236,6 +242,10 @@ class BEVProvider(Protocol):
         """(B, ...) reference features of clips ``scene_idx`` (B,) at steps (B,) around the logged ego pose."""
         ...
 
+    # Optional: ``reference_views(scene, scene_idx, steps)``, the B rows of ``reference`` as a
+    # list of arrays that may be views into the provider's storage (the warp reads them
+    # without the batch copy; see :func:`reference_rows`).
+
     def decode(self, bev: np.ndarray) -> np.ndarray:
         """Stored features (..., C, H, W) or (..., P, H, W, 4) -> float32 (..., C, H, W)."""
         ...
@@ -243,6 +253,13 @@ class BEVProvider(Protocol):
     def to_chw(self, bev: np.ndarray) -> np.ndarray:
         """Stored features in the provider's layout -> (..., C, H, W), stored dtype."""
         ...
+
+
+def reference_rows(provider: BEVProvider, scene: SceneBatch, scene_idx, steps):
+    """What the warp reads: the provider's ``reference_views`` when it has them (a list of
+    B arrays, no batch copy), else its ``reference`` (B, ...) array."""
+    views = getattr(provider, "reference_views", None)
+    return provider.reference(scene, scene_idx, steps) if views is None else views(scene, scene_idx, steps)
 
 
 def _provider_planar(bev: np.ndarray, cfg: BEVConfig) -> bool:
@@ -265,6 +282,9 @@ class RasterProvider:
 
     def reference(self, scene: SceneBatch, scene_idx, steps) -> np.ndarray:
         return self.cache.get(scene, scene_idx, steps)
+
+    def reference_views(self, scene: SceneBatch, scene_idx, steps) -> list[np.ndarray]:
+        return self.cache.get(scene, scene_idx, steps, views=True)
 
     def decode(self, bev: np.ndarray) -> np.ndarray:
         return decode(bev, self.channels, "planar" if _provider_planar(bev, self.config) else "chw")
@@ -402,14 +422,18 @@ class PrecomputedProvider:
         self._cache.put(clip_id, arr)
         return arr
 
-    def reference(self, scene: SceneBatch, scene_idx, steps) -> np.ndarray:
-        """(B, P, H, W, 4) planar features in their stored dtype."""
+    def reference(self, scene: SceneBatch, scene_idx, steps, views: bool = False):
+        """(B, P, H, W, 4) planar features in their stored dtype (``views``: a list of the B
+        rows, views into the loaded clips)."""
         scene_idx, steps = _broadcast_idx(scene_idx, steps)
         arrays = {int(s): self._load(scene, int(s)) for s in np.unique(scene_idx)}
         dtypes = {a.dtype for a in arrays.values()}
         if len(dtypes) > 1:
             arrays = {s: a.astype(np.float32) for s, a in arrays.items()}  # mixed folder
-        return _gather(arrays, scene, scene_idx, steps)
+        return _gather(arrays, scene, scene_idx, steps, views)
+
+    def reference_views(self, scene: SceneBatch, scene_idx, steps) -> list[np.ndarray]:
+        return self.reference(scene, scene_idx, steps, views=True)
 
     def decode(self, bev: np.ndarray) -> np.ndarray:
         """Stored (..., C, H, W) (or planar (..., P, H, W, 4)) -> float32 (..., C, H, W)."""

@@ -189,12 +189,42 @@ def _warp_planar_range(ref, out, A, cs, rot, identity, bv, pairs, lo, hi):
             cv2.merge(merged[p], ob[p])
 
 
+class _Rows:
+    """B same-shape contiguous arrays seen as one (B, ...) batch: ``shape``, ``ndim``,
+    ``dtype`` and ``[b]``, which is all the warp reads (so cached rasters are warped
+    where they lie, without copying them into a batch first)."""
+
+    def __init__(self, rows):
+        self.rows = rows
+        self.dtype = rows[0].dtype
+        self.shape = (len(rows),) + rows[0].shape
+        self.ndim = len(self.shape)
+
+    def __getitem__(self, b):
+        return self.rows[b]
+
+
+def _batch(ref):
+    """``warp``'s input as an indexable batch: a contiguous uint8/float32 (B, ...) array, or
+    :class:`_Rows` for a list of per-environment arrays that already are."""
+    if isinstance(ref, (list, tuple)) and ref:
+        first = ref[0]
+        if all(isinstance(r, np.ndarray) and r.shape == first.shape and r.dtype == first.dtype
+               and r.dtype in (np.uint8, np.float32) and r.flags.c_contiguous for r in ref):
+            return _Rows(list(ref))
+    ref = np.asarray(ref)
+    if ref.dtype not in (np.uint8, np.float32):
+        ref = ref.astype(np.float32)
+    return np.ascontiguousarray(ref)
+
+
 def warp(ref: np.ndarray, T: np.ndarray, cfg: BEVConfig = BEVConfig(), *,
          border: np.ndarray | None = None, rotate_vectors: bool | None = None,
          threads: int = 2, layout: str | None = None) -> np.ndarray:
     """Warp reference features by relative transforms T (B, 3, 3); returns ref's layout.
 
-    ref: classic (B, C, H, W) or planar (B, P, H, W, 4) with P = ⌈C/4⌉, C =
+    ref: classic (B, C, H, W) or planar (B, P, H, W, 4) with P = ⌈C/4⌉ (or a list of the B
+    rows, e.g. views into a cache: warped where they lie), C =
     ``len(cfg.channels)`` (module docstring); ``layout`` ("chw" or "planar") overrides the
     default (planar iff ``ref.ndim == 5``). uint8 or float32 (other dtypes are computed in
     float32). T: ``P⁻¹ · P_ref`` per environment (:func:`relative_transform`). border: (C,)
@@ -204,14 +234,11 @@ def warp(ref: np.ndarray, T: np.ndarray, cfg: BEVConfig = BEVConfig(), *,
     when both are in ``cfg.channels`` (and, classic, C matches them). Identity transforms
     return the input exactly. Bilinear; ``threads`` pool threads.
     """
-    ref = np.asarray(ref)
+    ref = _batch(ref)
     if layout is None:
         layout = "planar" if ref.ndim == 5 else "chw"
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}, not {layout!r}")
-    if ref.dtype not in (np.uint8, np.float32):
-        ref = ref.astype(np.float32)
-    ref = np.ascontiguousarray(ref)
     planar = layout == "planar"
     if planar:
         if ref.ndim != 5 or ref.shape[-1] != PLANE:
@@ -238,7 +265,7 @@ def warp(ref: np.ndarray, T: np.ndarray, cfg: BEVConfig = BEVConfig(), *,
     c, s = T[:, 0, 0], T[:, 1, 0]  # cos, sin of T's yaw (T is a rigid transform)
     rot = _rotation_needed(c, s, ref.dtype, [float(border[i]) for p in pairs for i in p]).tolist()
     cs = np.stack([c, s], -1).tolist()
-    out = np.empty_like(ref)
+    out = np.empty(ref.shape, ref.dtype)
     if planar:
         bvals = np.zeros(P * PLANE)
         bvals[:C] = border

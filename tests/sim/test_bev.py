@@ -12,6 +12,7 @@ from rad2cli.sim.bev import (
     BEVProvider, PrecomputedProvider, RasterProvider, ReferenceBEV, clip_file, decode, encode, is_planar,
     RasterStyle, rasterize, rasterize_steps, save_precomputed, storage_zero, to_chw, to_planar,
 )
+from rad2cli.sim.bev_providers import reference_rows
 from rad2cli.sim.types import BEV_CHANNELS, BEVConfig
 
 CFG = BEVConfig()
@@ -111,6 +112,11 @@ def test_raster_provider_protocol(road_scene):
     np.testing.assert_array_equal(dec, decode(chw))
     np.testing.assert_array_equal(p.decode(chw), dec)  # classic input still decodes
     assert list(p.border_for(np.uint8))[-1] == 128
+    # the views the warp reads: the same rasters, not copies (shared memory with the cache)
+    views = p.reference_views(road_scene, np.array([0, 0, 1]), np.array([1, 0, 1]))
+    np.testing.assert_array_equal(np.stack(views), p.reference(road_scene, np.array([0, 0, 1]), np.array([1, 0, 1])))
+    assert all(np.shares_memory(v, p.cache._entry(road_scene, s).rows) for v, s in zip(views, (0, 0, 1)))
+    assert reference_rows(p, road_scene, np.array([1]), np.array([2]))[0].base is not None  # what observe_at warps
 
 
 def test_planar_layout_roundtrip():
@@ -180,6 +186,7 @@ def test_precomputed_roundtrip(tmp_path, road_scene, dtype):
     p = PrecomputedProvider(tmp_path)
     assert isinstance(p, BEVProvider) and p.config == cfg and p.channels == cfg.channels
     planar = p.reference(road_scene, np.array([1, 0]), np.array([4, 9]))
+    np.testing.assert_array_equal(np.stack(p.reference_views(road_scene, np.array([1, 0]), np.array([4, 9]))), planar)
     assert planar.dtype == np.dtype(dtype) and planar.shape == (2, 1, 32, 32, 4)  # served planar
     out = p.to_chw(planar)
     assert out.shape == (2, 3, 32, 32)

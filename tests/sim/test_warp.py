@@ -98,6 +98,10 @@ def test_unbatched_and_batched_and_thread_counts_agree():
     np.testing.assert_array_equal(odd, full[:, :5])
     six = warp(ref[:, :6], M, BEVConfig(channels=BEV_CHANNELS[:6]))  # a 2-channel remainder chunk
     np.testing.assert_array_equal(six, full[:, :6])
+    # a list of per-environment rows (views into a cache) warps as the stacked batch, both layouts
+    np.testing.assert_array_equal(warp(list(ref), M, CFG), full)
+    planar = to_planar(ref)
+    np.testing.assert_array_equal(warp([planar[b] for b in range(9)], M, CFG), warp(planar, M, CFG))
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.float32])
