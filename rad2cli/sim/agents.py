@@ -36,8 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rad2cli.geometry import wrap_angle
 from rad2cli.sim.scene import SceneBatch
+from rad2cli.sim.idm_kernel import at_arc
 from rad2cli.sim.ttc_kernel import log_future
 from rad2cli.sim.types import AGENT_KINDS
 
@@ -182,24 +182,8 @@ class IDMAgents:
     def _at_arc(self, rows: np.ndarray, arc: np.ndarray):
         """Pose on the logged path of environments ``rows`` (R,) at arc lengths arc (R, N, Q):
         xy (R, N, Q, 2), yaw (R, N, Q), interpolated between logged steps."""
-        sl = self.s_log[rows]  # (R, N, T)
-        R, N, T = sl.shape
-        Q = arc.shape[-1]
-        flat = sl.reshape(R * N, T)
-        off = (np.arange(R * N) * (float(flat.max(initial=0.0)) + 10.0))[:, None]
-        q = np.minimum(arc.reshape(R * N, Q), flat[:, -1:])
-        j = np.searchsorted((flat + off).ravel(), (q + off).ravel(), side="right").reshape(R * N, Q) - 1
-        j = np.clip(j - (np.arange(R * N) * T)[:, None], 0, T - 2)
-        s0 = np.take_along_axis(flat, j, 1)
-        s1 = np.take_along_axis(flat, j + 1, 1)
-        w = np.clip((q - s0) / np.maximum(s1 - s0, 1e-9), 0.0, 1.0)
-        lp = self.log_pose[rows].reshape(R * N, T, 3)
-        p0 = np.take_along_axis(lp, j[..., None], 1)
-        p1 = np.take_along_axis(lp, (j + 1)[..., None], 1)
-        xy = p0[..., :2] * (1 - w[..., None]) + p1[..., :2] * w[..., None]
-        moving = (s1 - s0) > 1e-6  # a stop's end point keeps the pose it had there
-        yaw = np.where(moving, p0[..., 2] + wrap_angle(p1[..., 2] - p0[..., 2]) * w, p0[..., 2])
-        return xy.reshape(R, N, Q, 2), yaw.reshape(R, N, Q)
+        c = np.ascontiguousarray
+        return at_arc(c(self.s_log), c(self.log_pose), c(rows, dtype=np.int64), c(arc, dtype=np.float64))
 
     def _leaders(self, pose, speed, valid, size, ego_pose, ego_speed, ego_size):
         """Nearest object ahead in each agent's lane: (gap (B, N) m, inf when none; leader
