@@ -262,6 +262,11 @@ def reference_rows(provider: BEVProvider, scene: SceneBatch, scene_idx, steps):
     return provider.reference(scene, scene_idx, steps) if views is None else views(scene, scene_idx, steps)
 
 
+def rows_dtype(ref) -> np.dtype:
+    """Stored dtype of what :func:`reference_rows` returned (a list of rows or an array)."""
+    return (ref[0] if isinstance(ref, list) else ref).dtype
+
+
 def _provider_planar(bev: np.ndarray, cfg: BEVConfig) -> bool:
     return is_planar(np.shape(bev), len(cfg.channels), cfg.height_px, cfg.width_px)
 

@@ -36,7 +36,7 @@ from rad2cli.errors import Rad2InputError
 from rad2cli.sim import defaults, dynamics, ilqr
 from rad2cli.sim.agents import AGENT_MODES, IDMConfig, make_agents
 from rad2cli.sim.bev import BEVProvider, RasterProvider
-from rad2cli.sim.bev_providers import reference_rows
+from rad2cli.sim.bev_providers import reference_rows, rows_dtype
 from rad2cli.sim.collision import ahead_of_rear_axle, at_fault, boxes_overlap, time_to_collision
 from rad2cli.sim.observation import build_observation, logged_future
 from rad2cli.sim.scene import SceneBatch, ego_motion_from_log
@@ -148,8 +148,7 @@ def observe_at(scene: SceneBatch, provider: BEVProvider, scene_idx, step, pose, 
     if bev is None:
         ref = reference_rows(provider, scene, scene_idx, step)  # views into the cache where it can
         T_rel = relative_transform(pose, scene.ego_log[scene_idx, step])
-        dtype = (ref[0] if isinstance(ref, list) else ref).dtype
-        bev = warp(ref, T_rel, provider.config, border=provider.border_for(dtype))
+        bev = warp(ref, T_rel, provider.config, border=provider.border_for(rows_dtype(ref)))
     feats = torch.from_numpy(np.ascontiguousarray(provider.decode(bev), dtype=np.float32))
     return build_observation(scene, scene_idx, step, pose, motion, feats, obs_cfg, agents, agent_rows)
 
@@ -244,7 +243,7 @@ class BEVWarpEnv:
         """(P, C, H, W) stored-dtype features warped to the simulated poses of environments idx (P,)."""
         ref = reference_rows(self.provider, self.scene, self.scene_idx[idx], self.t[idx])
         T_rel = relative_transform(self.state[idx, :3], self.scene.ego_log[self.scene_idx[idx], self.t[idx]])
-        border = self.provider.border_for((ref[0] if isinstance(ref, list) else ref).dtype)
+        border = self.provider.border_for(rows_dtype(ref))
         return warp(ref, T_rel, self.provider.config, border=border)
 
     def observe(self, idx, bev: np.ndarray | None = None) -> Observation:
