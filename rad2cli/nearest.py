@@ -8,8 +8,9 @@ E = 359, P = 10 on a 2 GHz EPYC); a compiled loop reads each point once, straigh
 the packed arrays (no gather of the batch's rows).
 
 The arithmetic is the numpy code's, in the same order and in float64, and ties go to the
-first index as with ``np.argmin``: results are identical, not just close
-(``tests/test_nearest.py`` checks them against the numpy expressions).
+first index as with ``np.argmin``: for finite coordinates the results are identical, not
+just close (``tests/test_nearest.py`` checks them against the numpy expressions). A NaN
+point is skipped here, where numpy's minimum would have propagated it.
 """
 
 from __future__ import annotations
