@@ -7,7 +7,6 @@ from typing import Optional
 import typer
 
 from rad2cli.rl.config import RLConfig as _D  # light: option defaults come from the config
-from rad2cli.sim import defaults
 
 
 def rl_cmd(

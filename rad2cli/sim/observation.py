@@ -81,8 +81,7 @@ def agent_features(scene: SceneBatch, scene_idx: np.ndarray, step: np.ndarray, e
     else:
         a_pose, a_vel, a_valid, a_size, a_kind = tracks.pose, tracks.vel, tracks.valid, tracks.size, tracks.kind
         rows = np.asarray(rows, np.int64)
-    B = len(scene_idx)
-    N, T = a_pose.shape[1], a_pose.shape[2]
+    N = a_pose.shape[1]
     s2 = rows[:, None]
     now = a_pose[s2, np.arange(N)[None], step[:, None]]  # (B, N, 3)
     valid_now = a_valid[s2, np.arange(N)[None], step[:, None]]

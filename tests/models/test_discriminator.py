@@ -1,7 +1,6 @@
 import pytest
 import torch
 
-from rad2cli.errors import Rad2InputError
 from rad2cli.models.discriminator import Discriminator
 from rad2cli.models.generator import Generator
 

@@ -8,7 +8,7 @@ import torch
 
 from rad2cli.errors import Rad2InputError
 from rad2cli.models.discriminator import Discriminator
-from rad2cli.models.generator import MAX_CANDIDATES, Generator
+from rad2cli.models.generator import MAX_CANDIDATES
 from rad2cli.models.planner import GeneratorPlanner
 from rad2cli.sim.decisions import env_rngs
 

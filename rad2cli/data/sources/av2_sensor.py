@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rad2cli.data.clip import Clip, MapElement
+from rad2cli.data.clip import Clip
 from rad2cli.data.sources import common
 from rad2cli.errors import Rad2InputError
 
