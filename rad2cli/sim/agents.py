@@ -148,6 +148,7 @@ class IDMAgents:
         both = self.log_valid[..., 1:] & self.log_valid[..., :-1]
         self.s_log = np.concatenate([np.zeros((B, N, 1)), np.cumsum(np.where(both, d, 0.0), -1)], -1)
         self.v_log = np.concatenate([np.diff(self.s_log, axis=-1) / scene.dt, np.zeros((B, N, 1))], -1)
+        self.s_top = self.s_log.max(axis=(1, 2), initial=0.0)  # (B,) each path table's largest arc length
         self.reactive_mask = (self.kind == _VEHICLE) & (self.log_valid.sum(-1) >= 2)
         t0 = np.asarray(start, np.int64)
         rows = np.arange(B)
@@ -183,7 +184,7 @@ class IDMAgents:
         """Pose on the logged path of environments ``rows`` (R,) at arc lengths arc (R, N, Q):
         xy (R, N, Q, 2), yaw (R, N, Q), interpolated between logged steps."""
         c = np.ascontiguousarray
-        return at_arc(c(self.s_log), c(self.log_pose), c(rows, dtype=np.int64), c(arc, dtype=np.float64))
+        return at_arc(c(self.s_log), c(self.s_top), c(self.log_pose), c(rows, dtype=np.int64), c(arc, dtype=np.float64))
 
     def _leaders(self, pose, speed, valid, size, ego_pose, ego_speed, ego_size):
         """Nearest object ahead in each agent's lane: (gap (B, N) m, inf when none; leader

@@ -62,26 +62,17 @@ class _LRU:
         self._d.clear()
 
 
-def _gather(clip_arrays: dict, scene: SceneBatch, scene_idx: np.ndarray, steps: np.ndarray, views: bool = False):
-    """Rows at (scene_idx, step) (B,) of per-clip arrays (T, ...) or :class:`_ClipRasters`:
-    one (B, ...) array, or with ``views`` a list of the B rows as views (no copy)."""
-    rows = [None] * len(steps) if views else None
-    first = next(iter(clip_arrays.values()))
-    out = None if views else np.empty((len(steps),) + first.shape[1:], first.dtype)
+def _rows(clip_arrays: dict, scene: SceneBatch, scene_idx: np.ndarray, steps: np.ndarray) -> list[np.ndarray]:
+    """The B rows at (scene_idx, step) (B,) of per-clip arrays (T, ...) or
+    :class:`_ClipRasters`, as views (no copy; ``np.stack`` them for one array)."""
+    rows = [None] * len(steps)
     for s, arr in clip_arrays.items():
         sel = np.flatnonzero(scene_idx == s)
         at = np.clip(steps[sel], 0, min(int(scene.num_steps[s]), len(arr)) - 1)
         src, at = (arr.rows, arr.slot[at]) if isinstance(arr, _ClipRasters) else (arr, at)
-        if views:
-            for i, r in zip(sel.tolist(), at.tolist()):
-                rows[i] = src[r]
-        elif isinstance(arr, _ClipRasters):
-            # row by row: one copy of each raster (``out[sel] = ...`` copies twice, through a temporary)
-            for i, r in zip(sel.tolist(), at.tolist()):
-                out[i] = src[r]
-        else:
-            out[sel] = src[at]
-    return rows if views else out
+        for i, r in zip(sel.tolist(), at.tolist()):
+            rows[i] = src[r]
+    return rows
 
 
 def _broadcast_idx(scene_idx, steps) -> tuple[np.ndarray, np.ndarray]:
@@ -213,7 +204,8 @@ class ReferenceBEV:
             e = self._entry(scene, s)
             self._fill(e, scene, s, np.clip(steps[scene_idx == s], 0, len(e) - 1))
             arrays[s] = e
-        return _gather(arrays, scene, scene_idx, steps, views)
+        rows = _rows(arrays, scene, scene_idx, steps)
+        return rows if views else np.stack(rows)
 
     def clear(self) -> None:
         self._cache.clear()
@@ -244,7 +236,7 @@ class BEVProvider(Protocol):
 
     # Optional: ``reference_views(scene, scene_idx, steps)``, the B rows of ``reference`` as a
     # list of arrays that may be views into the provider's storage (the warp reads them
-    # without the batch copy; see :func:`reference_rows`).
+    # without the batch copy; :func:`reference_rows` falls back on ``reference``).
 
     def decode(self, bev: np.ndarray) -> np.ndarray:
         """Stored features (..., C, H, W) or (..., P, H, W, 4) -> float32 (..., C, H, W)."""
@@ -255,16 +247,11 @@ class BEVProvider(Protocol):
         ...
 
 
-def reference_rows(provider: BEVProvider, scene: SceneBatch, scene_idx, steps):
-    """What the warp reads: the provider's ``reference_views`` when it has them (a list of
-    B arrays, no batch copy), else its ``reference`` (B, ...) array."""
+def reference_rows(provider: BEVProvider, scene: SceneBatch, scene_idx, steps) -> list[np.ndarray]:
+    """What the warp reads: the B reference rows, the provider's ``reference_views`` when it
+    has them (no batch copy), else the rows of its ``reference`` array."""
     views = getattr(provider, "reference_views", None)
-    return provider.reference(scene, scene_idx, steps) if views is None else views(scene, scene_idx, steps)
-
-
-def rows_dtype(ref) -> np.dtype:
-    """Stored dtype of what :func:`reference_rows` returned (a list of rows or an array)."""
-    return (ref[0] if isinstance(ref, list) else ref).dtype
+    return list(provider.reference(scene, scene_idx, steps)) if views is None else views(scene, scene_idx, steps)
 
 
 def _provider_planar(bev: np.ndarray, cfg: BEVConfig) -> bool:
@@ -427,18 +414,18 @@ class PrecomputedProvider:
         self._cache.put(clip_id, arr)
         return arr
 
-    def reference(self, scene: SceneBatch, scene_idx, steps, views: bool = False):
-        """(B, P, H, W, 4) planar features in their stored dtype (``views``: a list of the B
-        rows, views into the loaded clips)."""
+    def reference(self, scene: SceneBatch, scene_idx, steps) -> np.ndarray:
+        """(B, P, H, W, 4) planar features in their stored dtype."""
+        return np.stack(self.reference_views(scene, scene_idx, steps))
+
+    def reference_views(self, scene: SceneBatch, scene_idx, steps) -> list[np.ndarray]:
+        """The B rows of :meth:`reference`, views into the loaded clips."""
         scene_idx, steps = _broadcast_idx(scene_idx, steps)
         arrays = {int(s): self._load(scene, int(s)) for s in np.unique(scene_idx)}
         dtypes = {a.dtype for a in arrays.values()}
         if len(dtypes) > 1:
             arrays = {s: a.astype(np.float32) for s, a in arrays.items()}  # mixed folder
-        return _gather(arrays, scene, scene_idx, steps, views)
-
-    def reference_views(self, scene: SceneBatch, scene_idx, steps) -> list[np.ndarray]:
-        return self.reference(scene, scene_idx, steps, views=True)
+        return _rows(arrays, scene, scene_idx, steps)
 
     def decode(self, bev: np.ndarray) -> np.ndarray:
         """Stored (..., C, H, W) (or planar (..., P, H, W, 4)) -> float32 (..., C, H, W)."""

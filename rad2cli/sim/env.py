@@ -36,7 +36,7 @@ from rad2cli.errors import Rad2InputError
 from rad2cli.sim import defaults, dynamics, ilqr
 from rad2cli.sim.agents import AGENT_MODES, IDMConfig, make_agents
 from rad2cli.sim.bev import BEVProvider, RasterProvider
-from rad2cli.sim.bev_providers import reference_rows, rows_dtype
+from rad2cli.sim.bev_providers import reference_rows
 from rad2cli.sim.collision import ahead_of_rear_axle, at_fault, boxes_overlap, time_to_collision
 from rad2cli.sim.observation import build_observation, logged_future
 from rad2cli.sim.scene import SceneBatch, ego_motion_from_log
@@ -137,6 +137,14 @@ class RolloutResult:
         return len(self.scene_idx)
 
 
+def warped_reference(scene: SceneBatch, provider: BEVProvider, scene_idx, step, pose) -> np.ndarray:
+    """Stored-dtype reference features of clips scene_idx (B,) at steps (B,) warped to the
+    simulated poses (B, 3) (read from the provider's cache where they lie)."""
+    ref = reference_rows(provider, scene, scene_idx, step)
+    T_rel = relative_transform(pose, scene.ego_log[scene_idx, step])
+    return warp(ref, T_rel, provider.config, border=provider.border_for(ref[0].dtype))
+
+
 def observe_at(scene: SceneBatch, provider: BEVProvider, scene_idx, step, pose, motion, obs_cfg: ObsConfig,
                agents=None, agent_rows=None, bev: np.ndarray | None = None) -> Observation:
     """Observation (B environments) at clip steps ``step`` from simulated poses (B, 3) and
@@ -146,9 +154,7 @@ def observe_at(scene: SceneBatch, provider: BEVProvider, scene_idx, step, pose, 
     step = np.asarray(step, np.int64)
     pose = np.asarray(pose, np.float64)
     if bev is None:
-        ref = reference_rows(provider, scene, scene_idx, step)  # views into the cache where it can
-        T_rel = relative_transform(pose, scene.ego_log[scene_idx, step])
-        bev = warp(ref, T_rel, provider.config, border=provider.border_for(rows_dtype(ref)))
+        bev = warped_reference(scene, provider, scene_idx, step, pose)
     feats = torch.from_numpy(np.ascontiguousarray(provider.decode(bev), dtype=np.float32))
     return build_observation(scene, scene_idx, step, pose, motion, feats, obs_cfg, agents, agent_rows)
 
@@ -241,10 +247,7 @@ class BEVWarpEnv:
 
     def warped_bev(self, idx) -> np.ndarray:
         """(P, C, H, W) stored-dtype features warped to the simulated poses of environments idx (P,)."""
-        ref = reference_rows(self.provider, self.scene, self.scene_idx[idx], self.t[idx])
-        T_rel = relative_transform(self.state[idx, :3], self.scene.ego_log[self.scene_idx[idx], self.t[idx]])
-        border = self.provider.border_for(rows_dtype(ref))
-        return warp(ref, T_rel, self.provider.config, border=border)
+        return warped_reference(self.scene, self.provider, self.scene_idx[idx], self.t[idx], self.state[idx, :3])
 
     def observe(self, idx, bev: np.ndarray | None = None) -> Observation:
         """Observation of environments ``idx`` at their current step (``bev``: already warped features)."""

@@ -18,18 +18,15 @@ import numpy as np
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def at_arc(s_log, log_pose, rows, arc):
+def at_arc(s_log, s_top, log_pose, rows, arc):
     """xy (R, N, Q, 2) and yaw (R, N, Q) at arc lengths arc (R, N, Q) along the logged paths
-    (s_log (B, N, T) nondecreasing arc length, log_pose (B, N, T, 3)) of rows (R,)."""
+    (s_log (B, N, T) nondecreasing arc length, s_top (B,) its largest value per row (at
+    least 0), log_pose (B, N, T, 3)) of rows (R,)."""
     R, N, Q = arc.shape
     T = s_log.shape[2]
     top = 0.0  # numpy's flat.max(initial=0.0) over the selected rows
     for r in range(R):
-        for n in range(N):
-            for k in range(T):
-                v = s_log[rows[r], n, k]
-                if v > top:
-                    top = v
+        top = max(top, s_top[rows[r]])
     step = top + 10.0
     xy = np.empty((R, N, Q, 2))
     yaw = np.empty((R, N, Q))

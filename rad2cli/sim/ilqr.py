@@ -127,7 +127,7 @@ def reference_from_waypoints(
     """
     state0 = np.asarray(state0, dtype=np.float64)
     wp = np.asarray(waypoints, dtype=np.float64)
-    B, Tp = wp.shape[0], wp.shape[1]
+    Tp = wp.shape[1]
     w = float(waypoint_dt_s)
     P = np.concatenate([state0[:, None, :2], wp], 1)  # (B, Tp+1, 2) knots at j·w
     slope = np.diff(P, axis=1) / w  # (B, Tp, 2) secant velocities
@@ -157,19 +157,9 @@ def reference_from_waypoints(
     speed = np.linalg.norm(vel, axis=-1)
 
     heading = np.arctan2(vel[..., 1], vel[..., 0])
-    kernel = _kernel("auto")
-    if kernel is not None:  # the sequential hold, compiled (same operations)
-        yaw = kernel.hold_yaw(np.ascontiguousarray(heading), speed, np.ascontiguousarray(state0[:, 2]),
-                              float(stationary_speed_mps))
-        return np.concatenate([pos, yaw[..., None], speed[..., None]], -1)
-    yaw = np.empty((B, horizon_steps))
-    prev = state0[:, 2].copy()
-    for k in range(horizon_steps):  # sequential hold; H small, vectorised over B
-        turn = wrap_angle(heading[:, k] - prev)
-        hold = (speed[:, k] < stationary_speed_mps) | (np.abs(turn) > 0.5 * np.pi)
-        speed[:, k] = np.where(np.abs(turn) > 0.5 * np.pi, 0.0, speed[:, k])
-        prev = np.where(hold, prev, prev + turn)  # continuous (unwrapped) yaw
-        yaw[:, k] = prev
+    from rad2cli.sim.ilqr_kernel import hold_yaw  # the sequential hold, compiled (numba is a dependency)
+
+    yaw = hold_yaw(np.ascontiguousarray(heading), speed, np.ascontiguousarray(state0[:, 2]), float(stationary_speed_mps))
     return np.concatenate([pos, yaw[..., None], speed[..., None]], -1)
 
 
@@ -329,7 +319,7 @@ _THREADS = 2
 
 def _kernel(backend: str):
     """The compiled kernel module for ``backend`` (None: use numpy). Imported on first use
-    (numba's import and compilation stay out of ``rad2 --help`` and numpy-only runs)."""
+    (numba's import and compilation stay out of ``rad2 --help``)."""
     if backend == "numpy":
         return None
     if backend not in ("auto", "numba"):

@@ -69,7 +69,7 @@ def test_idm_pose_at_arc_equals_the_numpy_definition_bit_for_bit():
     rows = np.array([3, 0, 3, 6, 1])
     arc = rng.uniform(0, 1.1, (len(rows), N, Q)) * s_log[rows][..., -1:]
     arc[..., 0] = s_log[rows][..., 7]  # exactly on a logged step (inside a stop, at times)
-    xy, yaw = at_arc(s_log, log_pose, rows, arc)
+    xy, yaw = at_arc(s_log, s_log.max(axis=(1, 2), initial=0.0), log_pose, rows, arc)
     want_xy, want_yaw = _at_arc_numpy(s_log, log_pose, rows, arc)
     assert np.array_equal(xy, want_xy) and np.array_equal(yaw, want_yaw)
     assert (arc > s_log[rows][..., -1:]).any()  # past the end: held at the last logged pose

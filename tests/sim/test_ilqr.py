@@ -103,12 +103,25 @@ def test_reference_constant_velocity_and_stationary():
     np.testing.assert_allclose(ref[1, :, 3], 0.0, atol=1e-12)
 
 
+def _hold_yaw_numpy(heading, speed, yaw0, stationary):
+    """The yaw hold as a numpy loop over the horizon, vectorised over B (the definition)."""
+    from rad2cli.geometry import wrap_angle
+
+    yaw, prev = np.empty_like(heading), yaw0.copy()
+    for k in range(heading.shape[1]):
+        turn = wrap_angle(heading[:, k] - prev)
+        hold = (speed[:, k] < stationary) | (np.abs(turn) > 0.5 * np.pi)
+        speed[:, k] = np.where(np.abs(turn) > 0.5 * np.pi, 0.0, speed[:, k])
+        prev = np.where(hold, prev, prev + turn)  # continuous (unwrapped) yaw
+        yaw[:, k] = prev
+    return yaw
+
+
 def test_reference_compiled_yaw_hold_equals_the_numpy_loop(monkeypatch):
     """Stops, standstills, reversals and wrap-arounds: the compiled hold gives the numpy
     loop's reference bit for bit (and both stop where the plan turns back)."""
-    from rad2cli.sim import ilqr
+    from rad2cli.sim import ilqr_kernel
 
-    pytest.importorskip("numba", reason="numba not installed: the compiled hold is not used")
     rng = np.random.default_rng(5)
     B = 300
     s0 = np.stack([rng.normal(0, 5, B), rng.normal(0, 5, B), rng.uniform(-4, 4, B), rng.uniform(0, 15, B)], -1)
@@ -116,7 +129,7 @@ def test_reference_compiled_yaw_hold_equals_the_numpy_loop(monkeypatch):
     wp = s0[:, None, :2] + np.cumsum(rng.normal(0, 2, (B, 10, 2)), 1)
     wp[:30] = s0[:30, None, :2]  # stationary plans
     compiled = reference_from_waypoints(s0, wp)
-    monkeypatch.setitem(ilqr._KERNEL, "mod", None)
+    monkeypatch.setattr(ilqr_kernel, "hold_yaw", _hold_yaw_numpy)
     numpy_loop = reference_from_waypoints(s0, wp)
     assert np.array_equal(compiled, numpy_loop)
     assert (compiled[..., 3] == 0).mean() > 0.2 and np.abs(compiled[..., 2]).max() > np.pi  # unwrapped
