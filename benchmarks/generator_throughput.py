@@ -6,9 +6,13 @@
   disc_score_ms               discriminator scoring of B × M candidates (ms)
   il_train_samples_per_s      IL loss forward + backward + AdamW step, scenes per second
 
-Also: the model FLOPs of one decision batch (torch's FlopCounterMode), this CPU's matmul
-throughput (GFLOP/s of a 1024³ and of a DiT-shaped 2048×128×256 float32 matmul at the
-same thread count) and the ratio of achieved model FLOP/s to it; the load average.
+Also: the model FLOPs of one decision batch (torch's FlopCounterMode, with CPU attention
+counted: :func:`model_flops`), this CPU's matmul throughput (GFLOP/s of a 1024³ and of a
+DiT-shaped 2048×128×256 float32 matmul at the same thread count), its float32 FMA peak
+(``cpu_peak.py``), the ratio of achieved model FLOP/s to both, and what the issue's target
+of 400 decisions/s with scoring would need, as a multiple of that peak
+(``target_over_fma_peak``: above 1, no float32 implementation of this model reaches it on
+this CPU); the load average.
 
 Medians over ``--repeats`` timed runs after one warm-up. For stable CPU timings run with
 MALLOC_MMAP_THRESHOLD_=1073741824 MALLOC_TRIM_THRESHOLD_=1073741824 (glibc otherwise
@@ -35,7 +39,7 @@ if "--wait-policy" in sys.argv:  # must be in the environment before OpenMP star
     os.environ["OMP_WAIT_POLICY"] = sys.argv[sys.argv.index("--wait-policy") + 1].upper()
 
 import torch  # noqa: E402
-from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
+from torch.utils.flop_counter import FlopCounterMode, sdpa_flop  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -43,6 +47,18 @@ from rad2cli.models.discriminator import Discriminator  # noqa: E402
 from rad2cli.models.encoders import ModelConfig  # noqa: E402
 from rad2cli.models.generator import Generator  # noqa: E402
 from rad2cli.sim.types import AGENT_FEATURES, BEVConfig, Observation, ObsConfig, PlanConfig  # noqa: E402
+
+TARGET_DECISIONS_PER_S = 400
+"""Issue 13's policy target: scene decisions/s with scoring at B = 64, M = 32, K = 10."""
+
+
+def model_flops(fn) -> int:
+    """FLOPs of fn() by torch's FlopCounterMode, with the CPU flash-attention kernel
+    counted like the CUDA ones (torch leaves it out: 14 % of a decision's FLOPs at the defaults)."""
+    cpu_sdpa = {torch.ops.aten._scaled_dot_product_flash_attention_for_cpu: sdpa_flop.__wrapped__}  # unwrapped: the mode wraps it
+    with FlopCounterMode(display=False, custom_mapping=cpu_sdpa) as fc:
+        fn()
+    return fc.get_total_flops()
 
 
 def random_obs(batch: int, obs: ObsConfig, bev: BEVConfig, device: str) -> Observation:
@@ -110,12 +126,8 @@ def main() -> None:
         t_disc = timed(lambda: disc(obs, traj), args.repeats, dev)
         t_dec = timed(lambda: disc(obs, gen.sample(obs, m, k, generator=seed)).argmax(1), args.repeats, dev)
 
-        with FlopCounterMode(display=False) as fc:
-            gen.sample(obs, m, k, generator=seed)
-        gen_flops = fc.get_total_flops()
-        with FlopCounterMode(display=False) as fc:
-            disc(obs, traj)
-        disc_flops = fc.get_total_flops()
+        gen_flops = model_flops(lambda: gen.sample(obs, m, k, generator=seed))
+        disc_flops = model_flops(lambda: disc(obs, traj))
         mm = {}
         for name, (a, b, c) in (("1024x1024x1024", (1024, 1024, 1024)), ("2048x128x256", (2048, 128, 256))):
             x, w = torch.randn(a, b, device=dev), torch.randn(b, c, device=dev)
@@ -132,6 +144,11 @@ def main() -> None:
         opt.step()
 
     t_train = timed(train_step, args.repeats, dev)
+    from cpu_peak import fma_peak_gflop_per_s  # after the timings: numba's threads stay idle until here
+
+    peak = fma_peak_gflop_per_s(args.threads) if dev == "cpu" else None
+    achieved = (gen_flops + disc_flops) / t_dec / 1e9
+    needed = (gen_flops + disc_flops) / args.batch * TARGET_DECISIONS_PER_S / 1e9
 
     print(json.dumps({
         "device": dev,
@@ -154,8 +171,14 @@ def main() -> None:
         "generator_gflop_per_batch": round(gen_flops / 1e9, 2),
         "discriminator_gflop_per_batch": round(disc_flops / 1e9, 2),
         "matmul_gflop_per_s": mm,
-        "achieved_gflop_per_s_with_scoring": round((gen_flops + disc_flops) / t_dec / 1e9, 1),
-        "achieved_over_matmul_1024": round((gen_flops + disc_flops) / t_dec / 1e9 / mm["1024x1024x1024"], 3),
+        "achieved_gflop_per_s_with_scoring": round(achieved, 1),
+        "achieved_over_matmul_1024": round(achieved / mm["1024x1024x1024"], 3),
+        "fma_peak_gflop_per_s": None if peak is None else round(peak, 1),
+        "achieved_over_fma_peak": None if peak is None else round(achieved / peak, 3),
+        "target_decisions_per_s": TARGET_DECISIONS_PER_S,
+        "target_gflop_per_s": round(needed, 1),
+        "target_over_fma_peak": None if peak is None else round(needed / peak, 2),
+        "decisions_per_s_at_fma_peak": None if peak is None else round(peak * 1e9 / ((gen_flops + disc_flops) / args.batch), 1),
         "torch": torch.__version__,
     }, indent=1))
 

@@ -15,11 +15,13 @@ Set OMP_NUM_THREADS=1 so that ``local`` uses one core like one Ray worker.
 ``policy_bound`` (per setup, from its last checkpoints): what the policy alone costs and
 the most this CPU could give. The generator's sampling plus the discriminator's scoring of
 one decision batch (B = 64 random observations, M, K) is counted in FLOPs (torch's
-FlopCounterMode) and timed; a batch's policy time is estimated as decisions / 64 × that
-time (its share of the collection time), and its floor as decisions × FLOPs per decision
-over this CPU's float32 matmul throughput (a 1024³ matmul at the same thread count). The
-collection can never beat ``env_steps_per_s_ceiling`` = env-steps per batch / that floor
-(the simulator counted as free).
+FlopCounterMode, CPU attention included: ``generator_throughput.model_flops``) and timed;
+a batch's policy time is estimated as decisions / 64 × that time (its share of the
+collection time), and its floor as decisions × FLOPs per decision over this CPU's float32
+matmul throughput (a 1024³ matmul at the same thread count). The collection can never
+beat ``env_steps_per_s_ceiling`` = env-steps per batch / that floor (the simulator counted
+as free), nor ``env_steps_per_s_at_fma_peak``, the same with every FLOP at the CPU's
+float32 FMA peak (``cpu_peak.py``), a physical limit.
 
 ``--setups``: one run per setup, ``local`` or ``ray:N`` (N Ray workers on a local
 instance), same seed and tasks; the first ``--warmup`` batches are left out of the medians
@@ -101,12 +103,12 @@ def policy_bound(run_path, M: int, K: int, decisions: float, env_steps: float, c
     from pathlib import Path
 
     import torch
-    from torch.utils.flop_counter import FlopCounterMode
 
     from rad2cli.models.checkpoint import load_model
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from generator_throughput import random_obs, timed
+    from cpu_peak import fma_peak_gflop_per_s
+    from generator_throughput import model_flops, random_obs, timed
 
     ck = Path(run_path) / "checkpoints"
     gen, disc = load_model(ck / "generator_last.safetensors").eval(), load_model(ck / "discriminator_last.safetensors").eval()
@@ -117,12 +119,11 @@ def policy_bound(run_path, M: int, K: int, decisions: float, env_steps: float, c
         return disc(obs, gen.sample(obs, M, K, generator=g)).argmax(1)
 
     with torch.inference_mode():
-        with FlopCounterMode(display=False) as fc:
-            decide()
-        flop_per_decision = fc.get_total_flops() / batch
+        flop_per_decision = model_flops(decide) / batch
         t_batch = timed(decide, repeats, "cpu")
         x, w = torch.randn(1024, 1024), torch.randn(1024, 1024)
         matmul = 2 * 1024**3 / timed(lambda: x @ w, 20, "cpu")
+    peak = fma_peak_gflop_per_s(torch.get_num_threads()) * 1e9
     floor_s = decisions * flop_per_decision / matmul
     policy_s = decisions / batch * t_batch
     return {"threads": torch.get_num_threads(), "gflop_per_decision": round(flop_per_decision / 1e9, 4),
@@ -130,7 +131,8 @@ def policy_bound(run_path, M: int, K: int, decisions: float, env_steps: float, c
             "achieved_over_matmul": round(flop_per_decision * batch / t_batch / matmul, 3),
             "policy_s_per_batch": round(policy_s, 2), "policy_share_of_collect": round(policy_s / collect_s, 3),
             "policy_floor_s_per_batch": round(floor_s, 2), "env_steps_per_batch": round(env_steps),
-            "env_steps_per_s_ceiling": round(env_steps / floor_s, 1)}
+            "env_steps_per_s_ceiling": round(env_steps / floor_s, 1), "fma_peak_gflop_per_s": round(peak / 1e9, 1),
+            "env_steps_per_s_at_fma_peak": round(env_steps / (decisions * flop_per_decision / peak), 1)}
 
 
 if __name__ == "__main__":
