@@ -309,6 +309,8 @@ NOT_IN_RESULT = frozenset({"batch", "record", "backend", "ray_address", "workers
 def cell_key(cfg: AblateConfig, base_id: str, cell: Cell, seed: int, eval_cfg) -> str:
     """Hash of everything that determines a cell's result (two equal keys: reuse the run)."""
     ev = {k: v for k, v in asdict(eval_cfg).items() if k not in NOT_IN_RESULT}
+    if ev.get("device") == "cpu":  # the default, left out so the keys of earlier ablations still match
+        ev.pop("device")
     spec = {"runner": cfg.runner, "base": base_id, "dataset": cfg.dataset, "clips": cfg.clips, "budget": cfg.budget,
             "eval": ev, "rl": list(cell.rl), "seed": int(seed)}
     if cfg.rl_set:  # absent when empty, so the keys of earlier ablations still match

@@ -90,11 +90,15 @@ class CurateConfig:
     """Ray cluster to join; None: a local Ray instance."""
     workers: int | None = None
     """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
+    device: str = "cpu"
+    """Where this process runs the generator: "cpu" or "cuda[:N]" (Ray workers: CPU)."""
 
     def __post_init__(self):
+        from rad2cli.models.device import check_device_name
         from rad2cli.simulate import check_backend
 
         check_backend(self.backend, self.ray_address, self.workers)
+        check_device_name(self.device)
         if self.rollouts < 2:
             raise Rad2InputError("--rollouts must be at least 2 (a reward spread needs a group)", field="rollouts")
         if self.eval_clips < 1:
@@ -243,10 +247,12 @@ def curate(dataset: str, generator_run: str, cfg: CurateConfig = CurateConfig(),
     from rad2cli.backends import make_backend
     from rad2cli.simulate import PlannerSpec, closed_loop, closed_loop_inputs, select_clips
     from rad2cli.tracking.runs import find_run, start_run
+    from rad2cli.models.device import resolve_device
 
+    device = resolve_device(cfg.device)
     info = find_run(generator_run)
     ckpt = _checkpoint(info)
-    gen = load_generator(ckpt)
+    gen = load_generator(ckpt, device)
     gen.check_sampling_args(cfg.candidates, cfg.sample_steps)
     ds = open_dataset(dataset)
     name = name or f"{ds.name}-curated"

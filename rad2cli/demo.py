@@ -57,6 +57,8 @@ class DemoConfig:
     ablate_budget: int = 2
     """RL batches per cell of the trained preset."""
     stages: tuple[str, ...] = field(default=("ingest", "pretrain", "eval", "curate", "rl", "ablate"))
+    device: str = "cpu"
+    """Where every stage runs the networks (rad2cli.models.device)."""
 
 
 def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | None = None):
@@ -70,19 +72,24 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
     from rad2cli.ingest import ingest_synthetic
     from rad2cli.pretrain import PretrainConfig, pretrain
 
+    from rad2cli.models.device import resolve_device
+
     def stage(name: str) -> None:
         emit(on_event, "stage", name=name, total=None, unit="")
 
+    resolve_device(cfg.device)  # a missing GPU is said before the chain starts
+    dev = cfg.device
+    on_dev = () if dev == "cpu" else (f"device={dev}",)  # ablation overrides (none on the CPU: same cell keys)
     out = {}
     stage(f"ingest: {cfg.clips} synthetic clips")
     ds, _ = ingest_synthetic(cfg.name, cfg.clips, seed, workers=2, on_event=on_event)
     out["dataset"] = ds.ref
     stage(f"pretrain on {ds.ref}")
-    pcfg = PretrainConfig(epochs=cfg.epochs, max_steps=cfg.max_steps, val_clips=cfg.val_clips)
+    pcfg = PretrainConfig(epochs=cfg.epochs, max_steps=cfg.max_steps, val_clips=cfg.val_clips, device=dev)
     prun = pretrain(ds.ref, pcfg, seed=seed, on_event=on_event)
     out["pretrain"] = prun
     stage(f"eval of {prun}")
-    erun, ol, cl = evaluate(prun, ds.ref, clips=cfg.eval_clips, cfg=EvalConfig(candidates=cfg.candidates), seed=seed,
+    erun, ol, cl = evaluate(prun, ds.ref, clips=cfg.eval_clips, cfg=EvalConfig(candidates=cfg.candidates, device=dev), seed=seed,
                             on_event=on_event)
     out.update(eval=erun, open_loop=ol, closed_loop=cl)
     if "curate" not in cfg.stages:
@@ -91,7 +98,8 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
 
     stage(f"curate {ds.ref} with {prun}")
     crun, cds, _, rep = curate(ds.ref, prun, CurateConfig(rollouts=cfg.curate_rollouts, candidates=cfg.curate_candidates,
-                                                          eval_clips=cfg.curate_eval_clips), seed=seed,
+                                                          eval_clips=cfg.curate_eval_clips, device=dev),
+                                seed=seed,
                                 on_event=on_event)
     out.update(curate=crun, curated=cds.ref, curation=rep)
     if "rl" not in cfg.stages:
@@ -102,14 +110,14 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
     stage(f"rl on {cds.ref}")
     rl_cfg = RLConfig(batches=cfg.rl_batches, candidates=cfg.candidates, clips_per_batch=cfg.rl_clips_per_batch,
                       eval_every=cfg.rl_batches, eval_clips=cfg.rl_eval_clips, val_clips=cfg.rl_val_clips,
-                      scorer_clips=cfg.rl_scorer_clips, scorer_steps=cfg.rl_scorer_steps)
+                      scorer_clips=cfg.rl_scorer_clips, scorer_steps=cfg.rl_scorer_steps, device=dev)
     rrun, _, head = train_rl(cds.version_ref, prun, rl_cfg, seed=seed, on_event=on_event)
     out.update(rl=rrun, rl_headline=head)
     if "ablate" not in cfg.stages:
         return out
     from rad2cli.ablate import PRESETS, AblateConfig, ablate
 
-    evals = ("baselines=", "record=0")
+    evals = ("baselines=", "record=0", *on_dev)
     if cfg.ablate_M:
         stage(f"ablate: {rrun} at M = {', '.join(map(str, cfg.ablate_M))}")
         arun, table, _ = ablate(AblateConfig(base=rrun, grid=(("candidates", tuple(map(str, cfg.ablate_M))),),
@@ -122,7 +130,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
         # the cells train at the demo's RL sizes and report the ablation's own evaluation on all
         # eval clips; the RL runs' internal evaluation (their curves) is kept small
         rl_set = (*(f"{k}={getattr(rl_cfg, k)}" for k in ("candidates", "clips_per_batch", "val_clips")),
-                  f"eval_every={cfg.ablate_budget}", "eval_clips=8")
+                  f"eval_every={cfg.ablate_budget}", "eval_clips=8", *on_dev)
         grid = PRESETS[cfg.ablate_preset]
         trun, ttable, _ = ablate(AblateConfig(base=prun, grid=grid, dataset=f"{cds.version_ref}:eval", seed=seed,
                                               budget=cfg.ablate_budget, eval_set=(f"candidates={cfg.candidates}", *evals),

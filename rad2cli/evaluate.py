@@ -50,11 +50,15 @@ class EvalConfig:
     """Ray cluster to join; None: a local Ray instance."""
     workers: int | None = None
     """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
+    device: str = "cpu"
+    """Where this process runs the networks: "cpu" or "cuda[:N]" (Ray workers: CPU)."""
 
     def __post_init__(self):
+        from rad2cli.models.device import check_device_name
         from rad2cli.simulate import check_backend
 
         check_backend(self.backend, self.ray_address, self.workers)
+        check_device_name(self.device)
 
 
 def _checkpoint(info: dict) -> Path:
@@ -66,7 +70,7 @@ def _checkpoint(info: dict) -> Path:
     raise Rad2InputError(f"run {info['id']} has no generator checkpoint", file=ck, field="checkpoints")
 
 
-def _discriminator(info: dict, gen_ckpt: Path):
+def _discriminator(info: dict, gen_ckpt: Path, device="cpu"):
     """The discriminator saved beside an rl run's generator checkpoint (None for pretrain runs)."""
     if info.get("command") != "rl":
         return None
@@ -75,7 +79,7 @@ def _discriminator(info: dict, gen_ckpt: Path):
     path = gen_ckpt.with_name(gen_ckpt.name.replace("generator_", "discriminator_"))
     if not path.is_file():
         raise Rad2InputError(f"rl run {info['id']} has no discriminator checkpoint", file=path, field="checkpoints")
-    return load_discriminator(path).eval()
+    return load_discriminator(path, device).eval()
 
 
 def eval_clip_ids(info: dict, ds, clips: int | None, seed: int) -> list[str]:
@@ -159,12 +163,14 @@ def evaluate(run_id: str, dataset: str | None = None, *, clips: int | None = Non
     from rad2cli.backends import make_backend
     from rad2cli.simulate import PlannerSpec, closed_loop, closed_loop_inputs, record_traces
     from rad2cli.tracking.runs import find_run, start_run
+    from rad2cli.models.device import resolve_device
 
+    device = resolve_device(cfg.device)
     info = find_run(run_id)
     ckpt = _checkpoint(info)
-    gen = load_generator(ckpt)
+    gen = load_generator(ckpt, device)
     gen.check_sampling_args(cfg.candidates, cfg.sample_steps)
-    disc = _discriminator(info, ckpt)
+    disc = _discriminator(info, ckpt, device)
     baselines = [make_planner(b) for b in cfg.baselines]
     dataset = dataset or (info.get("config") or {}).get("dataset")
     if disc is not None and dataset and ":" not in dataset and not (info.get("config") or {}).get("eval_on_all"):
@@ -188,7 +194,7 @@ def evaluate(run_id: str, dataset: str | None = None, *, clips: int | None = Non
                                    name="rad2" if disc is not None else None)
         extra = []
         if disc is not None:  # the imitation baseline RL started from, on the same clips
-            il = load_generator(_checkpoint(find_run(info["config"]["generator_run"])))
+            il = load_generator(_checkpoint(find_run(info["config"]["generator_run"])), device)
             extra = [(GeneratorPlanner(il, cfg.candidates, cfg.sample_steps, seed=seed, name="IL (random candidate)"),
                       "uniform", False)]
             if backend.name != "local":

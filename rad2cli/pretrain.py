@@ -66,6 +66,14 @@ class PretrainConfig:
     """Clips read at a time when streaming samples (two chunks are held at once)."""
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
+    device: str = "cpu"
+    """Where the generator trains: "cpu" or "cuda[:N]" (rad2cli.models.device; samples are
+    still drawn on the CPU)."""
+
+    def __post_init__(self) -> None:
+        from rad2cli.models.device import check_device_name
+
+        check_device_name(self.device)
 
 
 def split_clips(ids: list[str], cfg: PretrainConfig, seed: int) -> tuple[list[str], list[str]]:
@@ -188,12 +196,15 @@ class PretrainRecipe:
     # ------------------------------------------------------------------ setup
 
     def setup(self, train: SampleSource, val: SampleSource, gen=None) -> None:
-        """Model (``gen`` or a fresh Generator), AdamW, random streams, validation subset."""
+        """Model (``gen`` or a fresh Generator) on ``cfg.device``, AdamW, random streams,
+        validation subset."""
+        from rad2cli.models.device import resolve_device
         from rad2cli.models.generator import Generator
 
         cfg = self.cfg
         self.train_src, self.val_src = train, val
-        self.gen = gen if gen is not None else Generator(cfg.model)
+        # built on the CPU, then moved: the same initial weights on every device
+        self.gen = (gen if gen is not None else Generator(cfg.model)).to(resolve_device(cfg.device))
         self.opt = torch.optim.AdamW(self.gen.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.rng = np.random.default_rng([self.seed, 3])  # epoch orders and augmentation
         self.tg = torch.Generator().manual_seed(self.seed)  # diffusion times and noise of the loss
@@ -335,6 +346,9 @@ def pretrain(dataset: str | None, cfg: PretrainConfig | None = None, *, seed: in
     if dataset is None:
         raise Rad2InputError("name a dataset (or a run to resume)", field="dataset")
     cfg = cfg if cfg is not None else PretrainConfig()
+    from rad2cli.models.device import resolve_device
+
+    resolve_device(cfg.device)  # before the run exists: no CUDA is a one-line error, not a failed run
     seed = 0 if seed is None else int(seed)
     torch.manual_seed(seed)
     ds = open_dataset(dataset)

@@ -6,6 +6,7 @@ from typing import Optional
 
 import typer
 
+from rad2cli.cli.common import DEVICE_HELP
 from rad2cli.sim import defaults
 
 
@@ -31,6 +32,7 @@ def curate_cmd(
     ray_address: Optional[str] = typer.Option(None, "--ray-address", metavar="ADDR",
                                               help="Ray cluster to join (default: start a local Ray instance)."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Ray workers, one CPU each (default: all CPUs Ray offers)."),
+    device: str = typer.Option("cpu", "--device", help=DEVICE_HELP),
 ):
     """Keep clips where the pretrained policy's outcome is uncertain.
 
@@ -46,7 +48,7 @@ def curate_cmd(
 
     cfg = CurateConfig(rollouts=rollouts, h_reuse=h_reuse, candidates=candidates, sample_steps=steps, agents=agents,
                        eval_clips=eval_clips, batch=batch, clips=clips, record=record, backend=backend,
-                       ray_address=ray_address, workers=workers,
+                       ray_address=ray_address, workers=workers, device=device,
                        screen=ScreenConfig(std_threshold=std_threshold, ttc_margin_s=ttc_margin, rho_min=rho_min,
                                            rho_max=rho_max))
     with progress("curate: rollouts") as prog:

@@ -6,6 +6,7 @@ from typing import Optional
 
 import typer
 
+from rad2cli.cli.common import DEVICE_HELP
 from rad2cli.demo import DemoConfig as _D  # light: option defaults come from the config
 
 
@@ -20,6 +21,7 @@ def demo(
     rl_batches: int = typer.Option(_D.rl_batches, "--rl-batches", help=f"RL batches ({_D.rl_clips_per_batch} clips x 4 rollouts each)."),
     quick: bool = typer.Option(False, "--quick", help="A few-minute smoke version of the whole chain."),
     seed: int = typer.Option(0, "--seed"),
+    device: str = typer.Option("cpu", "--device", help=DEVICE_HELP),
 ):
     """Run the whole chain on synthetic logs, from ingest to RL.
 
@@ -40,7 +42,7 @@ def demo(
 
     t0 = time.perf_counter()
     cfg = DemoConfig(clips=clips, val_clips=val_clips, epochs=epochs, max_steps=max_steps, eval_clips=eval_clips,
-                     candidates=candidates, name=name, rl_batches=rl_batches)
+                     candidates=candidates, name=name, rl_batches=rl_batches, device=device)
     if quick:  # every stage, on a budget of minutes
         from dataclasses import replace
 

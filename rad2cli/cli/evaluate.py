@@ -6,6 +6,7 @@ from typing import List, Optional
 
 import typer
 
+from rad2cli.cli.common import DEVICE_HELP
 from rad2cli.sim import defaults
 
 
@@ -27,6 +28,7 @@ def eval_cmd(
     ray_address: Optional[str] = typer.Option(None, "--ray-address", metavar="ADDR",
                                               help="Ray cluster to join (auto, HOST:6379, ray://HOST:10001); default a local Ray instance."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Ray workers, one CPU each (default: all CPUs Ray offers)."),
+    device: str = typer.Option("cpu", "--device", help=DEVICE_HELP),
 ):
     """Score a generator closed- and open-loop against baselines.
 
@@ -39,7 +41,7 @@ def eval_cmd(
 
     cfg = EvalConfig(candidates=candidates, sample_steps=steps, h_reuse=h_reuse, agents=agents, replan_ttc_s=replan_ttc,
                      baselines=tuple(baseline), record=record, batch=batch,
-                     backend=backend, ray_address=ray_address, workers=workers)
+                     backend=backend, ray_address=ray_address, workers=workers, device=device)
     from rad2cli.cli.progress import progress, progress_events
 
     with progress("evaluating") as prog:

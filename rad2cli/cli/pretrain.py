@@ -6,6 +6,8 @@ from typing import List, Optional
 
 import typer
 
+from rad2cli.cli.common import DEVICE_HELP
+
 
 def pretrain(
     dataset: Optional[str] = typer.Option(None, "--dataset", help="Dataset NAME or NAME@VERSION (not needed with --resume)."),
@@ -17,6 +19,7 @@ def pretrain(
     val_clips: Optional[int] = typer.Option(None, "--val-clips", help="Held-out clips (default 15 % of the dataset)."),
     model: List[str] = typer.Option([], "--model", help="Model size/diffusion setting KEY=VALUE (repeatable), e.g. d_model=192, dit_layers=6, sample_steps=5."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Random seed (default 0; a resumed run keeps its own)."),
+    device: Optional[str] = typer.Option(None, "--device", help=DEVICE_HELP + " A resumed run keeps its own unless given."),
     resume: Optional[str] = typer.Option(None, "--resume",
                                          help="Continue a pretrain run from its last checkpoint, with its settings "
                                               "(options given here override them)."),
@@ -37,7 +40,8 @@ def pretrain(
         if v is not None and v < 1:
             raise Rad2InputError(f"--{name.replace('_', '-')} must be at least 1", field=name)
     given = {"epochs": epochs, "batch_size": batch_size, "lr": lr, "max_steps": max_steps,
-             "sample_every": sample_every, "val_clips": val_clips, "model": model_config(model) if model else None}
+             "sample_every": sample_every, "val_clips": val_clips, "model": model_config(model) if model else None,
+             "device": device}
     if resume is not None:
         from rad2cli.tracking.runs import find_run
 

@@ -6,6 +6,7 @@ from typing import Optional
 
 import typer
 
+from rad2cli.cli.common import DEVICE_HELP
 from rad2cli.rl.config import RLConfig as _D  # light: option defaults come from the config
 
 
@@ -81,6 +82,7 @@ def rl_cmd(
     workers: Optional[int] = typer.Option(None, "--workers", help="Ray workers, one CPU each (default: all CPUs Ray offers)."),
     clips_per_task: int = typer.Option(_D.clips_per_task, "--clips-per-task",
                                        help="Clips per rollout task (the unit of parallel work on Ray; results depend on it, not on the backend)."),
+    device: str = typer.Option(_D.device, "--device", help=DEVICE_HELP + " A resumed run keeps its own unless given."),
     seed: int = typer.Option(0, "--seed"),
     resume: Optional[str] = typer.Option(None, "--resume", help="Continue an rl run from its last state."),
 ):
@@ -107,7 +109,7 @@ def rl_cmd(
                    val_clips=val_clips, agents=agents, disc_rl=not no_disc_rl, ogo=ogo, il_mix=not no_il_mix,
                    filter=not no_filter, entropy=not no_entropy, baselines=baselines, disc_init=disc_init, scorer_steps=scorer_steps, scorer_clips=scorer_clips, scorer_lr=scorer_lr,
                    disc_pairwise=disc_pairwise, backend=backend, ray_address=ray_address, workers=workers,
-                   clips_per_task=clips_per_task)
+                   clips_per_task=clips_per_task, device=device)
     if resume is not None:  # the resumed run's settings, except those given on this command line
         from dataclasses import fields, replace
 
@@ -142,6 +144,7 @@ _FLAG_FIELDS = {  # RLConfig field -> the CLI parameter that sets it
     "val_clips": "val_clips", "agents": "agents", "disc_rl": "no_disc_rl", "ogo": "ogo", "il_mix": "no_il_mix",
     "filter": "no_filter", "entropy": "no_entropy", "baselines": "baselines", "disc_init": "disc_init", "scorer_steps": "scorer_steps", "scorer_clips": "scorer_clips", "scorer_lr": "scorer_lr", "disc_pairwise": "disc_pairwise",
     "backend": "backend", "ray_address": "ray_address", "workers": "workers", "clips_per_task": "clips_per_task",
+    "device": "device",
 }
 
 

@@ -163,8 +163,13 @@ class Discriminator(nn.Module):
         return self.head(torch.cat(outs, -1)).squeeze(-1)
 
     def logits(self, obs: Observation, traj: torch.Tensor) -> torch.Tensor:
-        """Pre-sigmoid scores (B, M)."""
-        return self.logits_from_scene(self.encode_scene(obs), obs, traj)
+        """Pre-sigmoid scores (B, M), computed on the model's device and returned on the
+        observation's (rad2cli.models.device)."""
+        home, dev = obs.bev.device, self.t_s.device
+        if home != dev:
+            obs = obs.to(dev)
+        traj = traj.to(dev)
+        return self.logits_from_scene(self.encode_scene(obs), obs, traj).to(home)
 
     def forward(self, obs: Observation, traj: torch.Tensor) -> torch.Tensor:
         """Scores s(τ) = σ(logit) ∈ [0, 1], shape (B, M)."""

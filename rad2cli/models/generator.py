@@ -174,6 +174,11 @@ class Generator(nn.Module):
         B, tp = target.shape[0], self.num_waypoints
         if target.shape != (B, tp, 2):
             raise ValueError(f"target shape {tuple(target.shape)} is not (B, {tp}, 2)")
+        home, dev = obs.bev.device, self.alpha_bar.device
+        if home != dev:  # inputs on the caller's device, the loss back on it (rad2cli.models.device)
+            obs, target = obs.to(dev), target.to(dev)
+            target_mask = None if target_mask is None else target_mask.to(dev)
+            weight = None if weight is None else weight.to(dev)
         if target_mask is None:
             target_mask = torch.ones(B, tp, dtype=torch.bool, device=target.device)
         n = self.cfg.il_draws_per_scene
@@ -193,7 +198,7 @@ class Generator(nn.Module):
         with torch.no_grad():
             err_m = ((x0 - z0) * self.res_scale) ** 2
             mse_m = float((err_m * m).sum() / m.sum().clamp_min(1.0) * 2)  # per waypoint, x²+y²
-        return loss, {"loss": float(loss.detach()), "mse_m2": mse_m}
+        return loss.to(home), {"loss": float(loss.detach()), "mse_m2": mse_m}
 
     def finetune_loss(
         self,
@@ -245,18 +250,22 @@ class Generator(nn.Module):
 
         Deterministic given ``generator``'s seed (or explicit ``noise`` (B, M, Tp, 2),
         which then fixes M). The scene is encoded once and shared by the M candidates
-        and the K steps. Gradients flow if called outside no_grad/inference_mode.
+        and the K steps. Gradients flow if called outside no_grad/inference_mode. Runs on
+        the model's device; the candidates come back on the observation's.
         """
         if noise is not None:
             num_candidates = int(noise.shape[1])
         k = self.check_sampling_args(self.cfg.num_candidates if num_candidates is None else num_candidates, num_steps)
+        home = obs.bev.device
+        if home != self.alpha_bar.device:
+            obs = obs.to(self.alpha_bar.device)
         ctx = self.scene_context(obs)
         B = obs.batch_size
         if noise is None:
             noise = self.initial_noise(B, num_candidates or self.cfg.num_candidates, generator)
         elif noise.shape[0] != B or noise.shape[2:] != (self.num_waypoints, 2):
             raise ValueError(f"noise shape {tuple(noise.shape)} is not (B, M, {self.num_waypoints}, 2)")
-        z = noise.to(ctx.tokens.dtype)
+        z = noise.to(device=ctx.tokens.device, dtype=ctx.tokens.dtype)
         steps = ddim_timesteps(self.cfg.train_steps, k)
         clip = self.cfg.x0_clip
         for i, t in enumerate(steps):
@@ -268,4 +277,4 @@ class Generator(nn.Module):
             ab, ab_next = self.alpha_bar[t], self.alpha_bar[steps[i + 1]]
             eps = (z - ab.sqrt() * x0) / (1 - ab).sqrt()
             z = ab_next.sqrt() * x0 + (1 - ab_next).sqrt() * eps
-        return self.denormalise(z, obs.ego)
+        return self.denormalise(z, obs.ego).to(home)

@@ -188,7 +188,10 @@ class RLConfig:
     """Decisions per supervised-scorer step."""
     env_batch: int = 64
     """Environments simulated at once in evaluation."""
-    # -- where rollouts run ------------------------------------------------------------
+    # -- where it runs -----------------------------------------------------------------
+    device: str = "cpu"
+    """Where this process runs the networks: "cpu" or "cuda[:N]" (rollouts, updates and
+    evaluations; Ray workers run their rollouts on CPU). See rad2cli.models.device."""
     backend: str = "local"
     """Where each batch's rollout collection runs: "local" (this process) or "ray" (Ray
     workers; the learner and the evaluations stay in the driver)."""
@@ -246,8 +249,10 @@ class RLConfig:
             bad("--rule-mix must be at least 0", "rule_mix")
         if self.clips_per_task < 1:
             bad("--clips-per-task must be at least 1", "clips_per_task")
+        from rad2cli.models.device import check_device_name
         from rad2cli.simulate import check_backend
 
+        check_device_name(self.device)
         check_backend(self.backend, self.ray_address, self.workers)
         if self.buffer_batches < 1 or self.eval_every < 1:
             bad("--buffer-batches and --eval-every must be at least 1", "buffer_batches")

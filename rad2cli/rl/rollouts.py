@@ -127,7 +127,7 @@ def put_weights(backend, gen, disc, gen_ref=None) -> tuple[tuple, object, int]:
     generator's only when ``gen_ref`` is None (they changed: OGO updates them once per
     buffer turnover)."""
     def put(model):
-        return backend.put({k: v.detach().clone() for k, v in model.state_dict().items()})
+        return backend.put({k: v.detach().to("cpu", copy=True) for k, v in model.state_dict().items()})  # workers run on CPU
 
     gen_ref = put(gen) if gen_ref is None else gen_ref
     return (gen_ref, put(disc)), gen_ref, next(_VERSIONS)

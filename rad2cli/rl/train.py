@@ -92,8 +92,9 @@ class RLRecipe:
     """setup → (collect → update_discriminator → update_generator → evaluate)* → finish."""
 
     def __init__(self, dataset: str, generator_run: str, cfg: RLConfig, seed: int, run, on_event=None, *,
-                 backend=None, dataset_path: str | None = None):
+                 backend=None, dataset_path: str | None = None, device=None):
         self.cfg, self.seed, self.run, self.on_event = cfg, seed, run, on_event
+        self.device = device if device is not None else torch.device("cpu")  # train_rl resolves cfg.device
         self.dataset_ref, self.generator_run = dataset, generator_run
         self.backend, self.dataset_path, self.disc_arch = backend, dataset_path, None
         self.gen_ref = None  # the generator's weights in Ray's object store, put again only when they change
@@ -110,7 +111,9 @@ class RLRecipe:
         self.pretrained = copy.deepcopy(gen).eval()
         self.env_cfg = EnvConfig(h_reuse=c.h_reuse, agents=c.agents, plan=gen.plan_cfg, obs=gen.obs_cfg, bev=gen.bev_cfg)
         torch.manual_seed(self.seed)
-        disc = Discriminator(replace(gen.cfg, disc_pairwise=c.disc_pairwise), gen.plan_cfg, gen.obs_cfg, gen.bev_cfg)
+        # built on the CPU, then moved: the same initial weights on every device
+        disc = Discriminator(replace(gen.cfg, disc_pairwise=c.disc_pairwise), gen.plan_cfg, gen.obs_cfg,
+                             gen.bev_cfg).to(self.device)
         if c.disc_init == "head":
             disc.init_from_generator(gen)
         self.disc = disc.eval()
@@ -468,7 +471,7 @@ class RLRecipe:
     def load_state(self, folder: Path) -> None:
         from rad2cli.models.checkpoint import load_discriminator, load_generator
 
-        st = torch.load(folder / "training_state.pt", weights_only=True)
+        st = torch.load(folder / "training_state.pt", weights_only=True, map_location="cpu")  # load_state_dict moves it
         if "gen" in st:
             self.gen.load_state_dict(st["gen"])
             self.disc.load_state_dict(st["disc"])
@@ -495,7 +498,8 @@ class RLRecipe:
         rolls.append(r)
         traces += tr
         if (ck / "generator_best.safetensors").is_file():
-            g, d = load_generator(ck / "generator_best.safetensors"), load_discriminator(ck / "discriminator_best.safetensors")
+            g = load_generator(ck / "generator_best.safetensors", self.device)
+            d = load_discriminator(ck / "discriminator_best.safetensors", self.device)
             rolls.append(self.evaluate_policy("eval", g.eval(), d.eval(), "rad2 (best)")[1])
         if self.cfg.baselines:
             emit(self.on_event, "status", text="baselines: IL, untrained discriminator, supervised scorer, PDM")
@@ -670,9 +674,11 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
     (an ablation naming its cells)."""
     from rad2cli.evaluate import _checkpoint
     from rad2cli.models.checkpoint import load_generator
+    from rad2cli.models.device import resolve_device
     from rad2cli.sim.results import write_tables
     from rad2cli.tracking.runs import find_run, start_run
 
+    device = resolve_device(cfg.device)  # first: a machine without the device is told so before anything else
     parent = None
     if resume is not None:
         parent = find_run(resume)
@@ -686,7 +692,7 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
     if info.get("command") != "pretrain":
         raise Rad2InputError(f"run {info['id']} is a {info.get('command')!r} run, not a pretrain run", field="generator")
     ckpt = _checkpoint(info)
-    gen = load_generator(ckpt).eval()
+    gen = load_generator(ckpt, device).eval()
     gen.check_sampling_args(cfg.candidates, cfg.sample_steps)
     ds, data = load_rl_data(dataset, cfg, seed)
     config = {"dataset": ds.ref, "generator_run": info["id"], "checkpoint": str(ckpt), **asdict(cfg),
@@ -699,7 +705,8 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
     backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
     with backend, start_run("rl", config=config, seed=seed, parents=parents, argv=argv) as run:
         (run.path / "split.json").write_text(json.dumps({k: v for k, v in data.items() if k != "clips"}))
-        rec = RLRecipe(ds.ref, info["id"], cfg, seed, run, on_event, backend=backend, dataset_path=str(ds.path))
+        rec = RLRecipe(ds.ref, info["id"], cfg, seed, run, on_event, backend=backend, dataset_path=str(ds.path),
+                       device=device)
         emit(on_event, "status", text=f"packing {sum(len(v) for k, v in data.items() if k != 'clips')} clips")
         rec.setup(data, gen, ckpt)
         if parent is not None:
