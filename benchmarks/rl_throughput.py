@@ -10,7 +10,9 @@ head (``disc_init="head"``: no supervised scorer to train first).
     RAD2_HOME=... python benchmarks/rl_throughput.py --dataset demo-curated --generator PRETRAIN_RUN \
         [--setups local ray:1 ray:2] [--clips-per-task 8]
 
-Set OMP_NUM_THREADS=1 so that ``local`` uses one core like one Ray worker.
+Set OMP_NUM_THREADS=1 so that ``local`` uses one core like one Ray worker. ``--device
+cuda`` runs the networks on a GPU (``rad2 rl --device``); ``policy_bound`` then times the
+policy there and leaves out the CPU's matmul and FMA figures.
 
 ``policy_bound`` (per setup, from its last checkpoints): what the policy alone costs and
 the most this CPU could give. The generator's sampling plus the discriminator's scoring of
@@ -51,6 +53,7 @@ def main() -> None:
     ap.add_argument("--clips-per-task", type=int, default=8)
     ap.add_argument("--setups", nargs="+", default=["local"])
     ap.add_argument("--warmup", type=int, default=1)
+    ap.add_argument("--device", default="cpu", help="where the networks run: cpu or cuda[:N]")
     a = ap.parse_args()
     results = [run_setup(a, s) for s in a.setups]
     out = {"setups": results}
@@ -73,7 +76,8 @@ def run_setup(a, setup: str) -> dict:
     backend, _, workers = setup.partition(":")
     cfg = RLConfig(batches=a.batches, clips_per_batch=a.clips_per_batch, group_size=a.group_size, candidates=a.M,
                    sample_steps=a.K, eval_every=10**6, baselines=False, val_clips=2, eval_clips=2, disc_init="head",
-                   backend=backend, workers=int(workers) if workers else None, clips_per_task=a.clips_per_task)
+                   backend=backend, workers=int(workers) if workers else None, clips_per_task=a.clips_per_task,
+                   device=a.device)
     run_id, _, _ = train_rl(a.dataset, a.generator, cfg, seed=0)
     m = read_metrics(find_run(run_id)["path"])
     m = m[(m.step > a.warmup) & (m.step <= a.batches)]
@@ -86,8 +90,9 @@ def run_setup(a, setup: str) -> dict:
     by_step = lambda name: m[m.name == name].set_index("step").value  # noqa: E731
     collect = by_step("time/collect_s")
     bound = policy_bound(find_run(run_id)["path"], a.M, a.K, stat("rollout/decisions")["median"],
-                         float((collect * by_step("rollout/env_steps_per_s")).median()), float(collect.median()))
-    return {"setup": setup, "run": run_id, "B": a.clips_per_batch * a.group_size, "M": a.M, "K": a.K,
+                         float((collect * by_step("rollout/env_steps_per_s")).median()), float(collect.median()),
+                         device=a.device)
+    return {"setup": setup, "run": run_id, "device": a.device, "B": a.clips_per_batch * a.group_size, "M": a.M, "K": a.K,
             "h_reuse": cfg.h_reuse, "clips_per_task": a.clips_per_task,
             "collect_env_steps_per_s": stat("rollout/env_steps_per_s"), "collect_s": stat("time/collect_s"),
             "disc_update_s": stat("time/disc_update_s"), "gen_update_s": stat("time/gen_update_s"),
@@ -96,7 +101,7 @@ def run_setup(a, setup: str) -> dict:
 
 
 def policy_bound(run_path, M: int, K: int, decisions: float, env_steps: float, collect_s: float, batch: int = 64,
-                 repeats: int = 5) -> dict:
+                 repeats: int = 5, device: str = "cpu") -> dict:
     """The policy's cost per collection batch and this CPU's floor for it (module docstring).
     decisions, env_steps, collect_s: medians per batch of the run at ``run_path``."""
     import sys
@@ -111,8 +116,9 @@ def policy_bound(run_path, M: int, K: int, decisions: float, env_steps: float, c
     from generator_throughput import model_flops, random_obs, timed
 
     ck = Path(run_path) / "checkpoints"
-    gen, disc = load_model(ck / "generator_last.safetensors").eval(), load_model(ck / "discriminator_last.safetensors").eval()
-    obs = random_obs(batch, gen.obs_cfg, gen.bev_cfg, "cpu")
+    gen = load_model(ck / "generator_last.safetensors", device).eval()
+    disc = load_model(ck / "discriminator_last.safetensors", device).eval()
+    obs = random_obs(batch, gen.obs_cfg, gen.bev_cfg, "cpu")  # on the CPU, as the simulator hands them over
     g = torch.Generator().manual_seed(0)
 
     def decide():
@@ -120,20 +126,23 @@ def policy_bound(run_path, M: int, K: int, decisions: float, env_steps: float, c
 
     with torch.inference_mode():
         flop_per_decision = model_flops(decide) / batch
-        t_batch = timed(decide, repeats, "cpu")
+        t_batch = timed(decide, repeats, device)
+    policy_s = decisions / batch * t_batch
+    out = {"threads": torch.get_num_threads(), "gflop_per_decision": round(flop_per_decision / 1e9, 4),
+           "decision_batch_s": round(t_batch, 4), "policy_s_per_batch": round(policy_s, 2),
+           "policy_share_of_collect": round(policy_s / collect_s, 3), "env_steps_per_batch": round(env_steps)}
+    if device != "cpu":  # the CPU's arithmetic limits say nothing about a GPU's
+        return out
+    with torch.inference_mode():
         x, w = torch.randn(1024, 1024), torch.randn(1024, 1024)
         matmul = 2 * 1024**3 / timed(lambda: x @ w, 20, "cpu")
     peak = fma_peak_gflop_per_s(torch.get_num_threads()) * 1e9
     floor_s = decisions * flop_per_decision / matmul
-    policy_s = decisions / batch * t_batch
-    return {"threads": torch.get_num_threads(), "gflop_per_decision": round(flop_per_decision / 1e9, 4),
-            "decision_batch_s": round(t_batch, 4), "matmul_gflop_per_s": round(matmul / 1e9, 1),
+    return {**out, "matmul_gflop_per_s": round(matmul / 1e9, 1),
             "achieved_over_matmul": round(flop_per_decision * batch / t_batch / matmul, 3),
-            "policy_s_per_batch": round(policy_s, 2), "policy_share_of_collect": round(policy_s / collect_s, 3),
-            "policy_floor_s_per_batch": round(floor_s, 2), "env_steps_per_batch": round(env_steps),
-            "env_steps_per_s_ceiling": round(env_steps / floor_s, 1), "fma_peak_gflop_per_s": round(peak / 1e9, 1),
+            "policy_floor_s_per_batch": round(floor_s, 2), "env_steps_per_s_ceiling": round(env_steps / floor_s, 1),
+            "fma_peak_gflop_per_s": round(peak / 1e9, 1),
             "env_steps_per_s_at_fma_peak": round(env_steps / (decisions * flop_per_decision / peak), 1)}
-
 
 if __name__ == "__main__":
     main()
