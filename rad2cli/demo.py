@@ -70,9 +70,8 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
     events of the step (passed on to ingest, pretrain, eval, curate, rl and ablate)."""
     from rad2cli.evaluate import EvalConfig, evaluate
     from rad2cli.ingest import ingest_synthetic
-    from rad2cli.pretrain import PretrainConfig, pretrain
-
     from rad2cli.models.device import resolve_device
+    from rad2cli.pretrain import PretrainConfig, pretrain
 
     def stage(name: str) -> None:
         emit(on_event, "stage", name=name, total=None, unit="")
@@ -89,8 +88,8 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
     prun = pretrain(ds.ref, pcfg, seed=seed, on_event=on_event)
     out["pretrain"] = prun
     stage(f"eval of {prun}")
-    erun, ol, cl = evaluate(prun, ds.ref, clips=cfg.eval_clips, cfg=EvalConfig(candidates=cfg.candidates, device=dev), seed=seed,
-                            on_event=on_event)
+    erun, ol, cl = evaluate(prun, ds.ref, clips=cfg.eval_clips, cfg=EvalConfig(candidates=cfg.candidates, device=dev),
+                            seed=seed, on_event=on_event)
     out.update(eval=erun, open_loop=ol, closed_loop=cl)
     if "curate" not in cfg.stages:
         return out
@@ -99,8 +98,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
     stage(f"curate {ds.ref} with {prun}")
     crun, cds, _, rep = curate(ds.ref, prun, CurateConfig(rollouts=cfg.curate_rollouts, candidates=cfg.curate_candidates,
                                                           eval_clips=cfg.curate_eval_clips, device=dev),
-                                seed=seed,
-                                on_event=on_event)
+                                seed=seed, on_event=on_event)
     out.update(curate=crun, curated=cds.ref, curation=rep)
     if "rl" not in cfg.stages:
         return out
