@@ -43,3 +43,16 @@ def resolve_device(name: str):
             raise Rad2InputError(f"--device {name}: this machine has {n} CUDA device(s), cuda:0..cuda:{n - 1}",
                                  field="device")
     return dev
+
+
+def to_device(device, *xs):
+    """Each of ``xs`` (tensors, Observations or None) on ``device``: the models' entry points
+    move their inputs with it. Already there, a value is returned as it is (no copy, no new
+    Observation), so the CPU path is untouched."""
+    return tuple(x if x is None or _device_of(x) == device else x.to(device) for x in xs)
+
+
+def _device_of(x):
+    from rad2cli.sim.types import Observation
+
+    return x.bev.device if isinstance(x, Observation) else x.device

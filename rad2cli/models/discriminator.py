@@ -29,6 +29,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from rad2cli.models.device import to_device
 from rad2cli.models.encoders import (
     NUM_FOURIER,
     POS_SCALE_M,
@@ -165,10 +166,8 @@ class Discriminator(nn.Module):
     def logits(self, obs: Observation, traj: torch.Tensor) -> torch.Tensor:
         """Pre-sigmoid scores (B, M), computed on the model's device and returned on the
         observation's (rad2cli.models.device)."""
-        home, dev = obs.bev.device, self.t_s.device
-        if home != dev:
-            obs = obs.to(dev)
-        traj = traj.to(dev)
+        home = obs.bev.device
+        obs, traj = to_device(self.t_s.device, obs, traj)
         return self.logits_from_scene(self.encode_scene(obs), obs, traj).to(home)
 
     def forward(self, obs: Observation, traj: torch.Tensor) -> torch.Tensor:

@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from rad2cli.errors import Rad2InputError
+from rad2cli.models.device import to_device
 from rad2cli.models.encoders import ModelConfig, MultiheadCrossAttention, SceneEncoder, check_observation, mlp
 from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig
 
@@ -174,11 +175,8 @@ class Generator(nn.Module):
         B, tp = target.shape[0], self.num_waypoints
         if target.shape != (B, tp, 2):
             raise ValueError(f"target shape {tuple(target.shape)} is not (B, {tp}, 2)")
-        home, dev = obs.bev.device, self.alpha_bar.device
-        if home != dev:  # inputs on the caller's device, the loss back on it (rad2cli.models.device)
-            obs, target = obs.to(dev), target.to(dev)
-            target_mask = None if target_mask is None else target_mask.to(dev)
-            weight = None if weight is None else weight.to(dev)
+        home = obs.bev.device  # inputs moved to the model's device, the loss back to the caller's
+        obs, target, target_mask, weight = to_device(self.alpha_bar.device, obs, target, target_mask, weight)
         if target_mask is None:
             target_mask = torch.ones(B, tp, dtype=torch.bool, device=target.device)
         n = self.cfg.il_draws_per_scene
@@ -257,15 +255,14 @@ class Generator(nn.Module):
             num_candidates = int(noise.shape[1])
         k = self.check_sampling_args(self.cfg.num_candidates if num_candidates is None else num_candidates, num_steps)
         home = obs.bev.device
-        if home != self.alpha_bar.device:
-            obs = obs.to(self.alpha_bar.device)
+        obs, noise = to_device(self.alpha_bar.device, obs, noise)
         ctx = self.scene_context(obs)
         B = obs.batch_size
         if noise is None:
             noise = self.initial_noise(B, num_candidates or self.cfg.num_candidates, generator)
         elif noise.shape[0] != B or noise.shape[2:] != (self.num_waypoints, 2):
             raise ValueError(f"noise shape {tuple(noise.shape)} is not (B, M, {self.num_waypoints}, 2)")
-        z = noise.to(device=ctx.tokens.device, dtype=ctx.tokens.dtype)
+        z = noise.to(ctx.tokens.dtype)
         steps = ddim_timesteps(self.cfg.train_steps, k)
         clip = self.cfg.x0_clip
         for i, t in enumerate(steps):

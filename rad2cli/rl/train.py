@@ -92,9 +92,11 @@ class RLRecipe:
     """setup → (collect → update_discriminator → update_generator → evaluate)* → finish."""
 
     def __init__(self, dataset: str, generator_run: str, cfg: RLConfig, seed: int, run, on_event=None, *,
-                 backend=None, dataset_path: str | None = None, device=None):
+                 backend=None, dataset_path: str | None = None):
+        from rad2cli.models.device import resolve_device
+
         self.cfg, self.seed, self.run, self.on_event = cfg, seed, run, on_event
-        self.device = device if device is not None else torch.device("cpu")  # train_rl resolves cfg.device
+        self.device = resolve_device(cfg.device)
         self.dataset_ref, self.generator_run = dataset, generator_run
         self.backend, self.dataset_path, self.disc_arch = backend, dataset_path, None
         self.gen_ref = None  # the generator's weights in Ray's object store, put again only when they change
@@ -705,8 +707,7 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
     backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
     with backend, start_run("rl", config=config, seed=seed, parents=parents, argv=argv) as run:
         (run.path / "split.json").write_text(json.dumps({k: v for k, v in data.items() if k != "clips"}))
-        rec = RLRecipe(ds.ref, info["id"], cfg, seed, run, on_event, backend=backend, dataset_path=str(ds.path),
-                       device=device)
+        rec = RLRecipe(ds.ref, info["id"], cfg, seed, run, on_event, backend=backend, dataset_path=str(ds.path))
         emit(on_event, "status", text=f"packing {sum(len(v) for k, v in data.items() if k != 'clips')} clips")
         rec.setup(data, gen, ckpt)
         if parent is not None:

@@ -99,8 +99,8 @@ def test_on_the_cpu_the_boundary_changes_nothing(tiny, make_obs):
     g1, g2 = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
     with torch.inference_mode():
         a = gen.sample(obs, 4, 3, generator=g1)
-        ctx_free = gen.sample(obs.to("cpu"), 4, 3, generator=g2)
-        assert torch.equal(a, ctx_free) and a.device.type == "cpu"
+        again = gen.sample(obs.to("cpu"), 4, 3, generator=g2)
+        assert torch.equal(a, again) and a.device.type == "cpu"
         s = disc.logits(obs, a)
         assert torch.equal(s, disc.logits_from_scene(disc.encode_scene(obs), obs, a))
 
