@@ -16,8 +16,8 @@ import pyarrow.parquet as pq
 
 from rad2cli.data.clip import Clip
 from rad2cli.data.integrity import manifest_intact
-from rad2cli.data.layout import (DEFAULT_CHUNK_CLIPS, MANIFEST, SUBSETS, TABLES, check_manifest, check_subset_name,
-                                 hash_table)
+from rad2cli.data.layout import (DEFAULT_CHUNK_CLIPS, MANIFEST, SUBSETS, check_manifest, check_subset_name,
+                                 clip_tables, hash_group, hash_table)
 from rad2cli.data.parquet_io import READ_ERRORS, open_parquet, parquet_error, read_table
 from rad2cli.data.schema import SCHEMA_VERSION, SCHEMAS, check_table_schema, tables_to_clips
 from rad2cli.errors import Rad2InputError
@@ -50,6 +50,8 @@ class Dataset:
                 f"schema version {self.manifest['schema_version']} is not supported (expected {SCHEMA_VERSION})",
                 file=mpath, field="schema_version",
             )
+        self.tables = clip_tables(self.manifest)
+        """The clip tables of this version (``signals`` among them where a clip has one)."""
         self._files: dict[str, pq.ParquetFile] = {}
         self._clips_df: pd.DataFrame | None = None
         self._pos: dict[str, int] | None = None
@@ -147,11 +149,11 @@ class Dataset:
         and the extra tables); raise :class:`Rad2InputError` naming the first file that does not match."""
         top = hashlib.sha256()
         want = self.manifest.get("table_hashes") or {}
-        for t in TABLES:
+        for t in self.tables:
             f = self._file(t)
             h = hashlib.sha256()
             for i in range(f.metadata.num_row_groups):
-                hash_table(h, self._read_group(t, i).cast(SCHEMAS[t]))
+                hash_group(h, t, self._read_group(t, i).cast(SCHEMAS[t]))
             if h.hexdigest() != want.get(t):
                 raise Rad2InputError(f"{t} table does not match its hash in the manifest",
                                      file=self.path / f"{t}.parquet", field="table_hashes")
@@ -223,12 +225,15 @@ class Dataset:
         k = self._chunk()
         rows = df.iloc[g * k:(g + 1) * k]
         tracks, mp = self._read_group("tracks", g), self._read_group("map", g)
+        sig = self._read_group("signals", g) if "signals" in self.tables else None
         if ids is not None:
             rows = rows[rows["clip_id"].isin(ids)]
             sel = pa.array(ids, type=pa.string())
             tracks = tracks.filter(pc.is_in(tracks["clip_id"], value_set=sel))
             mp = mp.filter(pc.is_in(mp["clip_id"], value_set=sel))
-        return tables_to_clips(rows, tracks, mp, files={t: self.path / f"{t}.parquet" for t in TABLES})
+            sig = None if sig is None else sig.filter(pc.is_in(sig["clip_id"], value_set=sel))
+        return tables_to_clips(rows, tracks, mp, files={t: self.path / f"{t}.parquet" for t in self.tables},
+                               signals=sig)
 
     def clip(self, clip_id: str) -> Clip:
         """One clip by id (reads one row group of each table)."""

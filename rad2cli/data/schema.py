@@ -8,6 +8,8 @@ Tables (one row per):
   last valid step, in increasing step order (gaps inside kept with valid = false);
   steps outside are invalid.
 - ``map``: map element — clip_id, element_id, kind, xs, ys (lists of m)
+- ``signals`` (only where a clip has one): clip × traffic signal — see
+  :mod:`rad2cli.data.signals`
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import pandas as pd
 import pyarrow as pa
 
 from rad2cli.data.clip import MAP_KINDS, TRACK_KINDS, Clip, MapElement
+from rad2cli.data.signals import SIGNALS_SCHEMA, check_signals, rows_to_signals, signals_to_table
 from rad2cli.errors import Rad2InputError
 
 SCHEMA_VERSION = 1
@@ -48,7 +51,7 @@ MAP_SCHEMA = pa.schema([
     ("clip_id", pa.string()), ("element_id", pa.string()), ("kind", pa.string()),
     ("xs", pa.list_(pa.float64())), ("ys", pa.list_(pa.float64())),
 ])
-SCHEMAS = {"clips": CLIPS_SCHEMA, "tracks": TRACKS_SCHEMA, "map": MAP_SCHEMA}
+SCHEMAS = {"clips": CLIPS_SCHEMA, "tracks": TRACKS_SCHEMA, "map": MAP_SCHEMA, "signals": SIGNALS_SCHEMA}
 
 
 _CLIPS_FIELDS = ("clip_id", "dt", "num_steps", "ego_track_id")
@@ -100,12 +103,17 @@ def check_bounds(clip: Clip, file: object = None, *, files: dict | None = None) 
             if np.any(np.abs(pts - o) > MAX_ABS_COORD_M):
                 bad(f"element {m.element_id}: coordinates farther than {MAX_ABS_COORD_M:g} m from the clip's origin",
                     name, "map")
+    for sig in clip.signals:
+        for name, v, o in (("stop_x", sig.stop_x, ox), ("stop_y", sig.stop_y, oy)):
+            if not abs(v - o) <= MAX_ABS_COORD_M:
+                bad(f"signal {sig.signal_id}: stop point farther than {MAX_ABS_COORD_M:g} m from the clip's origin",
+                    name, "signals")
 
 
 def validate_clip(clip: Clip, file: object = None, *, files: dict | None = None) -> None:
     """Check units, ranges and structure; raise :class:`Rad2InputError` naming the field.
 
-    ``files``: table name ("clips", "tracks", "map") → the file it was read from, so an
+    ``files``: table name ("clips", "tracks", "map", "signals") → the file it was read from, so an
     error names the table the bad value lives in; ``file`` stands in for any not given."""
     cid = clip.clip_id
     files = files or {}
@@ -143,11 +151,13 @@ def validate_clip(clip: Clip, file: object = None, *, files: dict | None = None)
             bad(f"element {m.element_id}: xs and ys must be non-empty and of equal length", "xs", "map")
         if not (np.all(np.isfinite(m.xs)) and np.all(np.isfinite(m.ys))):
             bad(f"element {m.element_id}: NaN or infinite coordinates", "xs", "map")
+    check_signals(clip, files.get("signals", file))
     check_bounds(clip, file, files=files)
 
 
 def clips_to_tables(clips: list[Clip]) -> dict[str, pa.Table]:
-    """Dense in-memory clips -> the three tables (rows of each clip contiguous)."""
+    """Dense in-memory clips -> the clip tables (rows of each clip contiguous), ``signals``
+    included (empty when no clip has one; the writer then leaves it out)."""
     crow = {k: [] for k in CLIPS_SCHEMA.names}
     tparts, mrow = [], {k: [] for k in MAP_SCHEMA.names}
     for c in clips:
@@ -183,6 +193,7 @@ def clips_to_tables(clips: list[Clip]) -> dict[str, pa.Table]:
         "tracks": pa.table({k: pa.array(tracks[k], type=TRACKS_SCHEMA.field(k).type) for k in TRACKS_SCHEMA.names},
                            schema=TRACKS_SCHEMA),
         "map": pa.table(mrow, schema=MAP_SCHEMA),
+        "signals": signals_to_table(clips),
     }
 
 
@@ -200,9 +211,10 @@ def check_table_schema(table: pa.Table, name: str, file: object) -> None:
 
 
 def tables_to_clips(clips_df: pd.DataFrame, tracks: pa.Table, map_tbl: pa.Table, file: object = None, *,
-                    files: dict | None = None) -> list[Clip]:
+                    files: dict | None = None, signals: pa.Table | None = None) -> list[Clip]:
     """Rebuild dense clips from table rows (any subset of clips; the tracks need not be
-    grouped, but each track's rows come in increasing step order).
+    grouped, but each track's rows come in increasing step order). ``signals``: rows of the
+    signals table (None: the dataset has none).
 
     ``files``: table name → file read, for errors (as in :func:`validate_clip`)."""
     files = files or {}
@@ -211,6 +223,14 @@ def tables_to_clips(clips_df: pd.DataFrame, tracks: pa.Table, map_tbl: pa.Table,
     mdf = map_tbl.to_pandas()
     t_groups = dict(tuple(tdf.groupby("clip_id", sort=False))) if len(tdf) else {}
     m_groups = dict(tuple(mdf.groupby("clip_id", sort=False))) if len(mdf) else {}
+    sdf = signals.to_pandas() if signals is not None else None
+    s_groups = dict(tuple(sdf.groupby("clip_id", sort=False))) if sdf is not None and len(sdf) else {}
+    if sdf is not None and sdf["clip_id"].isna().any():
+        raise Rad2InputError("null value in the signals table", file=files.get("signals", file), field="clip_id")
+    orphan = set(s_groups) - set(clips_df["clip_id"])
+    if orphan:
+        raise Rad2InputError("signals rows name a clip the clips table does not hold", file=files.get("signals", file),
+                             clip=sorted(orphan)[0], field="clip_id")
     out = []
     for col in ("clip_id", "source", "scenario", "dt", "num_steps", "ego_track_id"):
         if clips_df[col].isna().any():
@@ -260,6 +280,7 @@ def tables_to_clips(clips_df: pd.DataFrame, tracks: pa.Table, map_tbl: pa.Table,
             clip_id=str(cid), source=str(row.source), scenario=str(row.scenario), dt=float(row.dt),
             ego_track_id=str(row.ego_track_id), track_ids=np.asarray(tids, dtype=object), kinds=kinds,
             valid=valid, map=elems, **arrs,
+            signals=rows_to_signals(s_groups.get(cid), T, str(cid), files.get("signals", file)),
         )
         validate_clip(clip, file=file, files=files)
         out.append(clip)

@@ -4,7 +4,8 @@ For every version folder the check goes, cheapest first:
 
 1. ``manifest.json`` parses, has the fields readers rely on, and matches its own
    ``manifest_sha256`` (versions written before it existed: parsed only).
-2. Each file the version hash covers (clips, tracks, map, extra tables, subsets.json):
+2. Each file the version hash covers (clips, tracks, map, signals where recorded, extra
+   tables, subsets.json):
    its bytes against ``file_sha256``. Equal bytes mean equal content, so the table
    hashes recorded in the manifest stand for it without decoding.
 3. A file whose bytes differ, that has no recorded byte hash (older versions), or
@@ -29,7 +30,8 @@ from pathlib import Path
 from rad2cli.data.integrity import FILE_HASHES, file_sha256, manifest_intact
 from rad2cli.data.parquet_io import READ_ERRORS, open_parquet, parquet_error, read_table
 from rad2cli.data.schema import SCHEMAS
-from rad2cli.data.store import MANIFEST, SUBSETS, TABLES, check_manifest, hash_table, list_versions, parse_ref
+from rad2cli.data.layout import clip_tables, hash_group
+from rad2cli.data.store import MANIFEST, SUBSETS, check_manifest, hash_table, list_versions, parse_ref
 from rad2cli.errors import Rad2InputError
 from rad2cli.paths import check_name, datasets_dir, is_inside
 
@@ -96,7 +98,7 @@ def _table_digest(p: Path, table: str) -> bytes:
             group = group.cast(SCHEMAS[table])
         except READ_ERRORS as e:
             raise Rad2InputError(f"{table} table does not fit the schema: {e}".splitlines()[0][:300], file=p) from None
-        hash_table(h, group)
+        hash_group(h, table, group)
     return h.digest()
 
 
@@ -107,15 +109,16 @@ def _check_file(path: Path, name: str, m: dict, deep: bool = False) -> tuple[str
     if not p.is_file():
         return "unreadable", "missing", None
     stem = name.removesuffix(".parquet")
+    tables = clip_tables(m)
     recorded = (m.get(FILE_HASHES) or {}).get(name)
-    want = (m.get("table_hashes") or {}).get(stem) if stem in TABLES else None
+    want = (m.get("table_hashes") or {}).get(stem) if stem in tables else None
     bytes_ok = recorded is not None and file_sha256(p) == recorded
-    if bytes_ok and stem in TABLES and want and not deep:
+    if bytes_ok and stem in tables and want and not deep:
         return "intact", "bytes match file_sha256", bytes.fromhex(want)
     try:
         if name == SUBSETS:
             digest = json.dumps(json.loads(p.read_text()), sort_keys=True).encode()
-        elif stem in TABLES:
+        elif stem in tables:
             digest = _table_digest(p, stem)
         else:
             h = hashlib.sha256()
@@ -138,7 +141,7 @@ def _check_file(path: Path, name: str, m: dict, deep: bool = False) -> tuple[str
 
 def _version_digest(m: dict, digests: dict[str, bytes]) -> str:
     top = hashlib.sha256()
-    for t in TABLES:
+    for t in clip_tables(m):
         top.update(digests[f"{t}.parquet"])
     if SUBSETS in digests:
         top.update(digests[SUBSETS])
@@ -159,7 +162,7 @@ def verify_version(path: Path, deep: bool = False) -> list[FileCheck]:
         return [FileCheck(label, MANIFEST, "unreadable", e.message, time.perf_counter() - t0)]
     t_manifest = time.perf_counter() - t0
     extra = [f"{check_name(t, 'table')}.parquet" for t in sorted(m.get("extra_tables") or [])]
-    files = [f"{t}.parquet" for t in TABLES] + extra + ([SUBSETS] if (path / SUBSETS).is_file() else [])
+    files = [f"{t}.parquet" for t in clip_tables(m)] + extra + ([SUBSETS] if (path / SUBSETS).is_file() else [])
     out, digests = [], {}
     for name in files:
         t1 = time.perf_counter()

@@ -2,7 +2,9 @@
 
 Clips are validated and streamed in chunks of ``chunk_clips`` into the three tables of a
 staging folder (:mod:`rad2cli.data.staging`): chunk ``i`` is row group ``i`` of every
-table, and each table's hash runs over its row groups as written. The version is the
+table, and each table's hash runs over its row groups as written. The ``signals`` table
+is opened at the first chunk that has a signal (earlier chunks get empty row groups), so
+a dataset without signals has no such file. The version is the
 hash over the table hashes, the subsets and the extra tables; the manifest is sealed and
 the folder renamed into place, so a crash or Ctrl-C never leaves a partial version.
 """
@@ -24,7 +26,8 @@ from rad2cli import __version__
 from rad2cli.data.clip import Clip
 from rad2cli.data.dataset import Dataset
 from rad2cli.data.integrity import FILE_HASHES, file_sha256, seal_manifest
-from rad2cli.data.layout import DEFAULT_CHUNK_CLIPS, MANIFEST, SUBSETS, TABLES, check_subset_name, hash_table
+from rad2cli.data.layout import (DEFAULT_CHUNK_CLIPS, MANIFEST, OPTIONAL_TABLES, SUBSETS, TABLES, check_subset_name,
+                                 hash_group, hash_table)
 from rad2cli.data.parquet_io import WRITE_OPTIONS, write_table
 from rad2cli.data.schema import SCHEMA_VERSION, SCHEMAS, clips_to_tables, validate_clip
 from rad2cli.data.staging import abandon, open_staging, owner_file
@@ -34,29 +37,50 @@ from rad2cli.paths import check_inside, check_name, datasets_dir, disk_full_erro
 
 
 class _ClipTables:
-    """The three clip tables of a staging folder being written, with their running hashes
-    and row counts. ``writing`` is the file a full disk is reported against."""
+    """The clip tables of a staging folder being written, with their running hashes and
+    row counts (``signals`` among them once a chunk had a signal). ``writing`` is the file
+    a full disk is reported against."""
 
     def __init__(self, tmp: Path):
         self.tmp = tmp
         self.writing = tmp
         self.writers: dict[str, pq.ParquetWriter] = {}
-        self.hashes = {t: hashlib.sha256() for t in TABLES}
-        self.counts = {t: 0 for t in TABLES}
+        self.hashes: dict = {}
+        self.counts: dict[str, int] = {}
+        self.chunks = 0
+
+    @property
+    def tables(self) -> tuple[str, ...]:
+        """The tables written, in hashing order (:func:`rad2cli.data.layout.clip_tables`)."""
+        return tuple(self.writers)
+
+    def _open(self, t: str) -> None:
+        self.writing = self.tmp / f"{t}.parquet"
+        self.writers[t] = pq.ParquetWriter(self.writing, SCHEMAS[t], compression="zstd", **WRITE_OPTIONS)
+        self.hashes[t] = hashlib.sha256()
+        self.counts[t] = 0
 
     def open(self) -> None:
         for t in TABLES:
-            self.writing = self.tmp / f"{t}.parquet"
-            self.writers[t] = pq.ParquetWriter(self.writing, SCHEMAS[t], compression="zstd", **WRITE_OPTIONS)
+            self._open(t)
+
+    def _write(self, t: str, table: pa.Table) -> None:
+        self.writing = self.tmp / f"{t}.parquet"
+        # One row group per chunk in every table keeps clip -> row group trivial.
+        self.writers[t].write_table(table, row_group_size=max(table.num_rows, 1))
+        hash_group(self.hashes[t], t, table)
+        self.counts[t] += table.num_rows
 
     def flush(self, chunk: list[Clip]) -> None:
         tabs = clips_to_tables(chunk)
-        for t in TABLES:
-            self.writing = self.tmp / f"{t}.parquet"
-            # One row group per chunk in every table keeps clip -> row group trivial.
-            self.writers[t].write_table(tabs[t], row_group_size=max(tabs[t].num_rows, 1))
-            hash_table(self.hashes[t], tabs[t])
-            self.counts[t] += tabs[t].num_rows
+        for t in OPTIONAL_TABLES:
+            if tabs[t].num_rows and t not in self.writers:
+                self._open(t)
+                for _ in range(self.chunks):  # the chunks before: empty row groups
+                    self._write(t, SCHEMAS[t].empty_table())
+        for t in self.tables:
+            self._write(t, tabs[t])
+        self.chunks += 1
         chunk.clear()
 
     def close(self) -> None:
@@ -67,7 +91,7 @@ class _ClipTables:
     def top_hash(self):
         """The version hash so far: over each table's hash, in table order."""
         top = hashlib.sha256()
-        for t in TABLES:
+        for t in self.tables:
             top.update(self.hashes[t].digest())
         return top
 
@@ -109,7 +133,7 @@ def _write_extra_tables(tmp: Path, extra_tables: dict[str, pa.Table] | None, top
     """Write the extra tables beside the clip tables, by name, each hashed into ``top``."""
     for tname, table in sorted((extra_tables or {}).items()):
         check_name(tname, "table")
-        if tname in TABLES:
+        if tname in TABLES or tname in OPTIONAL_TABLES:
             raise Rad2InputError(f"extra table {tname!r} would replace a clip table", field="extra_tables")
         write_table(table, tmp / f"{tname}.parquet")
         h = hashlib.sha256()
@@ -132,7 +156,7 @@ def _manifest(name: str, version: str, out: _ClipTables, scenarios: dict[str, in
         "row_counts": out.counts,
         "scenarios": dict(sorted(scenarios.items())),
         "chunk_clips": chunk_clips,
-        "table_hashes": {t: out.hashes[t].hexdigest() for t in TABLES},
+        "table_hashes": {t: out.hashes[t].hexdigest() for t in out.tables},
         "rad2_version": __version__,
         **({"subsets": {k: len(v) for k, v in subsets.items()}} if subsets else {}),
         **({"extra_tables": sorted(extra_tables)} if extra_tables else {}),
@@ -147,7 +171,7 @@ def _seal_and_publish(out: _ClipTables, manifest: dict, subsets: dict[str, list[
     tmp = out.tmp
     if subsets:
         (tmp / SUBSETS).write_text(json.dumps(subsets, indent=1))
-    files = [f"{t}.parquet" for t in (*TABLES, *sorted(extra_tables or {}))] + ([SUBSETS] if subsets else [])
+    files = [f"{t}.parquet" for t in (*out.tables, *sorted(extra_tables or {}))] + ([SUBSETS] if subsets else [])
     manifest[FILE_HASHES] = {f: file_sha256(tmp / f) for f in files}  # bytes as written: verify's first check
     out.writing = tmp / MANIFEST
     (tmp / MANIFEST).write_text(json.dumps(seal_manifest(manifest), indent=2))

@@ -12,8 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rad2cli.data.clip import TRACK_KINDS, Clip, MapElement
+from rad2cli.data.clip import TRACK_KINDS, Clip, MapElement, TrafficSignal
 from rad2cli.data.schema import check_bounds
+from rad2cli.data.signals import check_signals, hold_states
 from rad2cli.errors import Rad2InputError
 
 DT = 0.1  # s, the workbench's fixed rate (10 Hz)
@@ -222,10 +223,13 @@ def build_clip(
     map_elements: Iterable[MapElement],
     field_names: Mapping[str, str] | None = None,
     dt: float = DT,
+    signals: Iterable[tuple[str, str, float, float, np.ndarray]] = (),
 ) -> Clip:
     """Check, resample to ``dt`` and assemble a Clip (adds the route).
 
     fields: the (N, T_src) arrays named in TRACK_FIELDS; valid (N, T_src); times (T_src,) s.
+    signals: (signal id, lane element id, stop x, stop y, states (T_src,) int) per traffic
+    signal; the states are held onto the grid (:func:`rad2cli.data.signals.hold_states`).
     field_names maps our field names to the source's for error messages.
     Refuses non-finite values on valid steps, clips shorter than MIN_DURATION_S, a
     missing ego or an ego without valid steps, and non-finite map coordinates.
@@ -276,6 +280,9 @@ def build_clip(
         length=out["length"], width=out["width"],
         valid=out_valid,
         map=tuple(elements) + (route,),
+        signals=tuple(TrafficSignal(str(sid), str(lane), float(x), float(y), hold_states(times, st, dt)[0])
+                      for sid, lane, x, y, st in signals),
     )
+    check_signals(clip, file)
     check_bounds(clip, file)  # here, not only in write_dataset, so the refusal names the source file
     return clip

@@ -5,6 +5,16 @@ track key, ``sample_rate`` = s per step, optional ``ts``), ``tracks[id]`` (``typ
 ``state`` with position (T, 3), heading (T,), velocity (T, 2), length/width (T,) or
 (T, 1), valid (T,)) and ``map_features[id]`` (``type``, ``polyline`` and/or
 ``polygon``). Pickles are loaded only through :mod:`rad2cli.safe_pickle`.
+
+Traffic lights (``dynamic_map_states[id]``, :func:`read_signals`) follow the layout of
+ScenarioNet's converters (metadriverse/scenarionet, ``converter/waymo/utils.py``
+``extract_dynamic_map_states`` and ``converter/nuplan/utils.py``
+``extract_traffic_light``): ``type`` "TRAFFIC_LIGHT", ``state.object_state`` a list of
+one state per step (WOMD's ``LANE_STATE_*`` names from the Waymo converter, MetaDrive's
+``TRAFFIC_LIGHT_RED/YELLOW/GREEN/UNKNOWN`` from nuPlan's, None where unobserved),
+``lane`` the controlled lane's map-feature id, ``stop_point`` [x, y(, z)] (None until
+the nuPlan converter saw the light) and ``metadata``. The nuScenes converter writes an
+empty dict: nuScenes records no signal states.
 """
 
 from __future__ import annotations
@@ -15,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from rad2cli.data.clip import Clip, MapElement
+from rad2cli.data.signals import state_index
 from rad2cli.data.sources import common
 from rad2cli.errors import Rad2InputError
 from rad2cli.safe_pickle import safe_load
@@ -101,9 +112,12 @@ def read_scenario(file: Path) -> Clip:
     swapped = is_vehicle & (np.nanmedian(stack["length"], 1) < np.nanmedian(stack["width"], 1))
     if swapped.any():
         stack["length"][swapped], stack["width"][swapped] = stack["width"][swapped], stack["length"][swapped].copy()
+    elems = read_map(features, file, clip_id)
     return common.build_clip(
         file=file, clip_id=clip_id, source=SOURCE, ego_track_id=ego, track_ids=ids, kinds=kinds, times=times,
-        fields=stack, valid=valid, map_elements=read_map(features, file, clip_id),
+        fields=stack, valid=valid, map_elements=elems,
+        signals=read_signals(sc.get("dynamic_map_states") or {}, num_steps, {m.element_id for m in elems}, file,
+                             clip_id),
         field_names={"x": "state.position", "y": "state.position", "yaw": "state.heading",
                      "vx": "state.velocity", "vy": "state.velocity", "length": "state.length",
                      "width": "state.width", "time": "metadata.ts", "valid": "state.valid"},
@@ -152,6 +166,35 @@ def read_map(features: Mapping, file: Path, clip_id: str) -> list[MapElement]:
             if ring is not None:
                 out.append(MapElement(f"crosswalk_{fid}", "crosswalk", *common.close_ring(*ring, repeat_first=True)))
     return out + (outlines or lane_polys)
+
+
+def read_signals(states: Mapping, num_steps: int, element_ids: set[str], file: Path, clip_id: str) -> list[tuple]:
+    """(signal id, lane element id, stop x, stop y, states (T,)) per ``TRAFFIC_LIGHT`` entry of
+    ``dynamic_map_states`` (see the module docstring). A light without a stop point is
+    left out (nothing places it); a state list of the wrong length, an unknown state
+    name or a non-numeric stop point is refused."""
+    if not isinstance(states, Mapping):
+        raise Rad2InputError("scenarionet: dynamic_map_states is not a dict", file=file, clip=clip_id,
+                             field="dynamic_map_states")
+    out = []
+    for sid, light in states.items():
+        where = f"dynamic_map_states.{sid}"
+        if not isinstance(light, Mapping) or str(light.get("type", "TRAFFIC_LIGHT")) != "TRAFFIC_LIGHT":
+            continue
+        seq = (light.get("state") or {}).get("object_state") if isinstance(light.get("state"), Mapping) else None
+        if seq is None or isinstance(seq, (str, bytes)) or len(seq) != num_steps:
+            raise Rad2InputError(f"scenarionet: state.object_state must list {num_steps} states", file=file,
+                                 clip=clip_id, field=where + ".state.object_state")
+        codes = np.array([state_index(v, file=file, clip=clip_id, field=where + ".state.object_state")
+                          for v in seq], np.int8)
+        if light.get("stop_point") is None:
+            continue
+        pt = _points([light["stop_point"]], file, clip_id, where + ".stop_point")
+        if pt is None:
+            continue
+        lane = f"lane_{light.get('lane')}"
+        out.append((str(sid), lane if lane in element_ids else "", float(pt[0][0]), float(pt[1][0]), codes))
+    return out
 
 
 def _closed(xs: np.ndarray, ys: np.ndarray, tol_m: float = 0.5) -> bool:

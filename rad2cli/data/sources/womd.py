@@ -5,7 +5,9 @@ masked CRC-32C of the payload; CRC-32C by ``google-crc32c``, a pure-Python fallb
 the wheel is missing) and the ``waymo.open_dataset.Scenario`` message, decoded by the
 ``protobuf`` library with classes built from the public schema
 (:mod:`rad2cli.data.sources.womd_proto`). WOMD has no drivable-area polygons, so none
-are emitted.
+are emitted. Traffic signals come from ``dynamic_map_states`` (one per step, each a list of
+``TrafficSignalLaneState``: lane, state, stop point): a signal per controlled lane, its
+state 0 ("unknown") at the steps that do not list it.
 """
 
 from __future__ import annotations
@@ -155,10 +157,32 @@ def read_scenario(payload: bytes, *, file: object = None, record: int = 0) -> Cl
     valid = np.asarray([[st.valid for st in tr.states] for tr in tracks], bool).reshape(len(tracks), times.size)
     values = values.reshape(len(tracks), times.size, len(names))
     flds = {ours: values[:, :, j] for j, ours in enumerate(_STATE_FIELDS.values())}
+    elems = _read_map(sc)
     return common.build_clip(
         file=file, clip_id=clip_id, source=SOURCE, ego_track_id=ids[sdc], track_ids=ids, kinds=kinds,
-        times=times, fields=flds, valid=valid, map_elements=_read_map(sc), field_names=_FIELD_NAMES,
+        times=times, fields=flds, valid=valid, map_elements=elems, field_names=_FIELD_NAMES,
+        signals=_read_signals(sc, times.size, {m.element_id for m in elems}, file=file, clip=clip_id),
     )
+
+
+def _read_signals(sc, num_steps: int, element_ids: set[str], *, file: object, clip: str) -> list[tuple]:
+    """(signal id, lane element id, stop x, stop y, states (T,)) per lane the dynamic map
+    states list. The stop point is the last one recorded; a state outside the enum is refused."""
+    states: dict[str, np.ndarray] = {}
+    stops: dict[str, tuple[float, float]] = {}
+    for step, dms in enumerate(sc.dynamic_map_states[:num_steps]):
+        for ls in dms.lane_states:
+            key = str(ls.lane)
+            if not 0 <= ls.state <= 8:
+                raise Rad2InputError(f"womd: lane state {ls.state} outside 0..8", file=file, clip=clip,
+                                     field=f"dynamic_map_states[{step}].lane_states.state")
+            states.setdefault(key, np.zeros(num_steps, np.int8))[step] = ls.state
+            stops[key] = (ls.stop_point.x, ls.stop_point.y)
+    out = []
+    for key, st in states.items():
+        lane = f"lane_center_{key}"
+        out.append((key, lane if lane in element_ids else "", *stops[key], st))
+    return out
 
 
 def _read_map(sc) -> list[MapElement]:
