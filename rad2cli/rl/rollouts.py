@@ -141,12 +141,12 @@ def merge_results(parts: list[RolloutResult], envs: list[np.ndarray], num_envs: 
             out[f.name] = vals[0]
             continue
         first = np.asarray(vals[0])
-        shape = (num_envs,) + ((num_steps,) if first.ndim == 2 else ())
+        shape = (num_envs,) + ((num_steps,) + first.shape[2:] if first.ndim >= 2 else ())
         fill = False if first.dtype == bool else (np.nan if first.dtype.kind == "f" else 0)
         a = np.full(shape, fill, dtype=first.dtype)
         for v, e in zip(vals, envs):
             v = np.asarray(v)
-            if v.ndim == 2:
+            if v.ndim >= 2:
                 a[e, :v.shape[1]] = v
             else:
                 a[e] = v

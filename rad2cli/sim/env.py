@@ -105,7 +105,8 @@ class RolloutResult:
     steps simulated), decisions (all) and replans (those taken early by asynchronous
     termination). Per step (B, T): ttc (s, capped at t_max_s; includes the start step),
     step_mask (True for the steps the policy drove: start < t ≤ last), step_collided,
-    step_off_road, step_progress / step_expert_progress (m since the start).
+    step_off_road, step_progress / step_expert_progress (m since the start); step_state
+    (B, T, 4) the simulated ego x, y, yaw, v (NaN outside the rollout: start ≤ t ≤ last).
     ``decision_log`` (:class:`rad2cli.sim.decisions.DecisionLog`) is filled by the
     rollout driver.
     """
@@ -131,6 +132,7 @@ class RolloutResult:
     step_expert_progress: np.ndarray | None = None
     ttc_front: np.ndarray | None = None
     """(B, T) TTC against agents ahead of the rear axle (``EnvConfig.ttc_front``), else None."""
+    step_state: np.ndarray | None = None
     decision_log: object | None = None
 
     @property
@@ -217,6 +219,7 @@ class BEVWarpEnv:
         self.step_off_road = np.zeros((B, Tm), bool)
         self.step_progress = np.full((B, Tm), np.nan)
         self.step_expert_progress = np.full((B, Tm), np.nan)
+        self.step_state = np.full((B, Tm, 4), np.nan)
         self.replans = np.zeros(B, np.int64)
         self.cut_short = np.zeros(B, bool)  # latched interval ended early (asynchronous termination)
         self.collided = np.zeros(B, bool)
@@ -360,6 +363,7 @@ class BEVWarpEnv:
             self.fault[a] |= fault
             self.collided[a] |= any_hit
         self.step_collided[a, t] = any_hit
+        self.step_state[a, t] = ego
         # TTC against the agents over the next T_max seconds
         dt = sc.dt
         L = int(round(self.cfg.t_max_s / dt)) + 1
@@ -409,5 +413,5 @@ class BEVWarpEnv:
             start=self.start.copy(), replans=self.replans.copy(), t_max_s=self.cfg.t_max_s, step_mask=mask,
             step_collided=self.step_collided.copy(), step_off_road=self.step_off_road.copy(),
             step_progress=self.step_progress.copy(), step_expert_progress=self.step_expert_progress.copy(),
-            ttc_front=None if self.ttc_front is None else self.ttc_front.copy(),
+            ttc_front=None if self.ttc_front is None else self.ttc_front.copy(), step_state=self.step_state.copy(),
         )

@@ -62,7 +62,12 @@ OPEN_LOOP_METRICS: tuple[MetricInfo, ...] = (
     MetricInfo("DCR", False, "fraction whose first collision is with a dynamic agent"),
     MetricInfo("SCR", False, "fraction whose first collision is with a static object"),
 )
-METRICS: dict[str, MetricInfo] = {m.name: m for m in CLOSED_LOOP_METRICS + OPEN_LOOP_METRICS}
+SIGNAL_METRICS: tuple[MetricInfo, ...] = (
+    MetricInfo("RLR", False, "fraction of rollouts (of clips with signals) that run a red light"),
+    MetricInfo("FSR", False, "fraction of rollouts (of clips with signals) that stand at a green the log drove through"),
+)
+"""Closed-loop columns only where some clip has traffic signals (:mod:`rad2cli.sim.signals`)."""
+METRICS: dict[str, MetricInfo] = {m.name: m for m in CLOSED_LOOP_METRICS + OPEN_LOOP_METRICS + SIGNAL_METRICS}
 """All metrics by name (CR has the same meaning and direction in both tables)."""
 
 _STATIC_KIND = AGENT_KINDS.index("static")

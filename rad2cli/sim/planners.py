@@ -13,7 +13,12 @@ batching.
 - ``pdm``: PDM-Closed-style rule planner: IDM speed fractions × lateral offsets on the
   route centreline; each proposal is simulated against constant-velocity forecasts of
   the agents and scored on collision, drivable area, time-to-collision, progress and
-  comfort; the best-scored proposal is chosen.
+  comfort; the best-scored proposal is chosen. A red signal on the route ahead (and a
+  yellow it can stop for comfortably) is a stationary leader at its stop line, as
+  PDM-Closed adds the red lights' lane connectors on its route to the occupancy map its
+  IDM proposals brake for (tuplan_garage ``PDMObservation.update``:
+  ``_get_traffic_light_geometries(traffic_light_data, route_lane_dict)``); the state seen
+  now is held over the horizon, as PDM does.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import numpy as np
 from rad2cli.errors import Rad2InputError
 from rad2cli.geometry import to_local
 from rad2cli.sim.collision import boxes_overlap
+from rad2cli.sim.signals import CAUTION, STOP
 
 
 class Planner(Protocol):
@@ -121,6 +127,10 @@ class PDMConfig:
     w_progress: float = 5.0
     w_ttc: float = 5.0
     w_comfort: float = 2.0
+    signal_lateral_m: float = 1.9
+    """A signal is on the route when its stop point lies this close to it (m), its lane along it."""
+    caution_decel_mps2: float = 3.0
+    """A yellow signal is stopped for when the ego can stop before its line within this (m/s²)."""
 
 
 class PDMClosedPlanner:
@@ -152,6 +162,7 @@ class PDMClosedPlanner:
         v_limit = np.maximum(log_top_speed(sc.ego_speed_log[s_idx], c.speed_spike_mps), c.min_speed_limit_mps)
         agents = env.agents.now(idx, env.t[idx])  # (P, N, 3), (P, N, 2), (P, N): logged or reactive
         lead_gap, lead_v = _lead(c, sc, s_idx, ego, agents, s0, po)
+        lead_gap, lead_v = _signal_leader(c, sc, s_idx, ego, env.t[idx], s0, lead_gap, lead_v)
         dist, speed, acc = _idm_profiles(c, ego[:, 3:4], pf, v_limit, lead_gap, lead_v, dt, H)
         xy, yaw = _paths(c, sc, s_idx, ego, s0, lat0, po, dist)
         score = _scores(c, sc, s_idx, ego, agents, xy, yaw, dist, speed, acc, dt)
@@ -195,6 +206,26 @@ def _lead(c: PDMConfig, sc, s_idx, ego, agents, s0, po) -> tuple[np.ndarray, np.
     lead_v = np.take_along_axis(np.broadcast_to(a_vlong[..., None], gaps.shape), lead[:, None], 1)[:, 0]
     lead_v = np.where(np.isfinite(lead_gap), np.maximum(lead_v, 0.0), 0.0)
     return lead_gap, lead_v
+
+
+def _signal_leader(c: PDMConfig, sc, s_idx, ego, t, s0, lead_gap, lead_v) -> tuple[np.ndarray, np.ndarray]:
+    """The lead (P, M) with the nearest signal to stop for ahead on the route put in as a
+    stationary leader at its stop line: red where the ego can still stop (``max_brake_mps2``),
+    yellow where it can stop comfortably (``caution_decel_mps2``). Gaps from the front bumper."""
+    sig = sc.signals
+    if sig is None or not sig.any:
+        return lead_gap, lead_v
+    K = sig.mask.shape[1]
+    step = np.minimum(np.asarray(t, np.int64), sig.cls.shape[2] - 1)
+    cls = sig.cls[s_idx[:, None], np.arange(K)[None], step[:, None]]  # (P, K)
+    on = sig.along_route[s_idx] & (np.abs(sig.route_lat[s_idx]) <= c.signal_lateral_m)
+    gap = sig.route_s[s_idx] - s0[:, None] - 0.5 * sc.ego_size[s_idx, 0:1]  # (P, K) m, front bumper to line
+    need = ego[:, 3:4] ** 2 / (2.0 * np.maximum(gap, 1e-3))  # deceleration to stop at the line
+    stop = on & (gap > 0) & (((cls == STOP) & (need <= c.max_brake_mps2))
+                             | ((cls == CAUTION) & (need <= c.caution_decel_mps2)))
+    g = np.where(stop, gap, np.inf).min(1)[:, None]  # (P, 1)
+    closer = g < lead_gap
+    return np.where(closer, g, lead_gap), np.where(closer, 0.0, lead_v)
 
 
 def _idm_profiles(c: PDMConfig, v_now, pf, v_limit, lead_gap, lead_v, dt: float,

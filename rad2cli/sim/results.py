@@ -2,6 +2,12 @@
 
 A rollout's ``group`` is its clip's objective: given by the caller (a curated subset
 says it) or hinted by the scenario family (:mod:`rad2cli.data.objectives`).
+
+Where some clip carries traffic signals the rollout table gains ``ran_red`` and
+``false_stop`` (1.0 / 0.0, NaN for the clips without signals; :mod:`rad2cli.sim.signals`)
+and the metrics table ``RLR`` and ``FSR``, their means over the rollouts of clips with
+signals (NaN when none has them). Scenes without signals get neither, so their tables
+are as they were.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from rad2cli.sim.env import RolloutResult
 from rad2cli.sim.metrics import CLOSED_LOOP_METRICS, METRICS, closed_loop_metrics
 from rad2cli.sim.rewards import RewardConfig, rollout_rewards
 from rad2cli.sim.scene import SceneBatch
+from rad2cli.sim.signals import SignalRules, signal_infractions
 
 GROUPS = ("safety", "efficiency", "other")
 
@@ -53,9 +60,24 @@ def rollout_table(scene: SceneBatch, res: RolloutResult, rewards: RewardConfig =
         "r_eff": rw["r_eff"],
         "reward": rw["total"],
     })
+    if scene.signals is not None and scene.signals.any and res.step_state is not None:
+        df["ran_red"], df["false_stop"] = signal_columns(scene, res)
     if planner is not None:
         df.insert(0, "planner", planner)
     return df
+
+
+def signal_columns(scene: SceneBatch, res: RolloutResult, rules: SignalRules = SignalRules()
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(ran_red, false_stop) per rollout (B,) as 1.0 / 0.0, NaN where the clip has no signal."""
+    s = np.asarray(res.scene_idx, np.int64)
+    T = res.step_state.shape[1]
+    start = res.start if res.start is not None else np.zeros(len(s), np.int64)
+    steps = res.step_mask | (np.arange(T)[None] == start[:, None])
+    red, stop = signal_infractions(res.step_state, steps, scene.ego_log[s, :T], scene.ego_valid[s, :T],
+                                   scene.signals, s, scene.dt, rules)
+    has = scene.signals.has(s)
+    return np.where(has, red, np.nan), np.where(has, stop, np.nan)
 
 
 def metrics_table(rollouts: pd.DataFrame, by: tuple[str, ...] = ("planner",)) -> pd.DataFrame:
@@ -73,6 +95,10 @@ def metrics_table(rollouts: pd.DataFrame, by: tuple[str, ...] = ("planner",)) ->
                 "at_fault": sub.at_fault.to_numpy(), "off_road": sub.off_road.to_numpy(), "rho": sub.rho.to_numpy(),
             }
             m = closed_loop_metrics(out)
+            for col, name in (("ran_red", "RLR"), ("false_stop", "FSR")):
+                if col in sub:
+                    v = sub[col].to_numpy(np.float64)
+                    m[name] = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
             rows.append({**dict(zip(keys, key)), "clips": part, "n": len(sub), **m,
                          "reward": float(sub.reward.mean())})
     return pd.DataFrame(rows)

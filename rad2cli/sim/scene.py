@@ -2,7 +2,8 @@
 
 S clips, N agent tracks (ego excluded, padded), T steps (padded to the longest clip),
 E static map elements cut into pieces of at most ``piece_length_m`` and resampled to P
-points, R route points at ``route_spacing_m``. World frame, float64.
+points, R route points at ``route_spacing_m``, the traffic signals
+(:class:`~rad2cli.sim.signals.SceneSignals`, K per clip). World frame, float64.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import numpy as np
 
 from rad2cli.data.clip import Clip
 from rad2cli.geometry import polyline_arclength, project_to_polylines, resample_polyline, wrap_angle
+from rad2cli.sim.signals import SceneSignals, pack_signals
 from rad2cli.sim.types import AGENT_KINDS, MAP_TOKEN_KINDS
 
 
@@ -59,6 +61,8 @@ class SceneBatch:
     route_len: np.ndarray  # (S,) number of real route points
     config: "SceneConfig" = field(default_factory=lambda: SceneConfig())
     _drivable: dict = field(default_factory=dict, repr=False)
+    signals: SceneSignals | None = None
+    """The clips' traffic signals (K = 0 when none has one)."""
 
     @property
     def num_clips(self) -> int:
@@ -212,10 +216,12 @@ def pack_scenes(clips: list[Clip] | tuple[Clip, ...], cfg: SceneConfig = SceneCo
     map_idx = {k: i for i, k in enumerate(MAP_TOKEN_KINDS)}
     map_pts, map_kind, map_mask = _pack_map([_map_pieces(c, cfg, map_idx) for c in clips], cfg.map_points)
     route, route_s, route_len = _pack_routes([_route_points(c, cfg.route_spacing_m) for c in clips])
+    tracks = _pack_tracks(clips)
     return SceneBatch(
         clips=clips, dt=float(clips[0].dt), num_steps=np.array([c.num_steps for c in clips]),
-        **_pack_tracks(clips), map_pts=map_pts, map_kind=map_kind, map_mask=map_mask,
+        **tracks, map_pts=map_pts, map_kind=map_kind, map_mask=map_mask,
         route=route, route_s=route_s, route_len=route_len, config=cfg,
+        signals=pack_signals(clips, route, route_s, tracks["ego_log"].shape[1]),
     )
 
 
