@@ -24,10 +24,10 @@ import cv2
 import numpy as np
 
 from rad2cli.sim.parallel import parallel_range
-from rad2cli.sim.types import BEV_CHANNELS
+from rad2cli.sim.types import BEV_CHANNELS, KNOWN_BEV_CHANNELS
 
 VELOCITY_CHANNELS = ("agent_vx", "agent_vy")
-OCCUPANCY_CHANNELS = tuple(c for c in BEV_CHANNELS if c not in VELOCITY_CHANNELS)
+OCCUPANCY_CHANNELS = tuple(c for c in KNOWN_BEV_CHANNELS if c not in VELOCITY_CHANNELS)
 VEL_ZERO = 128
 """uint8 code of 0 m/s."""
 VEL_SCALE = 4.0

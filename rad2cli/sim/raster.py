@@ -11,6 +11,8 @@ storage of :mod:`rad2cli.sim.bev_codec`:
   pedestrians and cyclists share a channel; lane boundaries include road edges;
   crosswalks are not drawn.
 - velocity: painted with hard edges inside each agent's box, so the value is exact there.
+- ``signal_stop`` (optional, :data:`~rad2cli.sim.types.OPTIONAL_BEV_CHANNELS`): the stop
+  lines of the signals red at the step, drawn like a map line.
 
 How it is fast (same pixels as drawing every polyline of the clip and box-filtering the
 whole canvas, which it replaced; ``tests/sim/test_bev.py`` and ``tests/sim/test_raster.py``
@@ -50,7 +52,7 @@ from rad2cli.sim.parallel import parallel_range
 from rad2cli.sim.raster_draw import RasterJob
 from rad2cli.sim.raster_map import ClipMap, RasterStyle, prepare_clip
 from rad2cli.sim.scene import SceneBatch
-from rad2cli.sim.types import BEV_CHANNELS, BEVConfig
+from rad2cli.sim.types import KNOWN_BEV_CHANNELS, BEVConfig
 
 __all__ = ["ClipMap", "RasterStyle", "prepare_clip", "rasterize", "rasterize_samples", "rasterize_steps"]
 
@@ -88,9 +90,9 @@ def rasterize_samples(scene: SceneBatch, scene_idx: np.ndarray, steps: np.ndarra
     scene_idx = np.broadcast_to(np.asarray(scene_idx, np.int64), steps.shape)
     poses = np.asarray(poses, np.float64).reshape(-1, 3)
     channels = tuple(cfg.channels)
-    unknown = [c for c in channels if c not in BEV_CHANNELS]
+    unknown = [c for c in channels if c not in KNOWN_BEV_CHANNELS]
     if unknown:
-        raise ValueError(f"raster channels {unknown} unknown; known: {BEV_CHANNELS}")
+        raise ValueError(f"raster channels {unknown} unknown; known: {KNOWN_BEV_CHANNELS}")
     ci = channel_index(channels)
     B, C, H, W = len(steps), len(channels), cfg.height_px, cfg.width_px
     out = np.zeros((B, C, H, W), np.uint8)

@@ -12,6 +12,7 @@ from rad2cli.geometry import box_corners
 from rad2cli.sim.bev_codec import OCCUPANCY_CHANNELS, VEL_SCALE, VEL_ZERO, VELOCITY_CHANNELS
 from rad2cli.sim.raster_canvas import FINE_VALUE, ONE, SHIFT, fill_vertices, reduction, view_radius
 from rad2cli.sim.raster_map import ClipMap
+from rad2cli.sim.signals import STOP
 from rad2cli.sim.types import AGENT_KINDS
 
 _VEHICLE_KINDS = (AGENT_KINDS.index("vehicle"), AGENT_KINDS.index("static"))
@@ -31,6 +32,7 @@ class RasterJob:
         self.rows = [r for r, _ in occ]  # output channel of each occupancy channel, in drawing order
         self.pos = {c: p for p, (_, c) in enumerate(occ)}  # name -> position in that order
         self.vel = [ci[n] if n in ci else None for n in VELOCITY_CHANNELS]
+        self.sig = self.pos.get("signal_stop")
         self.radius = view_radius(cfg)
         res = cfg.resolution_m  # the view (ego frame, m) and how far beyond it a line can reach into it
         self.view = (((cfg.ego_row_px - cfg.height_px) * res, cfg.ego_row_px * res),
@@ -184,6 +186,7 @@ class RasterJob:
         c = np.array([math.cos(p) for p in poses[:, 2].tolist()])
         sn = np.array([math.sin(p) for p in poses[:, 2].tolist()])
         draws = self._map_draws([self.prepared[s] for s in s_b.tolist()], c, sn, poses, Hf, Wf)
+        red_lines = self._red_lines(s_b, ts, c, sn, poses) if self.sig is not None else None
 
         # Agents valid at each step and near enough to touch the view, all samples at once.
         ap = sc.agent_pose[s_b, :, ts]  # (n, A, 3)
@@ -231,6 +234,10 @@ class RasterJob:
                     else:
                         cv2.polylines(fine, pieces, False, self.value, thick, cv2.LINE_8, SHIFT)
                     r0, r1 = 0, Hf
+                if p == self.sig and len(red_lines[j]):
+                    cv2.polylines(fine, list(red_lines[j]), False, self.value, style.line_width_px * F, cv2.LINE_8,
+                                  SHIFT)
+                    r0, r1 = 0, Hf
                 if p in groups and near_any[j]:
                     sel = np.flatnonzero(groups[p][j])
                     if sel.size:
@@ -250,6 +257,24 @@ class RasterJob:
                 blk = out[self.code_block[0]:self.code_block[1]]
                 blk = blk.reshape(-1, blk.shape[-1])
                 cv2.convertScaleAbs(blk, dst=blk, alpha=self.code_scale)
+
+    def _red_lines(self, s_b, ts, c, sn, poses) -> list[np.ndarray]:
+        """Per sample, the fine-canvas pixels (L, 2, 2) of the stop lines of its clip's
+        signals that are red at its step and near enough to touch the view."""
+        sig = self.scene.signals
+        if sig is None or not sig.any:
+            return [np.zeros((0, 2, 2), np.int32) for _ in s_b]
+        K = sig.mask.shape[1]
+        xy, head = sig.xy[s_b], sig.heading[s_b]  # (n, K, 2), (n, K)
+        red = sig.mask[s_b] & (sig.cls[s_b[:, None], np.arange(K)[None], np.minimum(ts, sig.cls.shape[2] - 1)[:, None]]
+                               == STOP)
+        red &= np.hypot(xy[..., 0] - poses[:, None, 0], xy[..., 1] - poses[:, None, 1]) < self.radius + 2.0
+        half = self.style.signal_half_width_m
+        nrm = np.stack([-np.sin(head), np.cos(head)], -1)[:, :, None]  # (n, K, 1, 2)
+        ends = xy[:, :, None] + np.array([-half, half])[None, None, :, None] * nrm  # (n, K, 2, 2)
+        px = self._to_px(ends, c[:, None, None], sn[:, None, None], poses[:, 0, None, None], poses[:, 1, None, None],
+                         self.F)
+        return [px[j, red[j]] for j in range(len(s_b))]
 
     def _filter(self, src: np.ndarray, half: list[np.ndarray], dst: np.ndarray) -> None:
         """Box-filter fine rows ``src`` (F times ``dst``'s rows) into ``dst``."""

@@ -32,6 +32,9 @@ class RasterStyle:
     min_agent_size_m: float = 1.5
     """Boxes are drawn at least this long and wide (m) so pedestrians (≈0.6 m, about a
     pixel) stay visible after warping (3 px)."""
+    signal_half_width_m: float = 1.9
+    """A red signal's stop line in the ``signal_stop`` channel reaches this far each side of
+    its stop point, across the controlled lane (m): a lane's half width."""
     supersample: int = 4
     """Occupancy is drawn on a canvas this many times finer and box-filtered down, so
     pixels hold area coverage: a warped raster then matches one drawn at the warped pose

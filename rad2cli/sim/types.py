@@ -23,6 +23,12 @@ BEV_CHANNELS = (
 )
 """Default raster channels. Occupancy channels are 0..1; velocity channels are ego-frame
 m/s of the agent under the pixel (0 elsewhere)."""
+OPTIONAL_BEV_CHANNELS = ("signal_stop",)
+"""Channels a BEVConfig may add to the defaults (``channels = [..., "signal_stop"]``):
+``signal_stop`` is occupancy of the stop lines of the signals that are red at the step (a
+line across the controlled lane, ``RasterStyle.signal_half_width_m`` each side of the stop
+point, ``line_width_px`` thick). Models trained on the defaults never see them."""
+KNOWN_BEV_CHANNELS = BEV_CHANNELS + OPTIONAL_BEV_CHANNELS
 
 AGENT_KINDS = ("vehicle", "pedestrian", "cyclist", "static")
 MAP_TOKEN_KINDS = ("lane_center", "lane_boundary", "road_edge", "crosswalk")
