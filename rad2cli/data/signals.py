@@ -111,6 +111,18 @@ def rows_to_signals(rows: pd.DataFrame | None, num_steps: int, clip_id: str, fil
     return tuple(out)
 
 
+def lane_heading(clip: Clip, sig: TrafficSignal) -> float:
+    """Direction (rad) of the signal's controlled lane at its point nearest the stop point,
+    NaN when the clip's map lacks that lane."""
+    for m in clip.map:
+        if m.element_id == sig.lane_id and m.kind == "lane_center" and len(m.xs) >= 2:
+            pts = np.stack([m.xs, m.ys], -1)
+            j = int(np.argmin(np.hypot(pts[:, 0] - sig.stop_x, pts[:, 1] - sig.stop_y)))
+            a, b = (j, j + 1) if j + 1 < len(pts) else (j - 1, j)
+            return float(np.arctan2(pts[b, 1] - pts[a, 1], pts[b, 0] - pts[a, 0]))
+    return float("nan")
+
+
 def state_index(name: object, *, file: object = None, clip: object = None, field: str = "state") -> int:
     """State index of a source's state name (None → unknown); an unknown name is refused."""
     if name is None:

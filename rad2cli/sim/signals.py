@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rad2cli.data.clip import Clip, SIGNAL_CLASSES
+from rad2cli.data.signals import lane_heading
 from rad2cli.geometry import project_to_polylines, wrap_angle
 
 STOP, CAUTION, GO = (SIGNAL_CLASSES.index(c) for c in ("stop", "caution", "go"))
@@ -81,17 +82,6 @@ class SceneSignals:
         return self.mask[np.asarray(scene_idx, np.int64)].any(-1)
 
 
-def _lane_heading(clip: Clip, lane_id: str, x: float, y: float) -> float:
-    """Direction of lane ``lane_id`` at its point nearest (x, y), NaN when the map lacks it."""
-    for m in clip.map:
-        if m.element_id == lane_id and m.kind == "lane_center" and len(m.xs) >= 2:
-            pts = np.stack([m.xs, m.ys], -1)
-            j = int(np.argmin(np.hypot(pts[:, 0] - x, pts[:, 1] - y)))
-            a, b = (j, j + 1) if j + 1 < len(pts) else (j - 1, j)
-            return float(np.arctan2(pts[b, 1] - pts[a, 1], pts[b, 0] - pts[a, 0]))
-    return float("nan")
-
-
 def pack_signals(clips: tuple[Clip, ...], route: np.ndarray, route_s: np.ndarray, num_steps: int,
                  rules: SignalRules = SignalRules()) -> SceneSignals:
     """Pack the clips' signals against their packed routes (S, R, 2) with arc lengths (S, R)."""
@@ -107,7 +97,7 @@ def pack_signals(clips: tuple[Clip, ...], route: np.ndarray, route_s: np.ndarray
             xy[s, k] = sig.stop_x, sig.stop_y
             cls[s, k, :c.num_steps] = sig.classes()
             mask[s, k] = True
-            lane_head[s, k] = _lane_heading(c, sig.lane_id, sig.stop_x, sig.stop_y)
+            lane_head[s, k] = lane_heading(c, sig)
     rs = np.zeros((S, K))
     lat = np.zeros((S, K))
     along = np.zeros((S, K), bool)

@@ -58,6 +58,9 @@ class RolloutTrace:
     bev_mask: np.ndarray | None = None
     planner: str = ""
     """Name of the planner that drove the rollout ("" when unnamed)."""
+    signals: tuple = ()
+    """The clip's traffic signals (:class:`rad2cli.data.clip.TrafficSignal`; their states cover
+    the clip's steps, of which the trace shows the first T)."""
 
 
 class TraceRecorder:
@@ -142,7 +145,7 @@ class TraceRecorder:
                 ego_pose=self.pose[r, :T], ego_log=sc.ego_log[s, :T], ego_size=sc.ego_size[s],
                 agent_pose=tracks.pose[rows[e], :, :T], planner=self.planner,
                 agent_size=sc.agent_size[s], agent_valid=sc.agent_valid[s, :, :T],
-                agent_kind=kinds[sc.agent_kind[s]], map=clip.map,
+                agent_kind=kinds[sc.agent_kind[s]], map=clip.map, signals=clip.signals,
                 candidates=self.cand[r, :T] if have else np.full((T, 1, Tp, 2), np.nan),
                 scores=self.scores[r, :T] if have else np.full((T, 1), np.nan),
                 chosen=self.chosen[r, :T] if have else np.full(T, -1),

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from rad2cli.viz.recording import Recorder, SceneTab
+from rad2cli.viz.signals import log_signals
 
 if TYPE_CHECKING:  # the simulator's modules import torch; the viewer must not
     from rad2cli.data.clip import Clip, MapElement
@@ -290,6 +291,7 @@ def log_clip(rec: Recorder, clip: "Clip", prefix: str = "world") -> None:
     _flip_y(s, prefix)
     _log_map(s, prefix, clip.map)
     ego = clip.ego_index
+    log_signals(s, prefix, clip, times, np.stack([clip.x[ego], clip.y[ego]], -1), clip.yaw[ego])
     polys = box_polygons(clip.x, clip.y, clip.yaw, clip.length, clip.width)  # (N, T, 6, 2)
     valid = np.asarray(clip.valid, dtype=bool)
     others = np.arange(clip.num_tracks) != ego
@@ -333,6 +335,7 @@ def log_rollout(rec: Recorder, trace: "RolloutTrace", prefix: str | None = None)
 
     _flip_y(s, prefix)
     _log_map(s, prefix, trace.map)
+    log_signals(s, prefix, trace, times, np.asarray(trace.ego_log)[:, :2], np.asarray(trace.ego_log)[:, 2])
 
     # agents: sizes are per agent (N, 2), broadcast over steps
     pose = np.asarray(trace.agent_pose, dtype=np.float64)
