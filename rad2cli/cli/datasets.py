@@ -43,7 +43,8 @@ def show(
     con.print(f"source: {m['source']['name']} {m['source'].get('params', {})}")
     con.print(f"created {m['created']} by run {m.get('run_id')}; parents {m.get('parents') or '-'}")
     rc = m["row_counts"]
-    con.print(f"rows: {rc['clips']} clips, {rc['tracks']} track-steps, {rc['map']} map elements")
+    signals = f"{rc['signals']} traffic signals" if "signals" in rc else "no traffic signals recorded"
+    con.print(f"rows: {rc['clips']} clips, {rc['tracks']} track-steps, {rc['map']} map elements; {signals}")
     df = ds.clips_table
     dur = (df["num_steps"] - 1) * df["dt"]
     con.print(f"duration: min {dur.min():.1f} s, mean {dur.mean():.1f} s, max {dur.max():.1f} s, total {dur.sum() / 3600:.2f} h")

@@ -195,3 +195,17 @@ def test_real_samples_have_no_signals(shared_data, tmp_path):
     assert len(clips) == 7 and all(c.signals == () for c in clips)
     ds = write_dataset("real", clips, source="test", root=tmp_path)
     assert not (ds.path / "signals.parquet").exists() and "signals" not in ds.manifest["table_hashes"]
+
+
+def test_show_and_merge_carry_signals(rad2_home, tmp_path, clip_factory):
+    (tmp_path / "l.tfrecord").write_bytes(_tfrecord(womd_with_signals()))
+    assert runner.invoke(app, ["ingest", "womd", str(tmp_path / "l.tfrecord"), "--name", "lights"]).exit_code == 0
+    write_dataset("plain", [clip_factory("p0")], source="test")
+    res = runner.invoke(app, ["datasets", "show", "lights"])
+    assert res.exit_code == 0 and "3 traffic signals" in res.output
+    assert "no traffic signals recorded" in runner.invoke(app, ["datasets", "show", "plain"]).output
+    res = runner.invoke(app, ["datasets", "merge", "plain", "lights", "--name", "both"])
+    assert res.exit_code == 0, res.output
+    both = open_dataset("both")
+    assert both.manifest["row_counts"]["signals"] == 3
+    assert {c.clip_id: len(c.signals) for c in both.clips()} == {"p0": 0, "lights": 3}
