@@ -186,7 +186,7 @@ class RasterJob:
         c = np.array([math.cos(p) for p in poses[:, 2].tolist()])
         sn = np.array([math.sin(p) for p in poses[:, 2].tolist()])
         draws = self._map_draws([self.prepared[s] for s in s_b.tolist()], c, sn, poses, Hf, Wf)
-        red_lines = self._red_lines(s_b, ts, c, sn, poses) if self.sig is not None else None
+        self._add_red_lines(draws, s_b, ts, c, sn, poses)
 
         # Agents valid at each step and near enough to touch the view, all samples at once.
         ap = sc.agent_pose[s_b, :, ts]  # (n, A, 3)
@@ -234,10 +234,6 @@ class RasterJob:
                     else:
                         cv2.polylines(fine, pieces, False, self.value, thick, cv2.LINE_8, SHIFT)
                     r0, r1 = 0, Hf
-                if p == self.sig and len(red_lines[j]):
-                    cv2.polylines(fine, list(red_lines[j]), False, self.value, style.line_width_px * F, cv2.LINE_8,
-                                  SHIFT)
-                    r0, r1 = 0, Hf
                 if p in groups and near_any[j]:
                     sel = np.flatnonzero(groups[p][j])
                     if sel.size:
@@ -258,12 +254,13 @@ class RasterJob:
                 blk = blk.reshape(-1, blk.shape[-1])
                 cv2.convertScaleAbs(blk, dst=blk, alpha=self.code_scale)
 
-    def _red_lines(self, s_b, ts, c, sn, poses) -> list[np.ndarray]:
-        """Per sample, the fine-canvas pixels (L, 2, 2) of the stop lines of its clip's
-        signals that are red at its step and near enough to touch the view."""
+    def _add_red_lines(self, draws: list[dict], s_b, ts, c, sn, poses) -> None:
+        """Add to each sample's draws (as :meth:`_map_draws` gives them) the stop lines of its
+        clip's signals that are red at its step and near enough to touch the view, as lines
+        of the ``signal_stop`` channel (when it is one of the channels)."""
         sig = self.scene.signals
-        if sig is None or not sig.any:
-            return [np.zeros((0, 2, 2), np.int32) for _ in s_b]
+        if self.sig is None or sig is None or not sig.any:
+            return
         K = sig.mask.shape[1]
         xy, head = sig.xy[s_b], sig.heading[s_b]  # (n, K, 2), (n, K)
         red = sig.mask[s_b] & (sig.cls[s_b[:, None], np.arange(K)[None], np.minimum(ts, sig.cls.shape[2] - 1)[:, None]]
@@ -274,7 +271,10 @@ class RasterJob:
         ends = xy[:, :, None] + np.array([-half, half])[None, None, :, None] * nrm  # (n, K, 2, 2)
         px = self._to_px(ends, c[:, None, None], sn[:, None, None], poses[:, 0, None, None], poses[:, 1, None, None],
                          self.F)
-        return [px[j, red[j]] for j in range(len(s_b))]
+        thick = self.style.line_width_px * self.F
+        for j in range(len(s_b)):
+            if red[j].any():
+                draws[j].setdefault(self.sig, []).append((False, thick, list(px[j, red[j]])))
 
     def _filter(self, src: np.ndarray, half: list[np.ndarray], dst: np.ndarray) -> None:
         """Box-filter fine rows ``src`` (F times ``dst``'s rows) into ``dst``."""

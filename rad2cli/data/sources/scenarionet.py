@@ -116,8 +116,7 @@ def read_scenario(file: Path) -> Clip:
     return common.build_clip(
         file=file, clip_id=clip_id, source=SOURCE, ego_track_id=ego, track_ids=ids, kinds=kinds, times=times,
         fields=stack, valid=valid, map_elements=elems,
-        signals=read_signals(sc.get("dynamic_map_states") or {}, num_steps, {m.element_id for m in elems}, file,
-                             clip_id),
+        signals=read_signals(sc.get("dynamic_map_states") or {}, num_steps, elems, file, clip_id),
         field_names={"x": "state.position", "y": "state.position", "yaw": "state.heading",
                      "vx": "state.velocity", "vy": "state.velocity", "length": "state.length",
                      "width": "state.width", "time": "metadata.ts", "valid": "state.valid"},
@@ -168,7 +167,7 @@ def read_map(features: Mapping, file: Path, clip_id: str) -> list[MapElement]:
     return out + (outlines or lane_polys)
 
 
-def read_signals(states: Mapping, num_steps: int, element_ids: set[str], file: Path, clip_id: str) -> list[tuple]:
+def read_signals(states: Mapping, num_steps: int, elements: list[MapElement], file: Path, clip_id: str) -> list[tuple]:
     """(signal id, lane element id, stop x, stop y, states (T,)) per ``TRAFFIC_LIGHT`` entry of
     ``dynamic_map_states`` (see the module docstring). A light without a stop point is
     left out (nothing places it); a state list of the wrong length, an unknown state
@@ -176,7 +175,7 @@ def read_signals(states: Mapping, num_steps: int, element_ids: set[str], file: P
     if not isinstance(states, Mapping):
         raise Rad2InputError("scenarionet: dynamic_map_states is not a dict", file=file, clip=clip_id,
                              field="dynamic_map_states")
-    out = []
+    out, element_ids = [], {m.element_id for m in elements}
     for sid, light in states.items():
         where = f"dynamic_map_states.{sid}"
         if not isinstance(light, Mapping) or str(light.get("type", "TRAFFIC_LIGHT")) != "TRAFFIC_LIGHT":
