@@ -144,5 +144,5 @@ def hold_states(times: np.ndarray, states: np.ndarray, dt: float) -> np.ndarray:
     rel = times - times[0]
     n_out = int(np.floor(rel[-1] / dt + 1e-6)) + 1
     grid = np.arange(n_out) * dt
-    src = np.clip(np.searchsorted(rel, grid + 1e-6 * dt, side="right") - 1, 0, times.size - 1)
+    src = np.clip(np.searchsorted(rel, grid + 1e-3 * dt, side="right") - 1, 0, times.size - 1)  # as resample_tracks
     return states[:, src]
