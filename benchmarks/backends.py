@@ -43,7 +43,7 @@ def _noop(x):
 
 def _timed_chunk(spec):
     """run_chunk, with the task's wall and CPU seconds (pickled by value: this is __main__)."""
-    from rad2cli.simulate import run_chunk
+    from rad2cli.engine.closed_loop import run_chunk
 
     w, c = time.perf_counter(), time.process_time()
     r = run_chunk(spec)
@@ -76,7 +76,7 @@ def main() -> None:
     from rad2cli.models.checkpoint import save_checkpoint
     from rad2cli.models.generator import Generator
     from rad2cli.sim.env import EnvConfig
-    from rad2cli.simulate import PlannerSpec, _WORKER_CACHE, chunk_specs, closed_loop, run_chunk
+    from rad2cli.engine.closed_loop import PlannerSpec, _WORKER_CACHE, chunk_specs, closed_loop, run_chunk
 
     tmp = Path(tempfile.mkdtemp(prefix="rad2-bench-backends-"))
     clips = list(generate(args.clips, seed=11))

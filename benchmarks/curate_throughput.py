@@ -29,7 +29,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=64)
     a = ap.parse_args()
 
-    from rad2cli.curate import CurateConfig, ScreenConfig, curate
+    from rad2cli.recipes.curate import CurateConfig, ScreenConfig, curate
 
     cfg = CurateConfig(rollouts=a.rollouts, candidates=a.M, sample_steps=a.K, clips=a.clips, record=0,
                        screen=ScreenConfig(std_threshold=0.0), backend=a.backend, workers=a.workers, batch=a.batch)

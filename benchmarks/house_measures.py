@@ -10,9 +10,10 @@
   function-level ones included (only ``if TYPE_CHECKING:`` blocks are left out: they
   never run). A circle is a strongly connected component of two or more modules; an
   import of a package counts as an edge to its ``__init__`` only;
-- ``upward_imports``: a lower layer (``data/``, ``sim/``, ``models/``) importing a stage
-  (``simulate``, ``evaluate``, ``curate``, ``pretrain``, ``ingest``, ``demo``, ``ablate``,
-  ``rl``, ``engine``, ``recipes``), ``tracking/`` or ``cli/``.
+- ``upward_imports``: a module importing one on a higher floor (:data:`FLOORS`, from the
+  bottom: the small shared modules at the top level; ``data/``, ``sim/``, ``models/``;
+  ``tracking/``, ``viz/``; ``engine/``; ``recipes/``; ``rl/``; ``ablate/``;
+  ``recipes.demo``, the whole chain; ``cli/``). Imports within a floor are free.
 
 Each list holds the offenders; ``counts`` sums them up. Standard library only.
 
@@ -29,9 +30,12 @@ from pathlib import Path
 
 MAX_MODULE_LINES = 500
 MAX_FUNCTION_LINES = 80
-LOWER_LAYERS = ("data", "sim", "models")
-UPPER = ("simulate", "evaluate", "curate", "pretrain", "ingest", "demo", "ablate", "rl",
-         "engine", "recipes", "tracking", "cli")
+FLOORS = {"": 0, "data": 1, "sim": 1, "models": 1, "tracking": 2, "viz": 2, "engine": 3, "recipes": 4,
+          "rl": 5, "ablate": 6, "recipes.demo": 7, "cli": 8}
+"""Floor of each part of the package (a dotted path below the root package; the longest
+match wins, a module at the top level is on floor 0): a module may import its own floor
+and those below. ``recipes.demo`` runs every stage (rl and ablate included), so it sits
+above them."""
 
 
 def module_name(path: Path, root: Path) -> str:
@@ -206,9 +210,15 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return sorted(found)
 
 
-def _layer(name: str) -> str:
-    parts = name.split(".")
-    return parts[1] if len(parts) > 1 else ""
+def floor(name: str) -> int:
+    """The floor of module ``name`` (:data:`FLOORS`): ``pkg.recipes.demo`` → 7, ``pkg.sim.env``
+    → 1, ``pkg.errors`` → 0 (as every top-level module and part not named)."""
+    parts = name.split(".")[1:]
+    for n in range(len(parts), 0, -1):
+        key = ".".join(parts[:n])
+        if key in FLOORS:
+            return FLOORS[key]
+    return 0
 
 
 def measure(root: Path) -> dict:
@@ -225,9 +235,7 @@ def measure(root: Path) -> dict:
         edges, aliases, private = imports_of(mod, known)
         graph[mod.name] = edges
         result["private_imports"] += private + private_attributes(mod, aliases, known)
-        if _layer(mod.name) in LOWER_LAYERS:
-            result["upward_imports"] += [f"{mod.name} -> {e}" for e in sorted(edges)
-                                         if _layer(e) in UPPER]
+        result["upward_imports"] += [f"{mod.name} -> {e}" for e in sorted(edges) if floor(e) > floor(mod.name)]
     result["cycles"] = cycles(graph)
     counts = {key: len(value) for key, value in result.items()}
     return {"root": str(root), "modules": len(modules), "counts": counts, **result}

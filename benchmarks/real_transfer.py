@@ -43,7 +43,7 @@ PLANNERS = {"IL (random candidate)": "IL", "rad2": "RAD-2", "G + scorer": "score
 def real_dataset(shared: Path, name: str, reingest: bool):
     """The merged dataset of every real sample under ``shared`` (ingested when absent)."""
     from rad2cli.data.store import list_datasets, open_dataset
-    from rad2cli.ingest import ingest_auto
+    from rad2cli.recipes.ingest import ingest_auto
 
     if not reingest and (name.split("@")[0].split(":")[0] in {d.name for d in list_datasets()}):
         return open_dataset(name)  # NAME, or NAME@VERSION for an earlier ingest
@@ -55,7 +55,7 @@ def real_dataset(shared: Path, name: str, reingest: bool):
 
 def open_loop_ade(gen, clips, by_source: dict[str, str], seed: int) -> dict[str, dict[str, float]]:
     """Mean ADE (m) of the generator's first sample and of constant velocity, per source and overall."""
-    from rad2cli.evaluate import EvalConfig, open_loop_samples
+    from rad2cli.recipes.evaluate import EvalConfig, open_loop_samples
 
     out: dict[str, dict[str, float]] = {}
     pooled: dict[str, list] = {"generator": [], "constant_velocity": []}
@@ -107,7 +107,8 @@ def markdown(rows: list[dict]) -> str:
 
 
 def run(a) -> dict:
-    from rad2cli.evaluate import EvalConfig, evaluate, run_checkpoint
+    from rad2cli.recipes.evaluate import EvalConfig, evaluate
+    from rad2cli.engine.checkpoints import run_checkpoint
     from rad2cli.models.checkpoint import load_generator
     from rad2cli.tracking.runs import find_run
 

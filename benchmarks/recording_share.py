@@ -20,7 +20,7 @@ def main() -> None:
     ap.add_argument("--clips", type=int, default=64)
     ap.add_argument("--pretrain", default=None)
     a = ap.parse_args()
-    from rad2cli.simulate import simulate
+    from rad2cli.recipes.simulate import simulate
 
     out = {"benchmark": "recording_share", "clips": a.clips, "target_share": 0.10}
     simulate(a.dataset, ["pdm"], clips=8, record=0)  # warm-up (imports, allocator)
@@ -29,7 +29,7 @@ def main() -> None:
         t = time.perf_counter(); fn(8); rec = time.perf_counter() - t
         out[name] = {"record_0_s": round(base, 2), "record_8_s": round(rec, 2), "share": round((rec - base) / rec, 3)}
     if a.pretrain:
-        from rad2cli.evaluate import EvalConfig, evaluate
+        from rad2cli.recipes.evaluate import EvalConfig, evaluate
 
         def ev(r):
             evaluate(a.pretrain, a.dataset, clips=a.clips, cfg=EvalConfig(record=r, baselines=()))

@@ -6,7 +6,7 @@ Synthetic clips (generated in memory, seeded) are packed once; then, for every c
 reference rasters of every ``every``-th step are built in the planar layout the warp
 reads (``build_samples(..., cache=True)``, what the old pretraining did up front), and
 (current code) in training's access pattern: batches of 64 random samples, one or two
-steps per clip, rasterised lazily by :meth:`~rad2cli.samples.SampleSet.reference`.
+steps per clip, rasterised lazily by :meth:`~rad2cli.engine.samples.SampleSet.reference`.
 Median of ``--repeats`` runs.
 
 Before/after: ``--compare OLD`` (a folder holding an older ``rad2cli`` package, e.g.
@@ -51,7 +51,7 @@ def main() -> None:
 
     import rad2cli
     from rad2cli.data.sources.synthetic import generate
-    from rad2cli.samples import build_samples
+    from rad2cli.engine.samples import build_samples
     from rad2cli.sim import bev
     from rad2cli.sim.scene import pack_scenes
 

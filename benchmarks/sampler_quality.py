@@ -43,7 +43,7 @@ def open_loop_ades(gen, clips, every: int, m: int, k: int, sampler: str, seed: i
     import numpy as np
     import torch
 
-    from rad2cli.samples import build_samples, draw
+    from rad2cli.engine.samples import build_samples, draw
     from rad2cli.sim.metrics import displacement_errors
 
     ss = build_samples(clips, every, bev_cfg=gen.bev_cfg, obs_cfg=gen.obs_cfg, plan=gen.plan_cfg)
@@ -67,7 +67,8 @@ def open_loop_ades(gen, clips, every: int, m: int, k: int, sampler: str, seed: i
 def score(run_id: str, variants: list[tuple[str, int]], args, seed: int) -> dict:
     """Open- and closed-loop numbers of each variant whose sampler this run was trained for."""
     from rad2cli.data.store import open_dataset
-    from rad2cli.evaluate import EvalConfig, evaluate, run_checkpoint
+    from rad2cli.recipes.evaluate import EvalConfig, evaluate
+    from rad2cli.engine.checkpoints import run_checkpoint
     from rad2cli.models.checkpoint import load_generator
     from rad2cli.tracking.runs import find_run
 
@@ -139,8 +140,8 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(args.threads)
-    from rad2cli.ingest import ingest_synthetic
-    from rad2cli.pretrain import PretrainConfig, model_config, pretrain
+    from rad2cli.recipes.ingest import ingest_synthetic
+    from rad2cli.recipes.pretrain import PretrainConfig, model_config, pretrain
 
     variants = []
     for v in args.variants:  # SAMPLER[/DRAW][:K]

@@ -62,7 +62,7 @@ def main() -> None:
 
     import pandas as pd
 
-    from rad2cli.evaluate import run_checkpoint
+    from rad2cli.engine.checkpoints import run_checkpoint
     from rad2cli.models.checkpoint import load_discriminator, load_generator
     from rad2cli.models.planner import GeneratorPlanner
     from rad2cli.rl.config import RLConfig

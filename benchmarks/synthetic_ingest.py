@@ -11,7 +11,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from rad2cli.ingest import ingest_synthetic
+from rad2cli.recipes.ingest import ingest_synthetic
 
 
 def main() -> None:

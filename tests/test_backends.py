@@ -20,7 +20,7 @@ import pytest
 from rad2cli.backends import LocalBackend, RayBackend, make_backend, shard_of
 from rad2cli.errors import Rad2InputError
 from rad2cli.sim.env import EnvConfig
-from rad2cli.simulate import ChunkSpec, PlannerSpec, build_planner, chunk_specs, closed_loop
+from rad2cli.engine.closed_loop import ChunkSpec, PlannerSpec, build_planner, chunk_specs, closed_loop
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,7 @@ def test_shard_is_stable():
 
 
 def test_bad_backend_options_are_refused(monkeypatch):
-    from rad2cli.simulate import SimConfig
+    from rad2cli.recipes.simulate import SimConfig
 
     with pytest.raises(Rad2InputError, match="--backend must be one of local, ray"):
         SimConfig(backend="spark")
@@ -189,7 +189,7 @@ def test_sim_run_on_ray_survives_a_killed_worker(ray_session, ds, monkeypatch, t
     """Kill one worker process (SIGKILL) while ``rad2 sim run --backend ray`` runs: its
     task is retried and the tables equal the local run's."""
     import rad2cli.backends as backends
-    from rad2cli.simulate import SimConfig, simulate
+    from rad2cli.recipes.simulate import SimConfig, simulate
     from rad2cli.tracking.runs import find_run
 
     home = ds.path.parents[2]
@@ -228,7 +228,8 @@ def test_generator_spec_on_workers_and_new_weights(ray_session, tiny_chain, monk
     closed-loop table equals the local one. New weights reach a built planner by version."""
     import torch
 
-    from rad2cli.evaluate import EvalConfig, run_checkpoint, evaluate
+    from rad2cli.recipes.evaluate import EvalConfig, evaluate
+    from rad2cli.engine.checkpoints import run_checkpoint
     from rad2cli.tracking.runs import find_run
 
     monkeypatch.setenv("RAD2_HOME", str(tiny_chain["home"]))
@@ -303,7 +304,7 @@ def test_unreachable_ray_address_is_refused_fast():
 def test_curate_same_on_local_and_ray(ray_session, tiny_chain, monkeypatch):
     """``rad2 curate --backend ray``: the same curated version (content hash: kept clips,
     subsets and the per-clip statistics) as the local backend for the same seed."""
-    from rad2cli.curate import CurateConfig, ScreenConfig, curate
+    from rad2cli.recipes.curate import CurateConfig, ScreenConfig, curate
 
     monkeypatch.setenv("RAD2_HOME", str(tiny_chain["home"]))
     screen = ScreenConfig(std_threshold=0.0, rho_min=0.999, rho_max=1.001)

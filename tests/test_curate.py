@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from rad2cli.cli.main import app
-from rad2cli.curate import ScreenConfig, clip_statistics, report, screen, split, subsets_of
+from rad2cli.recipes.curate import ScreenConfig, clip_statistics, report, screen, split, subsets_of
 
 runner = CliRunner()
 
@@ -38,7 +38,7 @@ def test_screening_rule_on_a_hand_made_table():
 def test_category_objective_decides_first_then_filters_by_outcome():
     """The paper's order: objective from the category (family; else the expert's TTC), then
     a safety clip needs risk and an efficiency clip needs to be off pace."""
-    from rad2cli.curate import clip_categories
+    from rad2cli.recipes.curate import clip_categories
 
     cfg = ScreenConfig(objective="category", category_ttc_s=3.0)
     cat = clip_categories(pd.Series(["lead_brake", "stop_and_go", "unknown", "unknown"]),

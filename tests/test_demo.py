@@ -10,7 +10,7 @@ import pytest
 
 @pytest.mark.slow
 def test_the_whole_chain_runs_and_links_its_runs(rad2_home):
-    from rad2cli.demo import DemoConfig, run_demo
+    from rad2cli.recipes.demo import DemoConfig, run_demo
 
     cfg = DemoConfig(clips=40, val_clips=6, epochs=1, max_steps=4, eval_clips=4, candidates=4, curate_rollouts=2,
                      curate_eval_clips=2, rl_batches=1, rl_clips_per_batch=2, rl_val_clips=2, rl_scorer_clips=2,

@@ -24,7 +24,7 @@ runner = CliRunner()
 def test_ingest_same_version_with_one_or_two_workers(rad2_home):
     """The pool (2 workers, chunks of 16) yields the clips of the serial generator in order:
     the same version hash, and ``verify`` recomputes it from the files."""
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.ingest import ingest_synthetic
 
     one, _ = ingest_synthetic("w1", 20, 3, workers=1)
     two, _ = ingest_synthetic("w2", 20, 3, workers=2)
@@ -40,7 +40,7 @@ def test_verify_names_a_table_that_changed(rad2_home):
     import pyarrow.parquet as pq
 
     from rad2cli.errors import Rad2InputError
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.ingest import ingest_synthetic
 
     ds, _ = ingest_synthetic("v", 4, 1, workers=1)
     ds.verify()
@@ -60,9 +60,9 @@ def test_two_pretrain_runs_have_the_same_losses(rad2_home):
     """Two fresh runs, same seed: the same train/val losses at every step and the same weights."""
     from safetensors.numpy import load_file
 
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.ingest import ingest_synthetic
     from rad2cli.models.encoders import ModelConfig
-    from rad2cli.pretrain import PretrainConfig, pretrain
+    from rad2cli.recipes.pretrain import PretrainConfig, pretrain
     from rad2cli.tracking.runs import read_metrics
 
     ds, _ = ingest_synthetic("tiny", 4, 1, workers=1)

@@ -21,7 +21,7 @@ def parts(tiny_chain):
     """Datasets evany-a, evany-b (two clips of tiny each) and their merge evany-ab, in the tiny chain."""
     import os
 
-    from rad2cli.ingest import merge_datasets
+    from rad2cli.recipes.ingest import merge_datasets
     from rad2cli.data.store import open_dataset, write_dataset
 
     old = os.environ.get("RAD2_HOME")
@@ -43,7 +43,7 @@ def _rows(df: pd.DataFrame, label: str) -> pd.DataFrame:
 
 @pytest.mark.slow
 def test_several_datasets_give_rows_per_dataset_and_overall(parts, monkeypatch):
-    from rad2cli.evaluate import EvalConfig, evaluate
+    from rad2cli.recipes.evaluate import EvalConfig, evaluate
     from rad2cli.tracking.runs import find_run, read_metrics
 
     monkeypatch.setenv("RAD2_HOME", str(parts["home"]))
@@ -73,7 +73,8 @@ def test_several_datasets_give_rows_per_dataset_and_overall(parts, monkeypatch):
 
 @pytest.mark.slow
 def test_checkpoint_choice_and_bad_refs(parts, monkeypatch):
-    from rad2cli.evaluate import EvalConfig, run_checkpoint, evaluate
+    from rad2cli.recipes.evaluate import EvalConfig, evaluate
+    from rad2cli.engine.checkpoints import run_checkpoint
     from rad2cli.tracking.runs import find_run
 
     monkeypatch.setenv("RAD2_HOME", str(parts["home"]))
@@ -94,7 +95,7 @@ def test_checkpoint_choice_and_bad_refs(parts, monkeypatch):
 def test_dataset_labels():
     from types import SimpleNamespace as NS
 
-    from rad2cli.evaluate import dataset_labels
+    from rad2cli.recipes.evaluate import dataset_labels
 
     a1, a2 = NS(name="a", subset=None, ref="a@v1"), NS(name="a", subset=None, ref="a@v2")
     b = NS(name="b", subset="safety/eval", ref="b@v3:safety/eval")

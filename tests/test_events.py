@@ -34,7 +34,7 @@ def test_emit_sends_a_dict_and_none_is_silent():
 
 
 def test_ingest_synthetic_sends_one_stage_and_an_advance_per_clip(rad2_home):
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.ingest import ingest_synthetic
 
     rec = Recorder()
     ds, _ = ingest_synthetic("ev", 4, 0, on_event=rec)
@@ -44,7 +44,7 @@ def test_ingest_synthetic_sends_one_stage_and_an_advance_per_clip(rad2_home):
 
 def test_sample_source_advances_by_the_clips_of_each_chunk():
     from rad2cli.data.sources.synthetic import generate
-    from rad2cli.samples import SampleSource
+    from rad2cli.engine.samples import SampleSource
 
     clips = {c.clip_id: c for c in generate(5, 1)}
     rec = Recorder()

@@ -20,7 +20,7 @@ house_measures = importlib.util.module_from_spec(_spec)
 sys.modules.setdefault("house_measures", house_measures)
 _spec.loader.exec_module(house_measures)
 
-IN_FLIGHT = ("rad2cli.rl", "rad2cli.evaluate", "rad2cli.cli.rl")
+IN_FLIGHT = ("rad2cli.rl", "rad2cli.recipes.evaluate", "rad2cli.cli.rl")
 """Modules (and packages) under other hands at the time of writing: nothing is asserted
 about them, nor about private names read from them (``evaluate._checkpoint``)."""
 
@@ -53,15 +53,30 @@ def test_the_checker_counts_each_measure(tmp_path):
         "sim/x.py": "import pkg.tracking.runs\n" + "\n" * 501,
         "tracking/__init__.py": "",
         "tracking/runs.py": "",
+        "engine/__init__.py": "",
+        "engine/loop.py": "from pkg.recipes import sim  # the engine must not know a recipe\n",
+        "recipes/__init__.py": "",
+        "recipes/sim.py": "from pkg.tracking import runs\n",
+        "recipes/demo.py": "from pkg.rl import train  # the whole chain sits above rl\n",
+        "rl/__init__.py": "",
+        "rl/train.py": "from pkg.recipes import sim\n",
     })
     m = house_measures.measure(root)
     assert m["cycles"] == [["pkg.a", "pkg.b"]]  # c ↔ d is only a type-checking import
     assert m["private_imports"] == ["pkg.a:4 pkg.b._hidden", "pkg.d:2 from pkg.b import _private"]
     assert m["long_functions"] == ["pkg.long:long 82"]
     assert m["long_modules"] == ["pkg.sim.x 502"]
-    assert m["upward_imports"] == ["pkg.sim.x -> pkg.tracking.runs"]
-    assert m["counts"] == {"long_modules": 1, "long_functions": 1, "private_imports": 2, "upward_imports": 1,
+    assert m["upward_imports"] == ["pkg.engine.loop -> pkg.recipes.sim", "pkg.sim.x -> pkg.tracking.runs"]
+    assert m["counts"] == {"long_modules": 1, "long_functions": 1, "private_imports": 2, "upward_imports": 2,
                            "cycles": 1}
+
+
+def test_floors_of_the_layout():
+    floor = house_measures.floor
+    assert [floor(f"rad2cli.{m}") for m in ("errors", "sim.env", "tracking.runs", "engine.closed_loop",
+                                             "recipes.evaluate", "rl.train", "ablate.cells", "recipes.demo",
+                                             "cli.main")] == [0, 1, 2, 3, 4, 5, 6, 7, 8]
+    assert floor("rad2cli") == 0 and floor("rad2cli.recipes") == 4
 
 
 @pytest.fixture(scope="module")

@@ -117,7 +117,7 @@ def test_grid_values_are_checked_and_kept_as_text():
 
 
 def test_model_config_uses_the_shared_syntax():
-    from rad2cli.pretrain import model_config
+    from rad2cli.recipes.pretrain import model_config
 
     m = model_config(["d_model=64", "num_heads=8", "bev_stem_channels=16,32", "dropout=0.1"])
     assert (m.d_model, m.num_heads, m.bev_stem_channels, m.dropout) == (64, 8, (16, 32), 0.1)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rad2cli.errors import Rad2InputError
-from rad2cli.pretrain import PretrainConfig, _lr, model_config, split_clips
+from rad2cli.recipes.pretrain import PretrainConfig, _lr, model_config, split_clips
 
 
 def test_split_is_seeded_and_disjoint():
@@ -46,8 +46,8 @@ def _run_info(cfg: PretrainConfig, run_id: str = "r1") -> dict:
 
 def test_resume_keeps_the_parent_settings_unless_overridden():
     from rad2cli.models.encoders import ModelConfig
-    from rad2cli.pretrain import resume_config
-    from rad2cli.samples import AugmentConfig
+    from rad2cli.recipes.pretrain import resume_config
+    from rad2cli.engine.samples import AugmentConfig
 
     parent = PretrainConfig(epochs=2, batch_size=16, lr=3e-4, sample_every=7, augment=AugmentConfig(prob=0.2),
                             model=ModelConfig(d_model=64, bev_stem_channels=(16, 32)))
@@ -83,8 +83,8 @@ def test_resumed_run_matches_an_uninterrupted_one(rad2_home):
     when last.safetensors was overwritten after the training state (a torn checkpoint)."""
     from safetensors.numpy import load_file
 
-    from rad2cli.ingest import ingest_synthetic
-    from rad2cli.pretrain import pretrain
+    from rad2cli.recipes.ingest import ingest_synthetic
+    from rad2cli.recipes.pretrain import pretrain
     from rad2cli.tracking.runs import find_run, list_runs, read_metrics
 
     ds, _ = ingest_synthetic("tiny", 4, 1, workers=1)
@@ -136,7 +136,7 @@ def test_truncated_sampler_from_pretrain_to_eval_on_the_cli(rad2_home):
     from typer.testing import CliRunner
 
     from rad2cli.cli.main import app
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.ingest import ingest_synthetic
     from rad2cli.models.checkpoint import checkpoint_extra, load_generator
 
     runner = CliRunner()
@@ -197,11 +197,11 @@ def test_anchors_are_fitted_to_the_expert_futures_with_a_seed(rad2_home):
     import torch
 
     from rad2cli.data.store import open_dataset
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.ingest import ingest_synthetic
     from rad2cli.models.encoders import ModelConfig
     from rad2cli.models.generator import Generator
-    from rad2cli.pretrain import expert_residuals, fit_generator_anchors
-    from rad2cli.samples import SampleSource
+    from rad2cli.recipes.pretrain import expert_residuals, fit_generator_anchors
+    from rad2cli.engine.samples import SampleSource
 
     ds, _ = ingest_synthetic("tiny", 3, 1, workers=1)
     d = open_dataset(ds.ref)
@@ -230,7 +230,7 @@ def test_a_pretrain_run_saves_its_config_and_re_runs_from_it(rad2_home):
     from typer.testing import CliRunner
 
     from rad2cli.cli.main import app
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.ingest import ingest_synthetic
 
     runner = CliRunner()
     ds, _ = ingest_synthetic("tiny", 4, 1, workers=1)
@@ -271,7 +271,7 @@ def test_a_pretrain_run_saves_its_config_and_re_runs_from_it(rad2_home):
 def test_resume_merges_a_file_and_sets_over_the_parent_settings(tmp_path):
     from rad2cli.config_files import write_toml
     from rad2cli.models.encoders import ModelConfig
-    from rad2cli.pretrain import resume_config
+    from rad2cli.recipes.pretrain import resume_config
 
     parent = PretrainConfig(epochs=2, batch_size=16, model=ModelConfig(d_model=64))
     info = _run_info(parent)

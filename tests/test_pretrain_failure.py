@@ -11,7 +11,7 @@ import pytest
 def test_a_shape_bug_in_a_training_step_leaves_a_failed_run_with_its_checkpoint(tiny_chain, monkeypatch):
     from rad2cli.models.encoders import ModelConfig
     from rad2cli.models.generator import Generator
-    from rad2cli.pretrain import PretrainConfig, pretrain
+    from rad2cli.recipes.pretrain import PretrainConfig, pretrain
     from rad2cli.tracking.runs import list_runs
 
     monkeypatch.setenv("RAD2_HOME", str(tiny_chain["home"]))

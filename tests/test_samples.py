@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rad2cli.errors import Rad2InputError
-from rad2cli.samples import AugmentConfig, SampleSource, build_samples, chunked_order, draw, fixed_chunks
+from rad2cli.engine.samples import AugmentConfig, SampleSource, build_samples, chunked_order, draw, fixed_chunks
 
 
 def test_samples_and_targets(clip_factory):

@@ -56,7 +56,7 @@ class CellJob:
 
 def run_eval_cell(job: CellJob) -> str:
     """Evaluate the base run with the cell's EvalConfig; returns the eval run id."""
-    from rad2cli.evaluate import evaluate
+    from rad2cli.recipes.evaluate import evaluate
 
     run_id, _, _ = evaluate(job.base, job.dataset, clips=job.clips, cfg=job.eval_cfg, seed=job.seed,
                             on_event=job.on_event, argv=list(job.argv) if job.argv is not None else None,

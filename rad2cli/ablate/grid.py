@@ -1,6 +1,6 @@
 """What an ablation varies: the grid of settings, its named presets and its cells.
 
-Grid keys are dotted keys of :class:`~rad2cli.evaluate.EvalConfig` (``candidates``,
+Grid keys are dotted keys of :class:`~rad2cli.recipes.evaluate.EvalConfig` (``candidates``,
 ``h_reuse``, ...) or, with the ``rl.`` prefix, of :class:`~rad2cli.rl.config.RLConfig`;
 the shared override syntax (:mod:`rad2cli.overrides`) parses and checks them. A grid's
 cells are the product of its axes, in grid order.
@@ -138,8 +138,8 @@ class AblateConfig:
 
 
 def eval_config_cls():
-    """:class:`~rad2cli.evaluate.EvalConfig`, imported when first needed (it brings torch)."""
-    from rad2cli.evaluate import EvalConfig
+    """:class:`~rad2cli.recipes.evaluate.EvalConfig`, imported when first needed (it brings torch)."""
+    from rad2cli.recipes.evaluate import EvalConfig
 
     return EvalConfig
 

@@ -122,7 +122,7 @@ def plan(cfg: AblateConfig, backend: str, ray_address: str | None, workers: int 
     check_cell_backend(backend, ray_address, workers, cfg.eval_set)
     base = find_run(cfg.base)
     if RUNNERS[cfg.runner] is run_eval_cell:  # a substituted runner (tests) reads no checkpoint
-        from rad2cli.evaluate import run_checkpoint
+        from rad2cli.engine.checkpoints import run_checkpoint
 
         run_checkpoint(base)  # a base run without a generator is bad input, not a failure of every cell
     if cfg.dataset is not None:

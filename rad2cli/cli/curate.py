@@ -60,7 +60,7 @@ def curate_cmd(
     from rad2cli.cli.common import console
     from rad2cli.cli.progress import progress, progress_events
     from rad2cli.config_files import resolve
-    from rad2cli.curate import CurateConfig, curate
+    from rad2cli.recipes.curate import CurateConfig, curate
     from rad2cli.errors import Rad2InputError
     from rad2cli.sim.results import print_table
 

@@ -77,7 +77,7 @@ def merge(
 
     from rad2cli.cli.common import console
     from rad2cli.cli.progress import progress, progress_events
-    from rad2cli.ingest import merge_datasets
+    from rad2cli.recipes.ingest import merge_datasets
 
     with progress("merging") as prog:
         ds, run_id = merge_datasets(list(refs), name, argv=sys.argv, on_event=progress_events(prog))

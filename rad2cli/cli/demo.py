@@ -7,7 +7,7 @@ from typing import Optional
 import typer
 
 from rad2cli.cli.common import DEVICE_HELP
-from rad2cli.demo import DemoConfig as _D  # light: option defaults come from the config
+from rad2cli.recipes.demo import DemoConfig as _D  # light: option defaults come from the config
 
 
 def demo(
@@ -32,7 +32,7 @@ def demo(
     import time
 
     from rad2cli.cli.common import console
-    from rad2cli.demo import DemoConfig, run_demo
+    from rad2cli.recipes.demo import DemoConfig, run_demo
     from rad2cli.errors import Rad2InputError
     from rad2cli.sim.results import print_table
 

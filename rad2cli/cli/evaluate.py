@@ -48,7 +48,7 @@ def eval_cmd(
     import sys
 
     from rad2cli.cli.common import console
-    from rad2cli.evaluate import EvalConfig, evaluate
+    from rad2cli.recipes.evaluate import EvalConfig, evaluate
     from rad2cli.sim.results import print_table
 
     from rad2cli.cli.config_options import resolve

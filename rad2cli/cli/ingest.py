@@ -25,7 +25,7 @@ def synthetic(
     workers: int = typer.Option(2, "--workers", help="Generator processes."),
 ):
     """Procedural roads, IDM/MOBIL traffic and safety/efficiency scenario families (no download)."""
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.ingest import ingest_synthetic
 
     from rad2cli.cli.progress import progress, progress_events
 
@@ -35,7 +35,7 @@ def synthetic(
 
 
 def _ingest(source: str, path: Path, name: str, **kwargs) -> None:
-    from rad2cli.ingest import ingest_path
+    from rad2cli.recipes.ingest import ingest_path
 
     from rad2cli.cli.progress import progress, progress_events
 
@@ -90,7 +90,7 @@ def auto(
 
     With several datasets and --name, also their merge as dataset NAME."""
     from rad2cli.cli.progress import progress, progress_events
-    from rad2cli.ingest import ingest_auto
+    from rad2cli.recipes.ingest import ingest_auto
 
     with progress("ingesting") as prog:
         parts, merged = ingest_auto(list(paths), name, on_event=progress_events(prog), verify_crc=verify_crc)

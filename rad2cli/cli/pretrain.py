@@ -46,7 +46,7 @@ def pretrain(
     from rad2cli.cli.progress import progress, progress_events
     from rad2cli.config_files import resolve
     from rad2cli.errors import Rad2InputError
-    from rad2cli.pretrain import PretrainConfig, model_sets, pretrain as run_pretrain, resume_config
+    from rad2cli.recipes.pretrain import PretrainConfig, model_sets, pretrain as run_pretrain, resume_config
 
     given = {k: v for k, v in {"epochs": epochs, "batch_size": batch_size, "lr": lr, "max_steps": max_steps,
                                "sample_every": sample_every, "val_clips": val_clips, "device": device}.items()

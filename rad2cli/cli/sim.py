@@ -35,7 +35,7 @@ def run(
     from rad2cli.cli.common import console
     from rad2cli.sim.env import EnvConfig
     from rad2cli.sim.results import print_table
-    from rad2cli.simulate import SimConfig, simulate
+    from rad2cli.recipes.simulate import SimConfig, simulate
 
     cfg = SimConfig(planners=tuple(planner), clips=clips, scenario=scenario, record=record, batch=batch,
                     env=EnvConfig(h_reuse=h_reuse, agents=agents, replan_ttc_s=replan_ttc),

@@ -2,7 +2,7 @@
 
 :func:`plan_merge` opens and checks the parents and works out the merged ids and
 tables; :func:`write_merge` writes the merged version. The run that records a merge is
-opened by the stage (:func:`rad2cli.ingest.merge_datasets`), which passes its id in.
+opened by the stage (:func:`rad2cli.recipes.ingest.merge_datasets`), which passes its id in.
 
 Rows are copied: the clips of every parent are read and written again through
 :func:`rad2cli.data.store.write_dataset` (staging folder, then one rename). A version is

@@ -15,7 +15,7 @@ This module is the data layer's front door; each concept lives in its own module
 - :mod:`rad2cli.data.refs`: ``NAME[@VERSION][:SUBSET]`` parsed, listed and opened.
 
 The data layer records runs by id only (``write_dataset(run_id=...)``); the stage that
-writes a dataset (:mod:`rad2cli.ingest`, :mod:`rad2cli.curate`) opens the run.
+writes a dataset (:mod:`rad2cli.recipes.ingest`, :mod:`rad2cli.recipes.curate`) opens the run.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ def run_ablation_cell(job) -> str:
     """``rad2 ablate`` cell runner for ``rl.*`` grids: train from the base pretrain run with
     the cell's RL overrides (``job.budget`` batches), then evaluate the result on the
     curated dataset's eval subsets; returns the eval run id."""
-    from rad2cli.evaluate import evaluate
+    from rad2cli.recipes.evaluate import evaluate
     from rad2cli.overrides import apply_overrides
 
     if job.dataset is None:

@@ -142,7 +142,7 @@ class RLRecipe:
         """(backend, dataset path, planner spec) for this batch's tasks on Ray: the weights
         go into the object store once; workers rebuild the planner from the checkpoints."""
         from rad2cli.rl.rollouts import put_weights
-        from rad2cli.simulate import PlannerSpec
+        from rad2cli.engine.closed_loop import PlannerSpec
 
         c = self.cfg
         if self.disc_arch is None:  # the discriminator's architecture, for workers to build it once

@@ -40,7 +40,7 @@ class CollectTask:
     scene_clip_ids: the clips of the driver's scene, in its order (the worker packs them,
     once); scene_idx (E,): each environment's clip, a row of that scene; rollout_idx
     (E,): as :func:`~rad2cli.sim.rollout.run_closed_loop`. planner: a
-    :class:`~rad2cli.simulate.PlannerSpec` of the generator + discriminator with this
+    :class:`~rad2cli.engine.closed_loop.PlannerSpec` of the generator + discriminator with this
     batch's weights reference. explore / temperature: the exploring selection rule.
     """
 
@@ -79,7 +79,7 @@ def run_collect_task(task: CollectTask) -> RolloutResult:
     from rad2cli.data.store import Dataset
     from rad2cli.sim.bev import RasterProvider
     from rad2cli.sim.scene import pack_scenes
-    from rad2cli.simulate import build_planner, cached
+    from rad2cli.engine.closed_loop import build_planner, cached
 
     ds = cached("datasets", task.dataset_path, lambda: Dataset(task.dataset_path))
     provider = cached("providers", (task.dataset_path, task.env.bev), lambda: RasterProvider(task.env.bev))

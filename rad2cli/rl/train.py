@@ -48,7 +48,7 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
     """Joint RL on a curated dataset from a pretrain run's generator; returns (run id,
     final metrics table, headline table). ``parent_runs``: more runs to name as parents
     (an ablation naming its cells)."""
-    from rad2cli.evaluate import run_checkpoint
+    from rad2cli.engine.checkpoints import run_checkpoint
     from rad2cli.models.checkpoint import load_generator, read_training_state
     from rad2cli.models.device import resolve_device
     from rad2cli.tracking.runs import find_run, start_run
@@ -149,7 +149,7 @@ def write_results(rec: RLRecipe, run, table: pd.DataFrame, roll: pd.DataFrame, t
         run.log_metrics(rec.batch, {f"final/{r['planner']}/{r['clips']}/{k}": float(r[k])
                                     for k in ("CR", "AF-CR", "Safety@1", "Safety@2", "EP-Mean", "EP@1.0", "EP@0.9")})
     if traces:
-        from rad2cli.simulate import record_traces
+        from rad2cli.engine.recording import record_traces
 
         record_traces(run.path / "eval_recording.rrd", run.id, traces)
     return head

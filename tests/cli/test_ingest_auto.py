@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 from rad2cli.cli.main import app
 from rad2cli.data.store import list_datasets, open_dataset
 from rad2cli.errors import Rad2InputError
-from rad2cli.ingest import auto_plan, detect_formats
+from rad2cli.recipes.ingest import auto_plan, detect_formats
 
 runner = CliRunner()
 

@@ -32,7 +32,7 @@ def test_a_standing_expert_with_no_one_ahead_waits(clip_factory):
 
 
 def test_by_wait_splits_the_metrics_by_the_flag():
-    from rad2cli.evaluate import by_wait
+    from rad2cli.recipes.evaluate import by_wait
 
     roll = pd.DataFrame({"planner": ["p"] * 4, "clip_id": ["a", "b", "c", "d"], "group": ["other"] * 4,
                          "min_ttc": [3.0] * 4, "collided": [True, False, False, False], "at_fault": [True, False] * 2,

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from rad2cli.cli.main import app
 from rad2cli.data.merge import merged_ids
-from rad2cli.ingest import merge_datasets
+from rad2cli.recipes.ingest import merge_datasets
 from rad2cli.data.store import open_dataset, write_dataset
 from rad2cli.errors import Rad2InputError
 

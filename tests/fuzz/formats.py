@@ -110,7 +110,7 @@ def _mutate_parquet(rng: np.random.Generator, path: Path) -> str:
 # --- datasets (clips / tracks / map Parquet, manifest.json) -------------------------------------
 
 def setup_dataset(d: Path) -> Path:
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.ingest import ingest_synthetic
 
     home = d / "home"
     with rad2_home(home):

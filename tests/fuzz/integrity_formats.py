@@ -42,7 +42,7 @@ def flip_bits(rng: np.random.Generator, path: Path, lo: int = 0, hi: int | None 
 def setup_written_dataset(d: Path) -> dict:
     import pyarrow.parquet as pq
 
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.ingest import ingest_synthetic
 
     home = d / "home"
     with rad2_home(home):
@@ -113,7 +113,7 @@ def setup_run_files(d: Path) -> dict:
         return _RUN_SEED
     import torch
 
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.ingest import ingest_synthetic
     from rad2cli.models.checkpoint import read_checkpoint, read_training_state, state_digest
 
     home = d / "home"

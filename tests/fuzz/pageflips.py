@@ -88,7 +88,7 @@ def run_flips(home: Path, flips: list[tuple[str, int, int]], consumer: str = "sh
 
 
 def make_home(root: Path, clips: int) -> Path:
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.ingest import ingest_synthetic
 
     home = root / "home"
     with rad2_home(home):

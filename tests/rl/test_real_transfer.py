@@ -23,7 +23,7 @@ TINY = ["--group-size", 2, "-M", 4, "-K", 1, "--clips-per-batch", 2, "--val-clip
 
 @pytest.mark.slow
 def test_real_transfer_report(curated, shared_data, monkeypatch, capsys):
-    from rad2cli.evaluate import evaluate
+    from rad2cli.recipes.evaluate import evaluate
 
     home = curated["home"]
     monkeypatch.setenv("RAD2_HOME", str(home))

@@ -63,12 +63,12 @@ def batch(curated, tmp_path_factory):
     import os
 
     from rad2cli.data.store import open_dataset
-    from rad2cli.evaluate import run_checkpoint
+    from rad2cli.engine.checkpoints import run_checkpoint
     from rad2cli.models.checkpoint import load_generator, save_checkpoint
     from rad2cli.models.discriminator import Discriminator
     from rad2cli.sim.env import EnvConfig
     from rad2cli.sim.scene import pack_scenes
-    from rad2cli.simulate import PlannerSpec
+    from rad2cli.engine.closed_loop import PlannerSpec
     from rad2cli.tracking.runs import find_run
 
     os.environ["RAD2_HOME"] = str(curated["home"])
@@ -91,7 +91,7 @@ def batch(curated, tmp_path_factory):
 def _collect(b, per, backend=None):
     from rad2cli.rl.rollouts import collect_batch
     from rad2cli.sim.bev import RasterProvider
-    from rad2cli.simulate import build_planner
+    from rad2cli.engine.closed_loop import build_planner
 
     kw = (dict(remote=(backend, str(b["ds"].path), b["spec"])) if backend is not None
           else dict(local=(build_planner(b["spec"]), RasterProvider(b["env"].bev))))
@@ -114,7 +114,7 @@ def test_one_task_is_one_in_process_call(batch):
     from rad2cli.sim.bev import RasterProvider
     from rad2cli.sim.rollout import run_closed_loop
     from rad2cli.sim.selection import Selector
-    from rad2cli.simulate import build_planner
+    from rad2cli.engine.closed_loop import build_planner
 
     ref, _ = run_closed_loop(batch["scene"], build_planner(batch["spec"]), batch["env"], scene_idx=batch["scene_idx"],
                              rollout_idx=batch["rollout_idx"], select=Selector("softmax-z", 0.25), seed=3,

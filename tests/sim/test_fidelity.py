@@ -160,7 +160,7 @@ def test_decision_log_reobserves_bit_for_bit(clip_factory):
 
 def test_results_do_not_depend_on_batching():
     from rad2cli.data.sources.synthetic import generate
-    from rad2cli.simulate import closed_loop
+    from rad2cli.engine.closed_loop import closed_loop
 
     clips = list(generate(6, seed=2))
     planners = lambda: [(make_planner("pdm"), "uniform", False)]  # noqa: E731  (random choices exercise the seeds)

@@ -66,9 +66,9 @@ def test_pretrain_killed_after_its_last_checkpoint_is_not_resumed_empty(rad2_hom
     nothing left to train: ``--resume`` refuses with one line and leaves no run, instead of
     a "finished" run without weights."""
     from rad2cli.errors import Rad2InputError
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.ingest import ingest_synthetic
     from rad2cli.models.encoders import ModelConfig
-    from rad2cli.pretrain import PretrainConfig, pretrain
+    from rad2cli.recipes.pretrain import PretrainConfig, pretrain
     from rad2cli.tracking.runs import list_runs
 
     class Killed(Exception):

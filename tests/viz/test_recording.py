@@ -280,7 +280,7 @@ try:
     raise SystemExit("imported")
 except ImportError:
     pass
-from rad2cli.simulate import record_traces
+from rad2cli.engine.recording import record_traces
 record_traces({str(tmp_path / 'a.rrd')!r}, "run", [])
 import pandas as pd
 from rad2cli.ablate.summary import record_curves

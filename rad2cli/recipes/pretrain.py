@@ -9,7 +9,7 @@ after each epoch. Checkpoints are safetensors (best by validation ADE, and last)
 (``--sampler truncated``) first fits its anchors to the training samples' expert futures
 (:func:`fit_generator_anchors`, seeded) and trains on the truncated objective.
 
-Samples stream (:class:`~rad2cli.samples.SampleSource`): clips are read ``chunk_clips``
+Samples stream (:class:`~rad2cli.engine.samples.SampleSource`): clips are read ``chunk_clips``
 at a time, each epoch in a new shuffled chunk order, and every batch's rasters are drawn
 when it is used, so memory does not grow with the dataset.
 
@@ -38,7 +38,7 @@ import torch
 from rad2cli.errors import Rad2InputError
 from rad2cli.events import Events, emit
 from rad2cli.models.encoders import ModelConfig
-from rad2cli.samples import AugmentConfig, SampleSet, SampleSource, chunked_order, draw, fixed_chunks
+from rad2cli.engine.samples import AugmentConfig, SampleSet, SampleSource, chunked_order, draw, fixed_chunks
 from rad2cli.sim.metrics import displacement_errors
 
 

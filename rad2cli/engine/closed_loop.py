@@ -1,56 +1,24 @@
-"""``rad2 sim run``: baseline planners driving clips of a dataset in BEV-Warp, as a run."""
+"""The closed-loop engine the stages share: planners driving chunks of clips in BEV-Warp.
+
+:class:`PlannerSpec` (a planner by name or by checkpoint paths) and :class:`ChunkSpec`
+(a chunk of clips by reference) are what a worker receives; :func:`run_chunk` rolls a
+chunk out (a worker's caches: :func:`cached`); :func:`closed_loop` splits clips into
+chunks (:func:`chunk_specs`) and maps them over a backend (:mod:`rad2cli.backends`).
+``rad2 sim run`` (:mod:`rad2cli.recipes.simulate`), ``rad2 eval``, ``rad2 curate`` and
+``rad2 rl`` drive their planners through it.
+"""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from rad2cli.data.store import open_dataset
 from rad2cli.errors import Rad2InputError
-from rad2cli.backends import check_backend  # noqa: F401 - the stages import it from here too
 from rad2cli.events import Events, emit
 from rad2cli.sim.env import EnvConfig
-from rad2cli.tracking.runs import start_run
-
-
-def select_clips(ds, clips: int | None, seed: int, scenario: str | None = None) -> list:
-    """Clip ids: all, or a seeded sample of ``clips`` of them (optionally one scenario family)."""
-    df = ds.clips_table
-    if scenario is not None:
-        df = df[df.scenario == scenario]
-    ids = list(df.clip_id)
-    if not ids:
-        raise Rad2InputError(f"dataset {ds.ref} has no clips" + (f" of scenario {scenario!r}" if scenario else ""),
-                             field="clips")
-    return sample_ids(ids, clips, seed)
-
-
-def sample_ids(ids: list[str], n: int | None, seed: int) -> list[str]:
-    """A seeded sample of ``n`` ids in their original order (all when n is None or ≥ len)."""
-    if n is None:
-        return list(ids)
-    if n < 1:
-        raise Rad2InputError("--clips must be at least 1", field="clips")
-    if n >= len(ids):
-        return list(ids)
-    rng = np.random.default_rng(seed)
-    return [ids[i] for i in sorted(rng.choice(len(ids), size=n, replace=False))]
-
-
-def record_traces(path, run_id: str, traces) -> None:
-    """Write rollout traces into the run's Rerun recording (none without the viewer package)."""
-    try:
-        from rad2cli.viz.recording import Recorder
-        from rad2cli.viz.scene import log_rollout
-    except ImportError:
-        return
-
-    with Recorder(path, run_id, "sim") as rec:
-        for tr in traces:
-            log_rollout(rec, tr)
 
 
 @dataclass(frozen=True)
@@ -309,74 +277,3 @@ def closed_loop(clips, planners, cfg, *, seed: int = 0, record: int = 0, batch: 
     if not tables:
         return pd.DataFrame(), traces, results
     return pd.concat(tables, ignore_index=True), traces, results
-
-
-@dataclass(frozen=True)
-class SimConfig:
-    """What ``rad2 sim run`` simulates."""
-
-    planners: tuple[str, ...] = ("pdm",)
-    """Baseline planners (log_replay, constant_velocity, pdm)."""
-    clips: int | None = None
-    """A seeded sample of this many clips (None: all)."""
-    scenario: str | None = None
-    """Only clips of this scenario family."""
-    record: int = 8
-    """Rollouts recorded for the viewer per planner."""
-    batch: int = 64
-    """Environments simulated at once (results do not depend on it)."""
-    env: EnvConfig = field(default_factory=EnvConfig)
-    backend: str = "local"
-    """Where chunks run: "local" (this process) or "ray" (Ray workers)."""
-    ray_address: str | None = None
-    """Ray cluster to join ("auto", "HOST:6379", "ray://HOST:10001"); None: a local Ray instance."""
-    workers: int | None = None
-    """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
-
-    def __post_init__(self):
-        check_backend(self.backend, self.ray_address, self.workers)
-        if not self.planners:
-            raise Rad2InputError("name at least one planner", field="planner")
-        if self.batch < 1:
-            raise Rad2InputError("--batch must be at least 1", field="batch")
-        if self.record < 0:
-            raise Rad2InputError("--record must be at least 0", field="record")
-
-
-def simulate(dataset: str, cfg: SimConfig = SimConfig(), *, seed: int = 0, on_event: Events | None = None, argv=None):
-    """Run each planner closed-loop on the dataset's clips; returns (run id, metrics, rollouts).
-    ``on_event`` (rad2cli.events): "stage" simulating (rollouts), clips × planners, then an
-    "advance" per chunk."""
-    from rad2cli.sim.planners import make_planner
-    from rad2cli.sim.results import metrics_table, write_tables
-
-    from rad2cli.backends import make_backend
-
-    planner_objs = [make_planner(p) for p in cfg.planners]
-    ds = open_dataset(dataset)
-    ids = select_clips(ds, cfg.clips, seed, cfg.scenario)
-    config = {"dataset": ds.ref, **asdict(cfg), "clips": len(ids)}
-    backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
-    with backend, start_run("sim run", config=config, seed=seed, parents={"datasets": [ds.version_ref]},
-                            argv=argv) as run:
-        work = closed_loop_inputs(backend, ds, ids, ds.clips(ids) if backend.name == "local" else None,
-                                  local=[(p, "argmax", True) for p in planner_objs],
-                                  remote=[PlannerSpec(p, "argmax", True) for p in cfg.planners])
-        emit(on_event, "stage", name="simulating (rollouts)", total=len(ids) * len(planner_objs), unit="rollouts")
-        rollouts, traces, _ = closed_loop(cfg=cfg.env, **work, backend=backend,
-                                          seed=seed, record=cfg.record, batch=cfg.batch, groups=ds.objectives(),
-                                          on_event=on_event)
-        metrics = metrics_table(rollouts)
-        write_tables(run.path / "results", {"closed_loop": metrics, "rollouts": rollouts})
-        for _, r in metrics[metrics.clips == "all"].iterrows():
-            run.log_metrics(0, {f"{r['planner']}/{k}": float(r[k]) for k in ("CR", "AF-CR", "Safety@1", "Safety@2",
-                                                                              "EP-Mean", "EP@1.0", "EP@0.9", "reward")})
-        if traces:
-            try:
-                import rad2cli.viz  # noqa: F401
-            except ImportError:
-                pass
-            else:
-                record_traces(run.path / "recording.rrd", run.id, traces)
-                run.update(recording={"rollouts": len(traces)})
-        return run.id, metrics, rollouts

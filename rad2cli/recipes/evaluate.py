@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from rad2cli.engine.checkpoints import run_checkpoint, run_discriminator
 from rad2cli.errors import Rad2InputError
 from rad2cli.events import Events, emit
 from rad2cli.sim.defaults import AGENTS, H_REUSE
@@ -58,17 +59,13 @@ class EvalConfig:
     """Where this process runs the networks: "cpu" or "cuda[:N]" (Ray workers: CPU)."""
 
     def __post_init__(self):
+        from rad2cli.backends import check_backend
         from rad2cli.models.device import check_device_name
         from rad2cli.models.encoders import check_sampler_name
-        from rad2cli.simulate import check_backend
 
         check_backend(self.backend, self.ray_address, self.workers)
         check_device_name(self.device)
         check_sampler_name(self.sampler)
-
-
-CHECKPOINTS = ("best", "last")
-"""Which of a run's saved checkpoints to load (``--checkpoint``)."""
 
 
 def waiting_clips(clips) -> set[str]:
@@ -94,33 +91,6 @@ def by_wait(rollouts: pd.DataFrame, waits: set) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)
 
 
-def run_checkpoint(info: dict, which: str | None = None) -> Path:
-    """The generator checkpoint of a pretrain run or of an rl run: ``which`` ("best" or
-    "last"), or with None the best where one was saved, else the last."""
-    if which is not None and which not in CHECKPOINTS:
-        raise Rad2InputError(f"unknown checkpoint {which!r}; expected one of {', '.join(CHECKPOINTS)}",
-                             field="checkpoint")
-    ck = Path(info["path"]) / "checkpoints"
-    for tag in ((which,) if which else CHECKPOINTS):
-        for name in (f"{tag}.safetensors", f"generator_{tag}.safetensors"):
-            if (ck / name).is_file():
-                return ck / name
-    what = f"{which} generator checkpoint" if which else "generator checkpoint"
-    raise Rad2InputError(f"run {info['id']} has no {what}", file=ck, field="checkpoints")
-
-
-def run_discriminator(info: dict, gen_ckpt: Path, device="cpu"):
-    """The discriminator saved beside an rl run's generator checkpoint (None for pretrain runs)."""
-    if info.get("command") != "rl":
-        return None
-    from rad2cli.models.checkpoint import load_discriminator
-
-    path = gen_ckpt.with_name(gen_ckpt.name.replace("generator_", "discriminator_"))
-    if not path.is_file():
-        raise Rad2InputError(f"rl run {info['id']} has no discriminator checkpoint", file=path, field="checkpoints")
-    return load_discriminator(path, device).eval()
-
-
 def _given_discriminator(info: dict, own, path: str | Path, device):
     """The discriminator at ``path``, for an rl run only (``own``: the run's D, None otherwise)."""
     from rad2cli.models.checkpoint import load_discriminator
@@ -135,7 +105,7 @@ def _given_discriminator(info: dict, own, path: str | Path, device):
 
 def eval_clip_ids(info: dict, ds, clips: int | None, seed: int) -> list[str]:
     """The run's held-out clips when evaluating on its own dataset, else all (or a sample)."""
-    from rad2cli.simulate import sample_ids, select_clips
+    from rad2cli.engine.clips import sample_ids, select_clips
 
     split = Path(info["path"]) / "split.json"
     trained_on = (info.get("config") or {}).get("dataset")
@@ -147,8 +117,8 @@ def eval_clip_ids(info: dict, ds, clips: int | None, seed: int) -> list[str]:
 def open_loop_samples(gen, clips, cfg: EvalConfig, seed: int) -> dict[str, dict[str, np.ndarray]]:
     """Per-sample open-loop values (planner → ade, fde, CR, DCR, SCR arrays) of the generator's
     first sample, its best of M (lowest ADE) and constant velocity."""
+    from rad2cli.engine.samples import build_samples, draw
     from rad2cli.geometry import to_local
-    from rad2cli.samples import build_samples, draw
     from rad2cli.sim.metrics import displacement_errors, open_loop_collisions, static_agents
 
     ss = build_samples(clips, cfg.open_loop_every, bev_cfg=gen.bev_cfg, obs_cfg=gen.obs_cfg, plan=gen.plan_cfg)
@@ -249,8 +219,8 @@ def _planners(gen, disc, il, baselines, cfg: EvalConfig, seed: int, name: str = 
 def _evaluate_one(ds, ids, models: dict, env_cfg, cfg: EvalConfig, backend, seed: int, on_event):
     """Open-loop samples, closed-loop rollouts, traces and the waiting clips
     (:func:`waiting_clips`) of one dataset's clips ``ids``."""
+    from rad2cli.engine.closed_loop import PlannerSpec, closed_loop, closed_loop_inputs
     from rad2cli.sim.planners import make_planner
-    from rad2cli.simulate import PlannerSpec, closed_loop, closed_loop_inputs
 
     clips = ds.clips(ids)
     emit(on_event, "status", text=f"open loop on {len(ids)} clips of {ds.ref}")
@@ -320,11 +290,11 @@ def evaluate(run_id: str, dataset: str | list[str] | tuple[str, ...] | None = No
     planner is then named ``G + STEM`` (e.g. ``G + scorer``).
     ``on_event`` (rad2cli.events): a "status" as each open and closed loop starts."""
     from rad2cli.backends import make_backend
+    from rad2cli.engine.recording import record_traces
     from rad2cli.models.checkpoint import load_generator
     from rad2cli.models.device import resolve_device
     from rad2cli.sim.env import EnvConfig
     from rad2cli.sim.results import write_tables
-    from rad2cli.simulate import record_traces
     from rad2cli.tracking.runs import find_run, start_run
 
     device = resolve_device(cfg.device)

@@ -117,7 +117,7 @@ class CurateConfig:
     def __post_init__(self):
         from rad2cli.models.device import check_device_name
         from rad2cli.models.encoders import check_sampler_name
-        from rad2cli.simulate import check_backend
+        from rad2cli.backends import check_backend
 
         check_backend(self.backend, self.ray_address, self.workers)
         check_device_name(self.device)
@@ -294,7 +294,7 @@ def curate(dataset: str, generator_run: str, cfg: CurateConfig = CurateConfig(),
     dataset, per-clip table, report table). ``on_event`` (rad2cli.events): "stage" curate:
     rollouts (the clips screened), then an "advance" per chunk of clips rolled out."""
     from rad2cli.data.store import open_dataset, write_dataset
-    from rad2cli.evaluate import run_checkpoint
+    from rad2cli.engine.checkpoints import run_checkpoint
     from rad2cli.models.checkpoint import load_generator
     from rad2cli.models.planner import GeneratorPlanner
     from rad2cli.paths import check_name
@@ -302,7 +302,8 @@ def curate(dataset: str, generator_run: str, cfg: CurateConfig = CurateConfig(),
     from rad2cli.sim.planners import make_planner
     from rad2cli.sim.results import write_tables
     from rad2cli.backends import make_backend
-    from rad2cli.simulate import PlannerSpec, closed_loop, closed_loop_inputs, select_clips
+    from rad2cli.engine.closed_loop import PlannerSpec, closed_loop, closed_loop_inputs
+    from rad2cli.engine.clips import select_clips
     from rad2cli.tracking.runs import find_run, start_run
     from rad2cli.models.device import resolve_device
 

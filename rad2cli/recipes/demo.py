@@ -68,10 +68,10 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
 
     ``on_event`` (rad2cli.events): a "stage" as each step of the chain starts, and the
     events of the step (passed on to ingest, pretrain, eval, curate, rl and ablate)."""
-    from rad2cli.evaluate import EvalConfig, evaluate
-    from rad2cli.ingest import ingest_synthetic
+    from rad2cli.recipes.evaluate import EvalConfig, evaluate
+    from rad2cli.recipes.ingest import ingest_synthetic
     from rad2cli.models.device import resolve_device
-    from rad2cli.pretrain import PretrainConfig, pretrain
+    from rad2cli.recipes.pretrain import PretrainConfig, pretrain
 
     def stage(name: str) -> None:
         emit(on_event, "stage", name=name, total=None, unit="")
@@ -93,7 +93,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
     out.update(eval=erun, open_loop=ol, closed_loop=cl)
     if "curate" not in cfg.stages:
         return out
-    from rad2cli.curate import CurateConfig, curate
+    from rad2cli.recipes.curate import CurateConfig, curate
 
     stage(f"curate {ds.ref} with {prun}")
     crun, cds, _, rep = curate(ds.ref, prun, CurateConfig(rollouts=cfg.curate_rollouts, candidates=cfg.curate_candidates,
