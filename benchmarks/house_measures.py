@@ -11,7 +11,8 @@
   never run). A circle is a strongly connected component of two or more modules; an
   import of a package counts as an edge to its ``__init__`` only;
 - ``upward_imports``: a module importing one on a higher floor (:data:`FLOORS`, from the
-  bottom: the small shared modules at the top level; ``data/``, ``sim/``, ``models/``;
+  bottom: the small shared modules at the top level; ``data/``, ``sim/``, ``models/``,
+  ``backends`` (its ``Execution`` checks a models device name);
   ``tracking/``, ``viz/``; ``engine/``; ``recipes/``; ``rl/``; ``ablate/``;
   ``recipes.demo``, the whole chain; ``cli/``). Imports within a floor are free.
 
@@ -30,10 +31,10 @@ from pathlib import Path
 
 MAX_MODULE_LINES = 500
 MAX_FUNCTION_LINES = 80
-FLOORS = {"": 0, "data": 1, "sim": 1, "models": 1, "tracking": 2, "viz": 2, "engine": 3, "recipes": 4,
+FLOORS = {"": 0, "data": 1, "sim": 1, "models": 1, "backends": 1, "tracking": 2, "viz": 2, "engine": 3, "recipes": 4,
           "rl": 5, "ablate": 6, "recipes.demo": 7, "cli": 8}
 """Floor of each part of the package (a dotted path below the root package; the longest
-match wins, a module at the top level is on floor 0): a module may import its own floor
+match wins, any other module at the top level is on floor 0): a module may import its own floor
 and those below. ``recipes.demo`` runs every stage (rl and ablate included), so it sits
 above them."""
 

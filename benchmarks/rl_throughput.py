@@ -69,6 +69,7 @@ def main() -> None:
 
 def run_setup(a, setup: str) -> dict:
     """One rl run on ``setup`` ("local" or "ray:N"); medians of its batches after the warm-up."""
+    from rad2cli.backends import Execution
     from rad2cli.rl.config import RLConfig
     from rad2cli.rl.train import train_rl
     from rad2cli.tracking.runs import find_run, read_metrics
@@ -76,8 +77,8 @@ def run_setup(a, setup: str) -> dict:
     backend, _, workers = setup.partition(":")
     cfg = RLConfig(batches=a.batches, clips_per_batch=a.clips_per_batch, group_size=a.group_size, candidates=a.M,
                    sample_steps=a.K, eval_every=10**6, baselines=False, val_clips=2, eval_clips=2, disc_init="head",
-                   backend=backend, workers=int(workers) if workers else None, clips_per_task=a.clips_per_task,
-                   device=a.device)
+                   execution=Execution(backend, None, int(workers) if workers else None, a.device),
+                   clips_per_task=a.clips_per_task)
     run_id, _, _ = train_rl(a.dataset, a.generator, cfg, seed=0)
     m = read_metrics(find_run(run_id)["path"])
     m = m[(m.step > a.warmup) & (m.step <= a.batches)]

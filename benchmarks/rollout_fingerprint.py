@@ -58,10 +58,12 @@ def digest_result(res) -> str:
 
 
 def digest_table(df) -> str:
+    """sha256 over a table's column names, numbers (bytes) and strings (joined)."""
     h = hashlib.sha256()
     h.update(",".join(df.columns).encode())
     for c in df.columns:
-        h.update(df[c].to_numpy().tobytes() if df[c].dtype != object else "|".join(map(str, df[c])).encode())
+        v = df[c].to_numpy()
+        h.update(v.tobytes() if v.dtype.kind in "biufc" else "|".join(map(str, v)).encode())
     return h.hexdigest()
 
 

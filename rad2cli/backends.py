@@ -21,6 +21,7 @@ from __future__ import annotations
 import os
 import zlib
 from collections import deque
+from dataclasses import dataclass
 from typing import Any, Callable, Protocol, Sequence
 
 from rad2cli.errors import Rad2InputError
@@ -252,3 +253,34 @@ def check_backend(backend: str, ray_address: str | None, workers: int | None) ->
         raise Rad2InputError("--ray-address needs --backend ray", field="ray-address")
     if workers is not None and workers < 1:
         raise Rad2InputError("--workers must be at least 1", field="workers")
+
+
+@dataclass(frozen=True)
+class Execution:
+    """Where a stage runs: its backend (this process or Ray workers) and the device of the
+    networks in this process. Part of every config that runs work (``rad2 sim run``, ``eval``,
+    ``curate``, ``rl``) as its ``execution`` field, whose keys are also accepted flat
+    (``--set backend=ray``, ``--backend ray``, an earlier run's flat ``config.toml``). None of
+    it changes a result (results depend neither on the backend nor on the workers; CUDA
+    differs from CPU in the last digits).
+    """
+
+    backend: str = "local"
+    """Where the rollout chunks run: "local" (this process) or "ray" (Ray workers, which read
+    clips and checkpoints themselves)."""
+    ray_address: str | None = None
+    """Ray cluster to join ("auto", "HOST:6379", "ray://HOST:10001"); None: a local Ray instance."""
+    workers: int | None = None
+    """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
+    device: str = "cpu"
+    """Where this process runs the networks: "cpu" or "cuda[:N]" (Ray workers: CPU)."""
+
+    def __post_init__(self):
+        from rad2cli.models.device import check_device_name
+
+        check_backend(self.backend, self.ray_address, self.workers)
+        check_device_name(self.device)
+
+    def make_backend(self, *, in_flight: int = 2) -> Backend:
+        """:func:`make_backend` of these settings."""
+        return make_backend(self.backend, self.ray_address, self.workers, in_flight=in_flight)

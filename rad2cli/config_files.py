@@ -5,8 +5,10 @@ reads one back (:func:`read_toml`) as ``key=value`` overrides, so a file goes th
 same parser, checks and error messages as ``--set`` (:mod:`rad2cli.overrides`). TOML has
 no null: a ``None`` value is written as the string ``"none"``, which that parser reads
 back as None for an optional field. A nested dataclass (``PretrainConfig.model``) is a
-table (``[model]``), read back as dotted keys (``model.d_model=...``). Keys outside the
-config (the run's dataset, say) go in a ``[run]`` table.
+table (``[model]``), read back as dotted keys (``model.d_model=...``); the keys of a group
+marked flat (:data:`rad2cli.overrides.FLAT`: ``[execution]``) are read at the top level
+too, as files written before the group existed have them. Keys outside the config (the
+run's dataset, say) go in a ``[run]`` table.
 
 :func:`resolve` is the one way settings are merged, for a new run and a resumed one:
 
@@ -31,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from rad2cli.errors import Rad2InputError
-from rad2cli.overrides import apply_overrides, valid_keys
+from rad2cli.overrides import FLAT, apply_overrides, canonical_key, valid_keys
 
 
 def field_docs(cls) -> dict[str, str]:
@@ -143,7 +145,7 @@ def read_toml(path: Path, cls) -> tuple[list[str], dict[str, Any]]:
         raise Rad2InputError("[run] must be a table", file=str(path), field="run")
     pairs = list(_flatten(data))
     names = set(valid_keys(cls)) | {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(k for k, _ in pairs if k not in names)
+    unknown = sorted(k for k, _ in pairs if canonical_key(cls, k) not in names)
     if unknown:
         raise Rad2InputError(f"unknown key {unknown[0]!r} (valid: {', '.join(sorted(valid_keys(cls)))})",
                              file=str(path), field=unknown[0])
@@ -165,6 +167,9 @@ def from_dict(cls, data: Any):
     hints = typing.get_type_hints(cls)
     kw = {}
     for f in dataclasses.fields(cls):
+        if f.metadata.get(FLAT) and not isinstance(data.get(f.name), dict):  # recorded before the group existed
+            flat = {s.name: data[s.name] for s in dataclasses.fields(hints[f.name]) if s.name in data}
+            data = {**data, f.name: flat} if flat else data
         if f.name in data:
             tp = hints.get(f.name)
             is_cfg = isinstance(tp, type) and dataclasses.is_dataclass(tp)
@@ -178,6 +183,7 @@ def from_dict(cls, data: Any):
 def replace_nested(cfg, changes: dict[str, Any]):
     """A copy of ``cfg`` with ``changes`` ({field or dotted key: value}) applied, one
     :func:`dataclasses.replace` per level (cross-field checks see all of a level's changes)."""
+    changes = {canonical_key(cfg, k): v for k, v in changes.items()}
     names = set(valid_keys(cfg)) | {f.name for f in dataclasses.fields(cfg)}
     unknown = sorted(set(changes) - names)
     if unknown:

@@ -59,6 +59,32 @@ def _field_type(cls, name: str):
     return _hints(cls).get(name, Any)
 
 
+FLAT = "flat"
+"""Field metadata key: ``field(..., metadata={FLAT: True})`` on a nested dataclass field
+makes its keys settable without the prefix too (``backend`` for ``execution.backend``), so
+settings grouped later keep their earlier flat names."""
+
+
+def flat_keys(cfg_or_cls) -> dict[str, str]:
+    """{flat key: its dotted key} of the nested fields marked :data:`FLAT` (none clash with
+    a field of ``cfg_or_cls`` itself): ``{"backend": "execution.backend", ...}``."""
+    cls = cfg_or_cls if isinstance(cfg_or_cls, type) else type(cfg_or_cls)
+    own = {f.name for f in dataclasses.fields(cls)}
+    out = {}
+    for f in dataclasses.fields(cls):
+        tp = _field_type(cls, f.name)
+        if f.metadata.get(FLAT) and _is_dataclass_type(tp):
+            out.update({s.name: f"{f.name}.{s.name}" for s in dataclasses.fields(tp) if s.name not in own})
+    return out
+
+
+def canonical_key(cfg_or_cls, key: str) -> str:
+    """``key`` with the prefix of a :data:`FLAT` group added where it names one of its fields."""
+    head, _, rest = key.partition(".")
+    flat = flat_keys(cfg_or_cls)
+    return flat[head] + (f".{rest}" if rest else "") if head in flat else key
+
+
 def valid_keys(cfg_or_cls) -> list[str]:
     """Every settable dotted key of a dataclass (nested dataclasses expanded), in field order."""
     cls = cfg_or_cls if isinstance(cfg_or_cls, type) else type(cfg_or_cls)
@@ -173,10 +199,11 @@ def split_assignment(text: str, option: str = "--set", keys: Iterable[str] = ())
 
 
 def resolve_key(cfg_or_cls, key: str, option: str = "--set"):
-    """The declared type of the dotted ``key``; unknown key → one-line error listing the valid keys."""
+    """The declared type of the dotted ``key`` (or a :data:`FLAT` group's key without its
+    prefix); unknown key → one-line error listing the valid keys."""
     cls = cfg_or_cls if isinstance(cfg_or_cls, type) else type(cfg_or_cls)
     tp: Any = cls
-    for i, part in enumerate(key.split(".")):
+    for i, part in enumerate(canonical_key(cls, key).split(".")):
         if not _is_dataclass_type(tp) or part not in {f.name for f in dataclasses.fields(tp)}:
             raise Rad2InputError(f"{option} takes KEY=VALUE with KEY one of {', '.join(valid_keys(cls))}; "
                                  f"unknown key {key!r}", field=key)
@@ -205,7 +232,7 @@ def apply_overrides(cfg, pairs: Iterable[str], *, option: str = "--set"):
     for p in pairs:
         key, raw = split_assignment(p, option, keys)
         tp = resolve_key(cfg, key, option)
-        parsed.append((key, parse_value(raw, tp, key)))
+        parsed.append((canonical_key(cfg, key), parse_value(raw, tp, key)))
     changes = _Group()
     for key, value in parsed:  # later assignments of the same key win
         *groups, name = key.split(".")
@@ -235,4 +262,4 @@ def parse_grid(cfg_or_cls, spec: str, option: str = "--grid") -> tuple[str, list
     return key, values
 
 
-__all__ = ["apply_overrides", "parse_grid", "parse_value", "resolve_key", "split_assignment", "type_name", "valid_keys"]
+__all__ = ["FLAT", "apply_overrides", "canonical_key", "flat_keys", "parse_grid", "parse_value", "resolve_key", "split_assignment", "type_name", "valid_keys"]

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rad2cli.backends import LocalBackend, RayBackend, make_backend, shard_of
+from rad2cli.backends import Execution, LocalBackend, RayBackend, make_backend, shard_of
 from rad2cli.errors import Rad2InputError
 from rad2cli.sim.env import EnvConfig
 from rad2cli.engine.closed_loop import ChunkSpec, PlannerSpec, build_planner, chunk_specs, closed_loop
@@ -84,14 +84,16 @@ def test_shard_is_stable():
 
 
 def test_bad_backend_options_are_refused(monkeypatch):
-    from rad2cli.recipes.simulate import SimConfig
+    from rad2cli.backends import Execution
 
     with pytest.raises(Rad2InputError, match="--backend must be one of local, ray"):
-        SimConfig(backend="spark")
+        Execution(backend="spark")
     with pytest.raises(Rad2InputError, match="--ray-address needs --backend ray"):
-        SimConfig(ray_address="auto")
+        Execution(ray_address="auto")
     with pytest.raises(Rad2InputError, match="--workers must be at least 1"):
-        SimConfig(backend="ray", workers=0)
+        Execution(backend="ray", workers=0)
+    with pytest.raises(Rad2InputError, match="--device must be cpu, cuda or cuda:N, not 'gpu'"):
+        Execution(device="gpu")
     monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed
     with pytest.raises(Rad2InputError, match=r"install rad2cli\[ray\]"):
         make_backend("ray")
@@ -213,7 +215,7 @@ def test_sim_run_on_ray_survives_a_killed_worker(ray_session, ds, monkeypatch, t
             os.kill(victim, signal.SIGKILL)
             killed.append(victim)
 
-    cfg = SimConfig(planners=("pdm", "constant_velocity"), batch=1, record=0, backend="ray", workers=2)
+    cfg = SimConfig(planners=("pdm", "constant_velocity"), batch=1, record=0, execution=Execution("ray", workers=2))
     rid, m_ray, r_ray = simulate("bk", cfg, seed=7, on_event=on_event)
     assert killed, "no worker was killed"
     assert find_run(rid)["status"] == "finished"
@@ -235,7 +237,8 @@ def test_generator_spec_on_workers_and_new_weights(ray_session, tiny_chain, monk
     monkeypatch.setenv("RAD2_HOME", str(tiny_chain["home"]))
     kw = dict(candidates=4, sample_steps=2, baselines=("constant_velocity",), record=1, batch=4)
     _, ol_a, cl_a = evaluate(tiny_chain["pretrain"], clips=3, cfg=EvalConfig(**kw), seed=1)
-    _, ol_b, cl_b = evaluate(tiny_chain["pretrain"], clips=3, cfg=EvalConfig(**kw, backend="ray", workers=2), seed=1)
+    _, ol_b, cl_b = evaluate(tiny_chain["pretrain"], clips=3, cfg=EvalConfig(**kw, execution=Execution("ray", workers=2)),
+                              seed=1)
     pd.testing.assert_frame_equal(cl_a, cl_b)
     pd.testing.assert_frame_equal(ol_a, ol_b)
 
@@ -310,7 +313,7 @@ def test_curate_same_on_local_and_ray(ray_session, tiny_chain, monkeypatch):
     screen = ScreenConfig(std_threshold=0.0, rho_min=0.999, rho_max=1.001)
     kw = dict(rollouts=2, candidates=4, sample_steps=1, eval_clips=2, batch=5, record=0, screen=screen)
     _, local, table, _ = curate("tiny", tiny_chain["pretrain"], CurateConfig(**kw), name="cur-bk", seed=3)
-    _, remote, table_r, _ = curate("tiny", tiny_chain["pretrain"], CurateConfig(**kw, backend="ray", workers=2),
+    _, remote, table_r, _ = curate("tiny", tiny_chain["pretrain"], CurateConfig(**kw, execution=Execution("ray", workers=2)),
                                    name="cur-bk", seed=3)
     assert remote.version == local.version
     pd.testing.assert_frame_equal(table, table_r)

@@ -55,7 +55,9 @@ def resume_config(ablation_id: str) -> AblateConfig:
 
 def cell_key(cfg: AblateConfig, base_id: str, cell: Cell, seed: int, eval_cfg) -> str:
     """Hash of everything that determines a cell's result (two equal keys: reuse the run)."""
-    ev = {k: v for k, v in asdict(eval_cfg).items() if k not in NOT_IN_RESULT}
+    ev = asdict(eval_cfg)
+    ev.update(ev.pop("execution", {}))  # flat, as before the settings were grouped: the same keys
+    ev = {k: v for k, v in ev.items() if k not in NOT_IN_RESULT}
     if ev.get("device") == "cpu":  # the default, left out so the keys of earlier ablations still match
         ev.pop("device")
     if ev.get("sampler", "") is None:  # the generator's own sampler: as before the setting existed
@@ -85,8 +87,8 @@ def check_cell_backend(backend: str, ray_address: str | None, workers: int | Non
     from rad2cli.backends import check_backend
 
     check_backend(backend, ray_address, workers)
-    if backend == "ray" and any(a.replace(" ", "").startswith("backend=") and a.replace(" ", "") != "backend=local"
-                                for a in eval_set):
+    sets = [a.replace(" ", "").removeprefix("execution.") for a in eval_set]
+    if backend == "ray" and any(a.startswith("backend=") and a != "backend=local" for a in sets):
         raise Rad2InputError("--backend ray runs whole cells on Ray workers; drop --set backend=... (a cell's "
                              "rollouts then run in its worker)", field="backend")
 

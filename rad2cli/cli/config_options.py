@@ -22,6 +22,7 @@ from typing import Any, Optional
 import typer
 
 from rad2cli.config_files import field_docs, resolve
+from rad2cli.overrides import FLAT, flat_keys
 
 
 def _option_type(tp):
@@ -44,6 +45,9 @@ def config_parameters(cls, aliases: dict[str, tuple[str, ...]] | None = None,
     aliases = aliases or {}
     out = []
     for f in dataclasses.fields(cls):
+        if f.metadata.get(FLAT):  # a group whose keys are flat options too (--backend for execution.backend)
+            out += config_parameters(hints[f.name], aliases, panel)
+            continue
         tp = _option_type(hints[f.name])
         default = f.default if f.default is not dataclasses.MISSING else None
         names = [option_name(f.name), *aliases.get(f.name, ())]
@@ -58,9 +62,11 @@ def config_parameters(cls, aliases: dict[str, tuple[str, ...]] | None = None,
 
 
 def given(cls, values: dict[str, Any]) -> dict[str, Any]:
-    """The fields of ``cls`` set on the command line (not None) among ``values``."""
+    """The fields of ``cls`` set on the command line (not None) among ``values``, by dotted
+    key (a :data:`~rad2cli.overrides.FLAT` group's options under its prefix)."""
     names = {f.name for f in dataclasses.fields(cls)}
-    return {k: v for k, v in values.items() if k in names and v is not None}
+    flat = flat_keys(cls)
+    return {flat.get(k, k): v for k, v in values.items() if (k in names or k in flat) and v is not None}
 
 
 __all__ = ["config_parameters", "given", "option_name", "resolve"]

@@ -32,14 +32,15 @@ def run(
     """Drive the dataset's clips with baseline planners; metrics table on screen and in the run."""
     import sys
 
+    from rad2cli.backends import Execution
     from rad2cli.cli.common import console
+    from rad2cli.recipes.simulate import SimConfig, simulate
     from rad2cli.sim.env import EnvConfig
     from rad2cli.sim.results import print_table
-    from rad2cli.recipes.simulate import SimConfig, simulate
 
     cfg = SimConfig(planners=tuple(planner), clips=clips, scenario=scenario, record=record, batch=batch,
                     env=EnvConfig(h_reuse=h_reuse, agents=agents, replan_ttc_s=replan_ttc),
-                    backend=backend, ray_address=ray_address, workers=workers)
+                    execution=Execution(backend, ray_address, workers))
     from rad2cli.cli.progress import progress, progress_events
 
     with progress("simulating (rollouts)") as prog:

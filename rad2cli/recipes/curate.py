@@ -36,9 +36,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from rad2cli.backends import Execution
 from rad2cli.data.objectives import OBJECTIVES
 from rad2cli.errors import Rad2InputError
 from rad2cli.events import Events, emit
+from rad2cli.overrides import FLAT
 from rad2cli.sim.defaults import AGENTS, H_REUSE
 
 SPLITS = ("train", "eval")
@@ -105,22 +107,13 @@ class CurateConfig:
     record: int = 4
     """Rollouts recorded for the viewer."""
     screen: ScreenConfig = field(default_factory=ScreenConfig)
-    backend: str = "local"
-    """Where the rollout chunks run: "local" or "ray" (Ray workers read clips and the checkpoint themselves)."""
-    ray_address: str | None = None
-    """Ray cluster to join; None: a local Ray instance."""
-    workers: int | None = None
-    """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
-    device: str = "cpu"
-    """Where this process runs the generator: "cpu" or "cuda[:N]" (Ray workers: CPU)."""
+    execution: Execution = field(default_factory=Execution, metadata={FLAT: True})
+    """Where it runs: the rollout chunks and the generator (:class:`~rad2cli.backends.Execution`; its keys also flat:
+    ``backend``, ``ray_address``, ``workers``, ``device``)."""
 
     def __post_init__(self):
-        from rad2cli.models.device import check_device_name
         from rad2cli.models.encoders import check_sampler_name
-        from rad2cli.backends import check_backend
 
-        check_backend(self.backend, self.ray_address, self.workers)
-        check_device_name(self.device)
         check_sampler_name(self.sampler)
         if self.rollouts < 2:
             raise Rad2InputError("--rollouts must be at least 2 (a reward spread needs a group)", field="rollouts")
@@ -301,13 +294,12 @@ def curate(dataset: str, generator_run: str, cfg: CurateConfig = CurateConfig(),
     from rad2cli.sim.env import EnvConfig
     from rad2cli.sim.planners import make_planner
     from rad2cli.sim.results import write_tables
-    from rad2cli.backends import make_backend
     from rad2cli.engine.closed_loop import PlannerSpec, closed_loop, closed_loop_inputs
     from rad2cli.engine.clips import select_clips
     from rad2cli.tracking.runs import find_run, start_run
     from rad2cli.models.device import resolve_device
 
-    device = resolve_device(cfg.device)
+    device = resolve_device(cfg.execution.device)
     info = find_run(generator_run)
     ckpt = run_checkpoint(info)
     gen = load_generator(ckpt, device)
@@ -319,7 +311,7 @@ def curate(dataset: str, generator_run: str, cfg: CurateConfig = CurateConfig(),
     ids = select_clips(ds, cfg.clips, seed)
     by_category = cfg.screen.objective == "category"
     config = {"dataset": ds.ref, "generator_run": info["id"], "checkpoint": str(ckpt), "name": name, **asdict(cfg)}
-    backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
+    backend = cfg.execution.make_backend()
     with backend, start_run("curate", config=config, seed=seed, parents={"datasets": [ds.version_ref], "runs": [info["id"]]},
                             argv=argv) as run:
         from rad2cli.config_files import write_toml

@@ -68,9 +68,10 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
 
     ``on_event`` (rad2cli.events): a "stage" as each step of the chain starts, and the
     events of the step (passed on to ingest, pretrain, eval, curate, rl and ablate)."""
+    from rad2cli.backends import Execution
+    from rad2cli.models.device import resolve_device
     from rad2cli.recipes.evaluate import EvalConfig, evaluate
     from rad2cli.recipes.ingest import ingest_synthetic
-    from rad2cli.models.device import resolve_device
     from rad2cli.recipes.pretrain import PretrainConfig, pretrain
 
     def stage(name: str) -> None:
@@ -78,6 +79,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
 
     resolve_device(cfg.device)  # a missing GPU is said before the chain starts
     dev = cfg.device
+    ex = Execution(device=dev)
     on_dev = () if dev == "cpu" else (f"device={dev}",)  # ablation overrides (none on the CPU: same cell keys)
     out = {}
     stage(f"ingest: {cfg.clips} synthetic clips")
@@ -88,7 +90,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
     prun = pretrain(ds.ref, pcfg, seed=seed, on_event=on_event)
     out["pretrain"] = prun
     stage(f"eval of {prun}")
-    erun, ol, cl = evaluate(prun, ds.ref, clips=cfg.eval_clips, cfg=EvalConfig(candidates=cfg.candidates, device=dev),
+    erun, ol, cl = evaluate(prun, ds.ref, clips=cfg.eval_clips, cfg=EvalConfig(candidates=cfg.candidates, execution=ex),
                             seed=seed, on_event=on_event)
     out.update(eval=erun, open_loop=ol, closed_loop=cl)
     if "curate" not in cfg.stages:
@@ -97,7 +99,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
 
     stage(f"curate {ds.ref} with {prun}")
     crun, cds, _, rep = curate(ds.ref, prun, CurateConfig(rollouts=cfg.curate_rollouts, candidates=cfg.curate_candidates,
-                                                          eval_clips=cfg.curate_eval_clips, device=dev),
+                                                          eval_clips=cfg.curate_eval_clips, execution=ex),
                                 seed=seed, on_event=on_event)
     out.update(curate=crun, curated=cds.ref, curation=rep)
     if "rl" not in cfg.stages:
@@ -108,7 +110,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), seed: int = 0, on_event: Events | N
     stage(f"rl on {cds.ref}")
     rl_cfg = RLConfig(batches=cfg.rl_batches, candidates=cfg.candidates, clips_per_batch=cfg.rl_clips_per_batch,
                       eval_every=cfg.rl_batches, eval_clips=cfg.rl_eval_clips, val_clips=cfg.rl_val_clips,
-                      scorer_clips=cfg.rl_scorer_clips, scorer_steps=cfg.rl_scorer_steps, device=dev)
+                      scorer_clips=cfg.rl_scorer_clips, scorer_steps=cfg.rl_scorer_steps, execution=ex)
     rrun, _, head = train_rl(cds.version_ref, prun, rl_cfg, seed=seed, on_event=on_event)
     out.update(rl=rrun, rl_headline=head)
     if "ablate" not in cfg.stages:

@@ -12,16 +12,18 @@ several in one call: each is evaluated as it would be alone, then pooled (``over
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import torch
 
+from rad2cli.backends import Execution
 from rad2cli.engine.checkpoints import run_checkpoint, run_discriminator
 from rad2cli.errors import Rad2InputError
 from rad2cli.events import Events, emit
+from rad2cli.overrides import FLAT
 from rad2cli.sim.defaults import AGENTS, H_REUSE
 
 
@@ -49,22 +51,13 @@ class EvalConfig:
     """Environments simulated at once."""
     record: int = 8
     """Generator rollouts recorded for the viewer."""
-    backend: str = "local"
-    """Where closed-loop chunks run: "local" or "ray" (open loop stays in this process)."""
-    ray_address: str | None = None
-    """Ray cluster to join; None: a local Ray instance."""
-    workers: int | None = None
-    """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
-    device: str = "cpu"
-    """Where this process runs the networks: "cpu" or "cuda[:N]" (Ray workers: CPU)."""
+    execution: Execution = field(default_factory=Execution, metadata={FLAT: True})
+    """Where it runs: the closed-loop chunks (open loop stays in this process) and the networks (:class:`~rad2cli.backends.Execution`; its keys also flat:
+    ``backend``, ``ray_address``, ``workers``, ``device``)."""
 
     def __post_init__(self):
-        from rad2cli.backends import check_backend
-        from rad2cli.models.device import check_device_name
         from rad2cli.models.encoders import check_sampler_name
 
-        check_backend(self.backend, self.ray_address, self.workers)
-        check_device_name(self.device)
         check_sampler_name(self.sampler)
 
 
@@ -289,7 +282,6 @@ def evaluate(run_id: str, dataset: str | list[str] | tuple[str, ...] | None = No
     its trained D (e.g. ``checkpoints/scorer.safetensors``, the supervised scorer); the
     planner is then named ``G + STEM`` (e.g. ``G + scorer``).
     ``on_event`` (rad2cli.events): a "status" as each open and closed loop starts."""
-    from rad2cli.backends import make_backend
     from rad2cli.engine.recording import record_traces
     from rad2cli.models.checkpoint import load_generator
     from rad2cli.models.device import resolve_device
@@ -297,7 +289,7 @@ def evaluate(run_id: str, dataset: str | list[str] | tuple[str, ...] | None = No
     from rad2cli.sim.results import write_tables
     from rad2cli.tracking.runs import find_run, start_run
 
-    device = resolve_device(cfg.device)
+    device = resolve_device(cfg.execution.device)
     info = find_run(run_id)
     ckpt = run_checkpoint(info, checkpoint)
     gen = load_generator(ckpt, device)
@@ -322,7 +314,7 @@ def evaluate(run_id: str, dataset: str | list[str] | tuple[str, ...] | None = No
     config = {"run": info["id"], "checkpoint": str(ckpt),
               **({"discriminator": str(discriminator)} if discriminator is not None else {}), "dataset": ", ".join(ds.ref for ds in dss),
               "clips": sum(map(len, ids)), **asdict(cfg), **(extra_config or {})}
-    backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
+    backend = cfg.execution.make_backend()
     if disc is not None and backend.name != "local":
         raise Rad2InputError("rl runs are evaluated on the local backend", field="backend")
     name = "rad2" if discriminator is None else f"G + {Path(discriminator).stem}"

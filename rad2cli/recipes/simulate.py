@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-from rad2cli.backends import check_backend
+from rad2cli.backends import Execution
 from rad2cli.data.store import open_dataset
 from rad2cli.engine.clips import select_clips
 from rad2cli.engine.closed_loop import PlannerSpec, closed_loop, closed_loop_inputs
 from rad2cli.engine.recording import record_traces
 from rad2cli.errors import Rad2InputError
 from rad2cli.events import Events, emit
+from rad2cli.overrides import FLAT
 from rad2cli.sim.env import EnvConfig
 from rad2cli.tracking.runs import start_run
 
@@ -30,15 +31,11 @@ class SimConfig:
     batch: int = 64
     """Environments simulated at once (results do not depend on it)."""
     env: EnvConfig = field(default_factory=EnvConfig)
-    backend: str = "local"
-    """Where chunks run: "local" (this process) or "ray" (Ray workers)."""
-    ray_address: str | None = None
-    """Ray cluster to join ("auto", "HOST:6379", "ray://HOST:10001"); None: a local Ray instance."""
-    workers: int | None = None
-    """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
+    execution: Execution = field(default_factory=Execution, metadata={FLAT: True})
+    """Where it runs: the chunks (``device`` unused: the baselines have no networks) (:class:`~rad2cli.backends.Execution`; its keys also flat:
+    ``backend``, ``ray_address``, ``workers``, ``device``)."""
 
     def __post_init__(self):
-        check_backend(self.backend, self.ray_address, self.workers)
         if not self.planners:
             raise Rad2InputError("name at least one planner", field="planner")
         if self.batch < 1:
@@ -54,13 +51,11 @@ def simulate(dataset: str, cfg: SimConfig = SimConfig(), *, seed: int = 0, on_ev
     from rad2cli.sim.planners import make_planner
     from rad2cli.sim.results import metrics_table, write_tables
 
-    from rad2cli.backends import make_backend
-
     planner_objs = [make_planner(p) for p in cfg.planners]
     ds = open_dataset(dataset)
     ids = select_clips(ds, cfg.clips, seed, cfg.scenario)
     config = {"dataset": ds.ref, **asdict(cfg), "clips": len(ids)}
-    backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
+    backend = cfg.execution.make_backend()
     with backend, start_run("sim run", config=config, seed=seed, parents={"datasets": [ds.version_ref]},
                             argv=argv) as run:
         work = closed_loop_inputs(backend, ds, ids, ds.clips(ids) if backend.name == "local" else None,

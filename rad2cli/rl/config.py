@@ -11,9 +11,11 @@ TC-GRPO term, ``entropy`` the adaptive entropy bonus, ``rule_mix`` the supervise
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from rad2cli.backends import Execution
 from rad2cli.errors import Rad2InputError
+from rad2cli.overrides import FLAT
 from rad2cli.sim.defaults import AGENTS, H_REUSE
 
 DISC_INITS = ("head", "random", "scorer")
@@ -171,16 +173,9 @@ class RLConfig:
     env_batch: int = 64
     """Environments simulated at once in evaluation."""
     # -- where it runs -----------------------------------------------------------------
-    device: str = "cpu"
-    """Where this process runs the networks: "cpu" or "cuda[:N]" (rollouts, updates and
-    evaluations; Ray workers run their rollouts on CPU)."""
-    backend: str = "local"
-    """Where each batch's rollout collection runs: "local" (this process) or "ray" (Ray
-    workers; the learner and the evaluations stay in the driver)."""
-    ray_address: str | None = None
-    """Ray cluster to join ("auto", "HOST:6379", "ray://HOST:10001"); None: a local instance."""
-    workers: int | None = None
-    """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
+    execution: Execution = field(default_factory=Execution, metadata={FLAT: True})
+    """Where it runs: each batch's rollout collection (the learner and the evaluations stay in the driver) and the networks (:class:`~rad2cli.backends.Execution`; its keys also flat:
+    ``backend``, ``ray_address``, ``workers``, ``device``)."""
     clips_per_task: int = 8
     """Clips per rollout task (all G rollouts of a clip in one task). Results do not depend
     on the backend or the number of workers; they do, in the last digits, on this (torch's
@@ -237,10 +232,5 @@ class RLConfig:
             bad("grad_terms_every must be at least 0", "grad_terms_every")
         if self.clips_per_task < 1:
             bad("clips_per_task must be at least 1", "clips_per_task")
-        from rad2cli.backends import check_backend
-        from rad2cli.models.device import check_device_name
-
-        check_device_name(self.device)
-        check_backend(self.backend, self.ray_address, self.workers)
         if self.buffer_batches < 1 or self.eval_every < 1:
             bad("buffer_batches and eval_every must be at least 1", "buffer_batches")

@@ -33,7 +33,7 @@ class RLRecipe:
         from rad2cli.models.device import resolve_device
 
         self.cfg, self.seed, self.run, self.on_event = cfg, seed, run, on_event
-        self.device = resolve_device(cfg.device)
+        self.device = resolve_device(cfg.execution.device)
         self.dataset_ref, self.generator_run = dataset, generator_run
         self.backend, self.dataset_path, self.disc_arch = backend, dataset_path, None
         self.gen_ref = None  # the generator's weights in Ray's object store, put again only when they change

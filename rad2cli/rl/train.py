@@ -53,7 +53,7 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
     from rad2cli.models.device import resolve_device
     from rad2cli.tracking.runs import find_run, start_run
 
-    device = resolve_device(cfg.device)  # first: a machine without the device is told so before anything else
+    device = resolve_device(cfg.execution.device)  # first: a machine without the device is told so before anything else
     parent = None
     if resume is not None:
         parent = find_run(resume)
@@ -76,10 +76,9 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
               "scorer_key": scorer_key(ckpt, ds.version_ref, data["safety/train"] + data["efficiency/train"], cfg, seed)}
     parents = {"datasets": [ds.version_ref],
                "runs": [info["id"]] + ([parent["id"]] if parent else []) + list(parent_runs)}
-    from rad2cli.backends import make_backend
     from rad2cli.config_files import write_toml
 
-    backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
+    backend = cfg.execution.make_backend()
     with backend, start_run("rl", config=config, seed=seed, parents=parents, argv=argv) as run:
         (run.path / "split.json").write_text(json.dumps({k: v for k, v in data.items() if k != "clips"}))
         write_toml(run.path / "config.toml", cfg, run={"dataset": ds.ref, "generator": info["id"], "seed": seed})

@@ -204,3 +204,22 @@ def test_the_package_reexports_what_users_import():
     assert ab.ablate is run.ablate and ab.resume_config is run.resume_config and ab.CellTask is cells.CellTask
     assert ab.PRESETS is grid.PRESETS and ab.AblateConfig is AblateConfig and ab.print_summary is summary.print_summary
     assert ab.RUNNERS is cells.RUNNERS and all(hasattr(ab, name) for name in ab.__all__)
+
+
+@pytest.mark.parametrize("kw, keys", [
+    (dict(grid=(("candidates", ("4", "8")),)), ["121f6f334b7a9a52", "e0530ee8bc3e372b"]),
+    (dict(grid=(("candidates", ("4", "8")),), eval_set=("device=cuda", "backend=local", "workers=3", "batch=16")),
+     ["e198812cad3a6953", "679dc4b939e8540d"]),
+    (dict(grid=(("rl.h_reuse", ("4", "8")),), budget=2, dataset="demo-curated:eval", rl_set=("device=cpu", "batches=3")),
+     ["c20e83127d1a335d", "a8928576b187e14c"]),
+])
+def test_cell_keys_of_earlier_ablations_are_unchanged(kw, keys):
+    """Keys computed by the tree before the execution settings were grouped
+    (``rad2cli.backends.Execution``): finished cells of earlier ablations are still reused.
+    Not in the key: batch, record, backend, ray_address, workers, and device "cpu"."""
+    from rad2cli.ablate.grid import Cell, cell_eval_config
+
+    cfg = AblateConfig(base="20240101-000000-pretrain-abcd", **kw)
+    key, values = cfg.grid[0]
+    cells_ = [Cell((f"{key}={v}",)) for v in values]
+    assert [run.cell_key(cfg, cfg.base, c, 0, cell_eval_config(cfg, c)) for c in cells_] == keys
