@@ -16,7 +16,9 @@ when it is used, so memory does not grow with the dataset.
 The recipe (:class:`PretrainRecipe`, torchtune-style, no inheritance): ``setup`` (model,
 optimiser, sample streams), ``resume`` (weights, optimiser, random states and counters
 of a run's last checkpoint), ``train_epoch``, ``validate``, ``save_checkpoint``,
-``cleanup``; :func:`pretrain` wires it to a run. A resumed run continues bit-identically
+``cleanup``, and the loop's protocol (:class:`rad2cli.recipes.loop.Recipe`: a unit is an
+epoch); :func:`pretrain` wires it to a run and :func:`~rad2cli.recipes.loop.run_recipe`
+runs it. A resumed run continues bit-identically
 on CPU: it keeps every setting of the run it resumes (:func:`resume_config`, merged as any
 run's settings are: :func:`rad2cli.config_files.resolve`) and restores the numpy and torch
 random states with the optimiser. A run saves its resolved config as ``config.toml`` (the
@@ -38,6 +40,7 @@ import torch
 from rad2cli.errors import Rad2InputError
 from rad2cli.events import Events, emit
 from rad2cli.models.encoders import ModelConfig
+from rad2cli.recipes.loop import run_recipe
 from rad2cli.engine.samples import AugmentConfig, SampleSet, SampleSource, chunked_order, draw, fixed_chunks
 from rad2cli.sim.metrics import displacement_errors
 
@@ -217,9 +220,6 @@ class PretrainRecipe:
         self.live = None
         self.anchor_info: dict | None = None  # how the anchors were fitted (truncated sampler)
 
-    def _emit(self, kind: str, info: dict) -> None:
-        emit(self.on_event, kind, **info)
-
     # ------------------------------------------------------------------ setup
 
     def setup(self, train: SampleSource, val: SampleSource, gen=None) -> None:
@@ -269,6 +269,9 @@ class PretrainRecipe:
         tg = st.get("torch_rng")
         if isinstance(tg, torch.Tensor) and tg.dtype == torch.uint8 and tg.shape == self.tg.get_state().shape:
             self.tg.set_state(tg)
+        if self.done():  # e.g. killed after its last checkpoint
+            raise Rad2InputError(f"run {ckpt_dir.parent.name} has trained all its {self.step} steps (its checkpoints"
+                                 " are final); nothing to resume (raise --epochs to train on)", field="resume")
 
     # ------------------------------------------------------------------ phases
 
@@ -296,7 +299,7 @@ class PretrainRecipe:
                       "train/samples_per_s": self.seen / (time.perf_counter() - self.t0)}
             run.log_metrics(self.step, values)
             self.live.log(self.step, values)
-            self._emit("step", {"step": self.step, "loss": logs["loss"], "epoch": epoch})
+            emit(self.on_event, "step", step=self.step, loss=logs["loss"], epoch=epoch)
 
     def validate(self) -> dict[str, float]:
         return validate(self.gen, self.val_src, self.vidx, self.cfg.val_candidates, self.seed)
@@ -321,20 +324,33 @@ class PretrainRecipe:
                  "model": self.gen.state_dict()}
         save_training_state(ck / self.STATE_FILE, state)  # atomic; a full disk is a one-line error
 
-    def train(self) -> None:
-        """Epochs from the current one: train, validate, log, checkpoint."""
-        self._emit("start", {"total": self.total, "done": self.step, "train_samples": len(self.train_src),
-                             "val_samples": len(self.val_src)})
-        for epoch in range(self.epoch, self.cfg.epochs):
-            if self.step >= self.total:
-                break
-            self.train_epoch(epoch)
-            val = self.validate()
-            self.run.log_metrics(self.step, {**val, "epoch": epoch})
-            self.live.log(self.step, val)
-            self.save_checkpoint(epoch, val)
-            self.epoch = epoch + 1
-            self._emit("epoch", {"epoch": epoch, **val})
+    unit = "epoch"  # the loop's protocol (recipes.loop) from here on
+
+    def start(self) -> dict:
+        return {"total": self.total, "done": self.step, "train_samples": len(self.train_src),
+                "val_samples": len(self.val_src)}
+
+    def done(self) -> bool:
+        return self.epoch >= self.cfg.epochs or self.step >= self.total
+
+    def train_unit(self) -> dict:
+        self.train_epoch(self.epoch)  # the steps log their own metrics
+        return {}
+
+    def due(self) -> bool:
+        return True  # validation after every epoch
+
+    evaluate = validate
+
+    def save(self, metrics: dict) -> dict:  # the epoch's validation logged and checkpointed
+        epoch = self.epoch
+        self.run.log_metrics(self.step, {**metrics, "epoch": epoch})
+        self.live.log(self.step, metrics)
+        self.save_checkpoint(epoch, metrics)
+        self.epoch = epoch + 1
+        return {"epoch": epoch, **metrics}
+
+    def finish(self) -> None:
         self.run.update(results={"best_val_ade": self.best, "steps": self.step,
                                  "train_samples_per_s": self.seen / max(time.perf_counter() - self.t0, 1e-9)})
 
@@ -402,15 +418,11 @@ def pretrain(dataset: str | None, cfg: PretrainConfig | None = None, *, seed: in
                             "val_evaluated": min(cfg.val_samples, len(val))})
         try:
             recipe.setup(train, val)
-            if parent is not None:
-                recipe.resume(Path(parent["path"]) / "checkpoints")
-                if recipe.epoch >= cfg.epochs or recipe.step >= recipe.total:  # e.g. killed after its last checkpoint
-                    raise Rad2InputError(f"run {parent['id']} has trained all its {recipe.step} steps (its checkpoints"
-                                         " are final); nothing to resume (raise --epochs to train on)", field="resume")
             run.update(parameters=sum(p.numel() for p in recipe.gen.parameters()))
-            recipe.train()
-        finally:
+        except BaseException:
             recipe.cleanup()
+            raise
+        run_recipe(recipe, on_event, resume=Path(parent["path"]) / "checkpoints" if parent is not None else None)
         return run.id
 
 

@@ -37,6 +37,7 @@ import pandas as pd
 from rad2cli.errors import Rad2InputError
 from rad2cli.events import emit
 from rad2cli.rl.config import RLConfig
+from rad2cli.recipes.loop import run_recipe
 from rad2cli.rl.data import load_rl_data
 from rad2cli.rl.recipe import RLRecipe
 from rad2cli.rl.scorer import scorer_key
@@ -85,52 +86,78 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
         rec = RLRecipe(ds.ref, info["id"], cfg, seed, run, on_event, backend=backend, dataset_path=str(ds.path))
         emit(on_event, "status", text=f"packing {sum(len(v) for k, v in data.items() if k != 'clips')} clips")
         rec.setup(data, gen, ckpt)
-        if parent is not None:
-            rec.load_state(Path(parent["path"]) / "checkpoints")
-            import shutil
-
-            for f in ("generator_best.safetensors", "discriminator_best.safetensors"):  # rec.best refers to them
-                if (Path(parent["path"]) / "checkpoints" / f).is_file():
-                    shutil.copy2(Path(parent["path"]) / "checkpoints" / f, run.checkpoints_dir / f)
-        live = _live(run)
         t_start = time.perf_counter()
-        try:
-            batch_loop(rec, run, cfg, on_event, live)
-            emit(on_event, "status", text="final evaluation on the eval subsets")
-            table, roll, traces = rec.final_tables()
-        finally:
-            live.close()
+        run_recipe(RLTraining(rec, run, cfg, on_event, _live(run)), on_event,
+                   resume=Path(parent["path"]) / "checkpoints" if parent is not None else None)
+        emit(on_event, "status", text="final evaluation on the eval subsets")
+        table, roll, traces = rec.final_tables()
         head = write_results(rec, run, table, roll, traces)
         run.update(results={"batches": rec.batch, "best_val_composite": rec.best,
                             "seconds": time.perf_counter() - t_start})
         return run.id, table, head
 
 
-def batch_loop(rec: RLRecipe, run, cfg: RLConfig, on_event, live) -> None:
-    """collect → update D → update G → (evaluate) per batch until the batch or minute
-    budget is spent, logging each batch's metrics and saving the training state."""
-    t_start = time.perf_counter()
-    emit(on_event, "start", total=cfg.batches, done=rec.batch)
-    while True:
-        if cfg.batches is not None and rec.batch >= cfg.batches:
-            break
-        if cfg.minutes is not None and time.perf_counter() - t_start > 60 * cfg.minutes:
-            break
-        m = rec.collect()
-        m.update(rec.update_discriminator())
-        m.update(rec.update_generator())
-        rec.batch += 1
-        if rec.batch % cfg.eval_every == 0 or rec.batch == cfg.batches:
-            emit(on_event, "status", text=f"evaluating after batch {rec.batch}")
-            m.update(rec.periodic_eval())
-        m["time/batch_s"] = sum(v for k, v in m.items() if k.startswith("time/") and k != "time/batch_s")
-        run.log_metrics(rec.batch, m)
-        live(rec.batch, m)
+class RLTraining:
+    """An :class:`~rad2cli.rl.recipe.RLRecipe` in the loop's protocol
+    (:class:`rad2cli.recipes.loop.Recipe`): a unit is a batch — collect → update D →
+    update G — evaluated every ``eval_every`` batches and at the last, until the batch or
+    minute budget is spent; each batch's metrics logged (run, live recording) and the
+    training state saved after it. ``live``: the recording's curve logger (:func:`_live`)."""
+
+    unit = "batch"
+
+    def __init__(self, rec: RLRecipe, run, cfg: RLConfig, on_event, live):
+        self.rec, self.run, self.cfg, self.on_event, self.live = rec, run, cfg, on_event, live
+        self.t_start = time.perf_counter()
+
+    def resume(self, ckpt_dir: Path) -> None:
+        """The training state, and the best checkpoints ``rec.best`` refers to, copied over."""
+        import shutil
+
+        self.rec.load_state(ckpt_dir)
+        for f in ("generator_best.safetensors", "discriminator_best.safetensors"):
+            if (ckpt_dir / f).is_file():
+                shutil.copy2(ckpt_dir / f, self.run.checkpoints_dir / f)
+
+    def start(self) -> dict:
+        self.t_start = time.perf_counter()
+        return {"total": self.cfg.batches, "done": self.rec.batch}
+
+    def done(self) -> bool:
+        cfg = self.cfg
+        return (cfg.batches is not None and self.rec.batch >= cfg.batches) or (
+            cfg.minutes is not None and time.perf_counter() - self.t_start > 60 * cfg.minutes)
+
+    def train_unit(self) -> dict:
+        m = self.rec.collect()
+        m.update(self.rec.update_discriminator())
+        m.update(self.rec.update_generator())
+        self.rec.batch += 1
+        return m
+
+    def due(self) -> bool:
+        return self.rec.batch % self.cfg.eval_every == 0 or self.rec.batch == self.cfg.batches
+
+    def evaluate(self) -> dict:
+        emit(self.on_event, "status", text=f"evaluating after batch {self.rec.batch}")
+        return self.rec.periodic_eval()
+
+    def save(self, metrics: dict) -> dict:
+        metrics["time/batch_s"] = sum(v for k, v in metrics.items() if k.startswith("time/") and k != "time/batch_s")
+        self.run.log_metrics(self.rec.batch, metrics)
+        self.live(self.rec.batch, metrics)
+        self.rec.save_state()
+        return {"batch": self.rec.batch, **metrics}
+
+    def finish(self) -> None:
+        """An evaluation at the last batch when the budget ended between evaluations."""
+        rec = self.rec
+        if not rec.history or rec.history[-1]["batch"] != rec.batch:
+            self.run.log_metrics(rec.batch, rec.periodic_eval())
         rec.save_state()
-        emit(on_event, "batch", batch=rec.batch, **m)
-    if not rec.history or rec.history[-1]["batch"] != rec.batch:
-        run.log_metrics(rec.batch, rec.periodic_eval())
-    rec.save_state()
+
+    def cleanup(self) -> None:
+        self.live.close()
 
 
 def write_results(rec: RLRecipe, run, table: pd.DataFrame, roll: pd.DataFrame, traces: list) -> pd.DataFrame:
