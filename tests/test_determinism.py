@@ -2,9 +2,9 @@
 
 One test per stage; two are covered elsewhere and not repeated here:
 
-- curate: ``tests/test_curate.py::test_tiny_curate_end_to_end`` runs the same curation twice
+- curate: ``tests/recipes/test_curate.py::test_tiny_curate_end_to_end`` runs the same curation twice
   and asserts the same dataset version;
-- resumed runs: ``tests/test_pretrain.py::test_resumed_run_matches_an_uninterrupted_one`` and
+- resumed runs: ``tests/recipes/test_pretrain.py::test_resumed_run_matches_an_uninterrupted_one`` and
   ``tests/rl/test_train.py::test_rl_end_to_end_and_resume_is_exact`` (cut and resumed equals
   uninterrupted, bit-exact).
 """
