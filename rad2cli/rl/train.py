@@ -37,6 +37,7 @@ import pandas as pd
 from rad2cli.errors import Rad2InputError
 from rad2cli.events import emit
 from rad2cli.rl.config import RLConfig
+from rad2cli.recipes.loop import run_recipe
 from rad2cli.rl.data import load_rl_data
 from rad2cli.rl.recipe import RLRecipe
 from rad2cli.rl.scorer import scorer_key
@@ -48,12 +49,12 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
     """Joint RL on a curated dataset from a pretrain run's generator; returns (run id,
     final metrics table, headline table). ``parent_runs``: more runs to name as parents
     (an ablation naming its cells)."""
-    from rad2cli.evaluate import run_checkpoint
+    from rad2cli.engine.checkpoints import run_checkpoint
     from rad2cli.models.checkpoint import load_generator, read_training_state
     from rad2cli.models.device import resolve_device
     from rad2cli.tracking.runs import find_run, start_run
 
-    device = resolve_device(cfg.device)  # first: a machine without the device is told so before anything else
+    device = resolve_device(cfg.execution.device)  # first: a machine without the device is told so before anything else
     parent = None
     if resume is not None:
         parent = find_run(resume)
@@ -76,62 +77,87 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
               "scorer_key": scorer_key(ckpt, ds.version_ref, data["safety/train"] + data["efficiency/train"], cfg, seed)}
     parents = {"datasets": [ds.version_ref],
                "runs": [info["id"]] + ([parent["id"]] if parent else []) + list(parent_runs)}
-    from rad2cli.backends import make_backend
     from rad2cli.config_files import write_toml
 
-    backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
+    backend = cfg.execution.make_backend()
     with backend, start_run("rl", config=config, seed=seed, parents=parents, argv=argv) as run:
         (run.path / "split.json").write_text(json.dumps({k: v for k, v in data.items() if k != "clips"}))
         write_toml(run.path / "config.toml", cfg, run={"dataset": ds.ref, "generator": info["id"], "seed": seed})
         rec = RLRecipe(ds.ref, info["id"], cfg, seed, run, on_event, backend=backend, dataset_path=str(ds.path))
         emit(on_event, "status", text=f"packing {sum(len(v) for k, v in data.items() if k != 'clips')} clips")
         rec.setup(data, gen, ckpt)
-        if parent is not None:
-            rec.load_state(Path(parent["path"]) / "checkpoints")
-            import shutil
-
-            for f in ("generator_best.safetensors", "discriminator_best.safetensors"):  # rec.best refers to them
-                if (Path(parent["path"]) / "checkpoints" / f).is_file():
-                    shutil.copy2(Path(parent["path"]) / "checkpoints" / f, run.checkpoints_dir / f)
-        live = _live(run)
         t_start = time.perf_counter()
-        try:
-            batch_loop(rec, run, cfg, on_event, live)
-            emit(on_event, "status", text="final evaluation on the eval subsets")
-            table, roll, traces = rec.final_tables()
-        finally:
-            live.close()
+        run_recipe(RLTraining(rec, run, cfg, on_event, _live(run)), on_event,
+                   resume=Path(parent["path"]) / "checkpoints" if parent is not None else None)
+        emit(on_event, "status", text="final evaluation on the eval subsets")
+        table, roll, traces = rec.final_tables()
         head = write_results(rec, run, table, roll, traces)
         run.update(results={"batches": rec.batch, "best_val_composite": rec.best,
                             "seconds": time.perf_counter() - t_start})
         return run.id, table, head
 
 
-def batch_loop(rec: RLRecipe, run, cfg: RLConfig, on_event, live) -> None:
-    """collect → update D → update G → (evaluate) per batch until the batch or minute
-    budget is spent, logging each batch's metrics and saving the training state."""
-    t_start = time.perf_counter()
-    emit(on_event, "start", total=cfg.batches, done=rec.batch)
-    while True:
-        if cfg.batches is not None and rec.batch >= cfg.batches:
-            break
-        if cfg.minutes is not None and time.perf_counter() - t_start > 60 * cfg.minutes:
-            break
-        m = rec.collect()
-        m.update(rec.update_discriminator())
-        m.update(rec.update_generator())
-        rec.batch += 1
-        if rec.batch % cfg.eval_every == 0 or rec.batch == cfg.batches:
-            emit(on_event, "status", text=f"evaluating after batch {rec.batch}")
-            m.update(rec.periodic_eval())
-        m["time/batch_s"] = sum(v for k, v in m.items() if k.startswith("time/") and k != "time/batch_s")
-        run.log_metrics(rec.batch, m)
-        live(rec.batch, m)
+class RLTraining:
+    """An :class:`~rad2cli.rl.recipe.RLRecipe` in the loop's protocol
+    (:class:`rad2cli.recipes.loop.Recipe`): a unit is a batch — collect → update D →
+    update G — evaluated every ``eval_every`` batches and at the last, until the batch or
+    minute budget is spent; each batch's metrics logged (run, live recording) and the
+    training state saved after it. ``live``: the recording's curve logger (:func:`_live`)."""
+
+    unit = "batch"
+
+    def __init__(self, rec: RLRecipe, run, cfg: RLConfig, on_event, live):
+        self.rec, self.run, self.cfg, self.on_event, self.live = rec, run, cfg, on_event, live
+        self.t_start = time.perf_counter()
+
+    def resume(self, ckpt_dir: Path) -> None:
+        """The training state, and the best checkpoints ``rec.best`` refers to, copied over."""
+        import shutil
+
+        self.rec.load_state(ckpt_dir)
+        for f in ("generator_best.safetensors", "discriminator_best.safetensors"):
+            if (ckpt_dir / f).is_file():
+                shutil.copy2(ckpt_dir / f, self.run.checkpoints_dir / f)
+
+    def start(self) -> dict:
+        self.t_start = time.perf_counter()
+        return {"total": self.cfg.batches, "done": self.rec.batch}
+
+    def done(self) -> bool:
+        cfg = self.cfg
+        return (cfg.batches is not None and self.rec.batch >= cfg.batches) or (
+            cfg.minutes is not None and time.perf_counter() - self.t_start > 60 * cfg.minutes)
+
+    def train_unit(self) -> dict:
+        m = self.rec.collect()
+        m.update(self.rec.update_discriminator())
+        m.update(self.rec.update_generator())
+        self.rec.batch += 1
+        return m
+
+    def due(self) -> bool:
+        return self.rec.batch % self.cfg.eval_every == 0 or self.rec.batch == self.cfg.batches
+
+    def evaluate(self) -> dict:
+        emit(self.on_event, "status", text=f"evaluating after batch {self.rec.batch}")
+        return self.rec.periodic_eval()
+
+    def save(self, metrics: dict) -> dict:
+        metrics["time/batch_s"] = sum(v for k, v in metrics.items() if k.startswith("time/") and k != "time/batch_s")
+        self.run.log_metrics(self.rec.batch, metrics)
+        self.live(self.rec.batch, metrics)
+        self.rec.save_state()
+        return {"batch": self.rec.batch, **metrics}
+
+    def finish(self) -> None:
+        """An evaluation at the last batch when the budget ended between evaluations."""
+        rec = self.rec
+        if not rec.history or rec.history[-1]["batch"] != rec.batch:
+            self.run.log_metrics(rec.batch, rec.periodic_eval())
         rec.save_state()
-        emit(on_event, "batch", batch=rec.batch, **m)
-    if not rec.history or rec.history[-1]["batch"] != rec.batch:
-        run.log_metrics(rec.batch, rec.periodic_eval())
-    rec.save_state()
+
+    def cleanup(self) -> None:
+        self.live.close()
 
 
 def write_results(rec: RLRecipe, run, table: pd.DataFrame, roll: pd.DataFrame, traces: list) -> pd.DataFrame:
@@ -149,7 +175,7 @@ def write_results(rec: RLRecipe, run, table: pd.DataFrame, roll: pd.DataFrame, t
         run.log_metrics(rec.batch, {f"final/{r['planner']}/{r['clips']}/{k}": float(r[k])
                                     for k in ("CR", "AF-CR", "Safety@1", "Safety@2", "EP-Mean", "EP@1.0", "EP@0.9")})
     if traces:
-        from rad2cli.simulate import record_traces
+        from rad2cli.engine.recording import record_traces
 
         record_traces(run.path / "eval_recording.rrd", run.id, traces)
     return head

@@ -12,15 +12,18 @@ several in one call: each is evaluated as it would be alone, then pooled (``over
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import torch
 
+from rad2cli.backends import Execution
+from rad2cli.engine.checkpoints import run_checkpoint, run_discriminator
 from rad2cli.errors import Rad2InputError
 from rad2cli.events import Events, emit
+from rad2cli.overrides import FLAT
 from rad2cli.sim.defaults import AGENTS, H_REUSE
 
 
@@ -48,27 +51,14 @@ class EvalConfig:
     """Environments simulated at once."""
     record: int = 8
     """Generator rollouts recorded for the viewer."""
-    backend: str = "local"
-    """Where closed-loop chunks run: "local" or "ray" (open loop stays in this process)."""
-    ray_address: str | None = None
-    """Ray cluster to join; None: a local Ray instance."""
-    workers: int | None = None
-    """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
-    device: str = "cpu"
-    """Where this process runs the networks: "cpu" or "cuda[:N]" (Ray workers: CPU)."""
+    execution: Execution = field(default_factory=Execution, metadata={FLAT: True})
+    """Where it runs: the closed-loop chunks (open loop stays in this process) and the networks (:class:`~rad2cli.backends.Execution`; its keys also flat:
+    ``backend``, ``ray_address``, ``workers``, ``device``)."""
 
     def __post_init__(self):
-        from rad2cli.models.device import check_device_name
         from rad2cli.models.encoders import check_sampler_name
-        from rad2cli.simulate import check_backend
 
-        check_backend(self.backend, self.ray_address, self.workers)
-        check_device_name(self.device)
         check_sampler_name(self.sampler)
-
-
-CHECKPOINTS = ("best", "last")
-"""Which of a run's saved checkpoints to load (``--checkpoint``)."""
 
 
 def waiting_clips(clips) -> set[str]:
@@ -94,33 +84,6 @@ def by_wait(rollouts: pd.DataFrame, waits: set) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)
 
 
-def run_checkpoint(info: dict, which: str | None = None) -> Path:
-    """The generator checkpoint of a pretrain run or of an rl run: ``which`` ("best" or
-    "last"), or with None the best where one was saved, else the last."""
-    if which is not None and which not in CHECKPOINTS:
-        raise Rad2InputError(f"unknown checkpoint {which!r}; expected one of {', '.join(CHECKPOINTS)}",
-                             field="checkpoint")
-    ck = Path(info["path"]) / "checkpoints"
-    for tag in ((which,) if which else CHECKPOINTS):
-        for name in (f"{tag}.safetensors", f"generator_{tag}.safetensors"):
-            if (ck / name).is_file():
-                return ck / name
-    what = f"{which} generator checkpoint" if which else "generator checkpoint"
-    raise Rad2InputError(f"run {info['id']} has no {what}", file=ck, field="checkpoints")
-
-
-def run_discriminator(info: dict, gen_ckpt: Path, device="cpu"):
-    """The discriminator saved beside an rl run's generator checkpoint (None for pretrain runs)."""
-    if info.get("command") != "rl":
-        return None
-    from rad2cli.models.checkpoint import load_discriminator
-
-    path = gen_ckpt.with_name(gen_ckpt.name.replace("generator_", "discriminator_"))
-    if not path.is_file():
-        raise Rad2InputError(f"rl run {info['id']} has no discriminator checkpoint", file=path, field="checkpoints")
-    return load_discriminator(path, device).eval()
-
-
 def _given_discriminator(info: dict, own, path: str | Path, device):
     """The discriminator at ``path``, for an rl run only (``own``: the run's D, None otherwise)."""
     from rad2cli.models.checkpoint import load_discriminator
@@ -135,7 +98,7 @@ def _given_discriminator(info: dict, own, path: str | Path, device):
 
 def eval_clip_ids(info: dict, ds, clips: int | None, seed: int) -> list[str]:
     """The run's held-out clips when evaluating on its own dataset, else all (or a sample)."""
-    from rad2cli.simulate import sample_ids, select_clips
+    from rad2cli.engine.clips import sample_ids, select_clips
 
     split = Path(info["path"]) / "split.json"
     trained_on = (info.get("config") or {}).get("dataset")
@@ -147,8 +110,8 @@ def eval_clip_ids(info: dict, ds, clips: int | None, seed: int) -> list[str]:
 def open_loop_samples(gen, clips, cfg: EvalConfig, seed: int) -> dict[str, dict[str, np.ndarray]]:
     """Per-sample open-loop values (planner → ade, fde, CR, DCR, SCR arrays) of the generator's
     first sample, its best of M (lowest ADE) and constant velocity."""
+    from rad2cli.engine.samples import build_samples, draw
     from rad2cli.geometry import to_local
-    from rad2cli.samples import build_samples, draw
     from rad2cli.sim.metrics import displacement_errors, open_loop_collisions, static_agents
 
     ss = build_samples(clips, cfg.open_loop_every, bev_cfg=gen.bev_cfg, obs_cfg=gen.obs_cfg, plan=gen.plan_cfg)
@@ -249,8 +212,8 @@ def _planners(gen, disc, il, baselines, cfg: EvalConfig, seed: int, name: str = 
 def _evaluate_one(ds, ids, models: dict, env_cfg, cfg: EvalConfig, backend, seed: int, on_event):
     """Open-loop samples, closed-loop rollouts, traces and the waiting clips
     (:func:`waiting_clips`) of one dataset's clips ``ids``."""
+    from rad2cli.engine.closed_loop import PlannerSpec, closed_loop, closed_loop_inputs
     from rad2cli.sim.planners import make_planner
-    from rad2cli.simulate import PlannerSpec, closed_loop, closed_loop_inputs
 
     clips = ds.clips(ids)
     emit(on_event, "status", text=f"open loop on {len(ids)} clips of {ds.ref}")
@@ -319,15 +282,14 @@ def evaluate(run_id: str, dataset: str | list[str] | tuple[str, ...] | None = No
     its trained D (e.g. ``checkpoints/scorer.safetensors``, the supervised scorer); the
     planner is then named ``G + STEM`` (e.g. ``G + scorer``).
     ``on_event`` (rad2cli.events): a "status" as each open and closed loop starts."""
-    from rad2cli.backends import make_backend
+    from rad2cli.engine.recording import record_traces
     from rad2cli.models.checkpoint import load_generator
     from rad2cli.models.device import resolve_device
     from rad2cli.sim.env import EnvConfig
     from rad2cli.sim.results import write_tables
-    from rad2cli.simulate import record_traces
     from rad2cli.tracking.runs import find_run, start_run
 
-    device = resolve_device(cfg.device)
+    device = resolve_device(cfg.execution.device)
     info = find_run(run_id)
     ckpt = run_checkpoint(info, checkpoint)
     gen = load_generator(ckpt, device)
@@ -352,7 +314,7 @@ def evaluate(run_id: str, dataset: str | list[str] | tuple[str, ...] | None = No
     config = {"run": info["id"], "checkpoint": str(ckpt),
               **({"discriminator": str(discriminator)} if discriminator is not None else {}), "dataset": ", ".join(ds.ref for ds in dss),
               "clips": sum(map(len, ids)), **asdict(cfg), **(extra_config or {})}
-    backend = make_backend(cfg.backend, cfg.ray_address, cfg.workers)
+    backend = cfg.execution.make_backend()
     if disc is not None and backend.name != "local":
         raise Rad2InputError("rl runs are evaluated on the local backend", field="backend")
     name = "rad2" if discriminator is None else f"G + {Path(discriminator).stem}"
