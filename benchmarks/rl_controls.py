@@ -44,29 +44,35 @@ VARIANTS = {
     "cv_anchor": ["rule_labels=cv"],
     "joint": ["ogo=true"],
     "dual_clip": ["dual_clip=3"],
+    "interval": ["credit=interval"],
+    "to_go": ["credit=to_go"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
 PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "defaults"),
-         ("cv_anchor", "defaults"), ("dual_clip", "defaults"))
+         ("cv_anchor", "defaults"), ("dual_clip", "defaults"), ("interval", "defaults"), ("to_go", "defaults"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev")
 
 
 def finished_run(dataset: str, generator: str, cfg, seed: int) -> str | None:
-    """The newest finished rl run of exactly these settings (``--reuse``), or None."""
+    """The newest finished rl run of exactly these settings (``--reuse``), or None. A key
+    an older run's config lacks counts as the field's default (it predates the field)."""
     from dataclasses import asdict
+
+    from rad2cli.rl.config import RLConfig
 
     from rad2cli.data.store import open_dataset
     from rad2cli.tracking.runs import find_run, list_runs
 
     want = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
+    default = asdict(RLConfig())
     ref, gen = open_dataset(dataset).ref, find_run(generator)["id"]
     found = None
     for info in list_runs(command="rl", status="finished"):
         c = info.get("config") or {}
         if (info.get("seed") == seed and c.get("dataset") == ref and c.get("generator_run") == gen
-                and all(c.get(k) == v for k, v in want.items())):
+                and all(c.get(k, default[k]) == v for k, v in want.items())):
             found = info["id"]
     return found
 

@@ -4,6 +4,8 @@
    G rollouts each (the advantage groups);
 2. (the rollouts themselves: :func:`rad2cli.rl.rollouts.collect_batch`);
 3. :func:`score_groups` — rewards per rollout, group advantages, clip filtering;
+   :func:`decision_advantages` — each decision's advantage (its rollout's, or with
+   ``credit`` its latched interval's: :mod:`rad2cli.rl.credit`);
 4. :func:`decision_batch` — the kept decisions as the buffer stores them (keys, not
    observations) with their advantage, group weight, latched-interval front TTC (OGO's
    trigger) and age;
@@ -78,16 +80,31 @@ def interval_min_ttc(ttc: np.ndarray, t_max_s: float, env: np.ndarray, step: np.
     """(D,) min TTC over the states each decision's latched controls drive to, steps
     step + 1 .. step + h_reuse of its environment's (B, T) TTC record (the TTC at ``step``
     itself is the previous decision's doing; NaN: not simulated, read as T_max)."""
-    ttc = np.nan_to_num(ttc, nan=t_max_s)
-    win = np.minimum(step[:, None] + 1 + np.arange(h_reuse)[None], ttc.shape[1] - 1)
-    return ttc[env[:, None], win].min(1)
+    from rad2cli.rl.credit import interval_margins
+
+    return interval_margins(np.nan_to_num(ttc, nan=t_max_s), h_reuse)[env, step]
 
 
-def decision_batch(res, ga, keep_env: np.ndarray, groups: Groups, objective: np.ndarray, batch: int,
-                   h_reuse: int) -> dict[str, np.ndarray]:
+def decision_advantages(res, rw: dict, ga, groups: Groups, is_safety: np.ndarray, cfg) -> np.ndarray:
+    """(D,) the advantage of each decision of ``res.decision_log``: its rollout's
+    (``cfg.credit`` "rollout"), or from its latched interval ("interval") or the rest of
+    its rollout ("to_go"), against the group at the same step (:mod:`rad2cli.rl.credit`)."""
+    log = res.decision_log
+    if cfg.credit == "rollout":
+        return ga.advantages[log.env]
+    from rad2cli.rl.credit import decision_advantages as per_step, step_rewards
+    from rad2cli.sim.rewards import RewardConfig, step_margins
+
+    w = np.full(len(groups.group), RewardConfig().w_coll) if cfg.reward_mix == "sum" else np.asarray(is_safety, float)
+    r = step_rewards(cfg.credit, step_margins(res), res.t_max_s, cfg.h_reuse, rw["total"], rw["r_coll"], w)
+    return per_step(r, groups.group, log.env, log.step)
+
+
+def decision_batch(res, advantage: np.ndarray, keep_env: np.ndarray, groups: Groups, objective: np.ndarray,
+                   batch: int, h_reuse: int) -> dict[str, np.ndarray]:
     """The decisions of the kept groups, as the buffer stores them: keys (scene_idx, step,
     pose, motion, candidates, chosen), what the behaviour policy did (old_score, old_prob),
-    the rollout's advantage, the group weight 1 / (the group's decisions), the objective,
+    the decision's ``advantage`` (D,), the group weight 1 / (the group's decisions), the objective,
     the latched interval's min TTC, the batch index and, with reactive agents, the agent
     inputs each decision observed."""
     log = res.decision_log
@@ -99,7 +116,7 @@ def decision_batch(res, ga, keep_env: np.ndarray, groups: Groups, objective: np.
         "old_score": log.chosen_score.astype(np.float64),
         "candidates": log.candidates.astype(np.float32), "chosen": log.chosen.astype(np.int64),
         "old_prob": log.prob.astype(np.float64),
-        "advantage": ga.advantages[env], "weight": 1.0 / np.maximum(n_dec_group[groups.group[env]], 1),
+        "advantage": np.asarray(advantage, np.float64), "weight": 1.0 / np.maximum(n_dec_group[groups.group[env]], 1),
         "objective": objective[log.scene_idx].astype(np.int64),
         "min_ttc": interval_min_ttc(res.ttc if res.ttc_front is None else res.ttc_front, res.t_max_s, env, log.step,
                                     h_reuse),
@@ -117,8 +134,10 @@ def chosen_plans(data: dict, rows: np.ndarray) -> np.ndarray:
 
 
 def collect_metrics(res, rw: dict, ga, keep_env: np.ndarray, groups: Groups, objective: np.ndarray,
-                    seconds: float) -> dict[str, float]:
-    """The batch's ``rollout/``, ``adv/`` and ``time/collect_s`` metrics."""
+                    seconds: float, kept_advantage: np.ndarray | None = None) -> dict[str, float]:
+    """The batch's ``rollout/``, ``adv/`` and ``time/collect_s`` metrics; with
+    ``kept_advantage`` (the buffered decisions' advantages) also their mean |A| and the
+    share of them at 0 (``adv/decision_*``)."""
     log = res.decision_log
     kept = ga.advantages[keep_env]
     m = {"rollout/reward_mean": float(rw["total"].mean()), "rollout/reward_std_in_group": float(ga.group_std.mean()),
@@ -128,6 +147,9 @@ def collect_metrics(res, rw: dict, ga, keep_env: np.ndarray, groups: Groups, obj
          "adv/mean": float(kept.mean() if len(kept) else 0.0),
          "adv/abs_mean": float(np.abs(kept).mean() if len(kept) else 0.0),
          "time/collect_s": seconds, "rollout/behaviour_prob_mean": float(log.prob.mean())}
+    if kept_advantage is not None and len(kept_advantage):
+        m["adv/decision_abs_mean"] = float(np.abs(kept_advantage).mean())
+        m["adv/decision_zero_share"] = float((kept_advantage == 0).mean())
     obj = objective[groups.rows[groups.group]]
     for o, name in ((0, "safety"), (1, "efficiency")):
         if (obj == o).any():

@@ -19,6 +19,7 @@ from rad2cli.sim.defaults import AGENTS, H_REUSE
 DISC_INITS = ("head", "random", "scorer")
 RATIOS = ("selection", "score")
 RULE_LABELS = ("log", "cv")
+CREDITS = ("rollout", "interval", "to_go")
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,13 @@ class RLConfig:
     """Clip filtering relative to each objective's reward scale instead: a group is dropped
     when its reward std is under this × the std of all rewards of its objective in the
     batch (None: the absolute ``filter_std``)."""
+    credit: str = "rollout"
+    """What each decision's advantage is computed from: "rollout", the rollout's reward on
+    every decision (the paper's A_i); "interval", on safety clips the r_coll margin of the
+    decision's own latched interval (steps t+1 .. t+h_reuse), standardised against the
+    group's other rollouts over the same steps; "to_go", the r_coll bottleneck from the
+    decision on (steps after t), likewise. Efficiency clips keep their rollout's r_eff
+    (progress is only measured at the end)."""
     eff_collision_penalty: float = 0.0
     """With ``reward_mix`` "objective": subtracted from r_eff of an efficiency-clip rollout
     that collided (0: a collision there goes unpenalised, as before)."""
@@ -222,6 +230,8 @@ class RLConfig:
             bad("temperature must be positive", "temperature")
         if self.filter_rel is not None and not self.filter_rel >= 0:
             bad("filter_rel must be at least 0 (or none)", "filter_rel")
+        if self.credit not in CREDITS:
+            bad(f"credit must be one of {', '.join(CREDITS)}", "credit")
         if not self.eff_collision_penalty >= 0:
             bad("eff_collision_penalty must be at least 0", "eff_collision_penalty")
         if not self.rule_mix >= 0:

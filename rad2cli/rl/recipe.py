@@ -100,7 +100,7 @@ class RLRecipe:
     # ------------------------------------------------------------------ 1-2 collect
     def collect(self) -> dict[str, float]:
         """Roll out this batch's groups, score them, push the kept decisions to the buffer."""
-        from rad2cli.rl.collect import collect_metrics, decision_batch, draw_groups, score_groups
+        from rad2cli.rl.collect import collect_metrics, decision_advantages, decision_batch, draw_groups, score_groups
         from rad2cli.rl.rollouts import collect_batch
 
         c = self.cfg
@@ -111,12 +111,14 @@ class RLRecipe:
                             self.collect_env, self.seed, c.clips_per_task,
                             local=(self.planner(self.gen, self.disc, "rad2"), self.providers["train"]), remote=remote)
         seconds = time.perf_counter() - t0
-        rw, ga, keep_env = score_groups(res, groups, self.train_obj[groups.scene_idx] == 0, c)
-        batch = decision_batch(res, ga, keep_env, groups, self.train_obj, self.batch, c.h_reuse)
+        is_safety = self.train_obj[groups.scene_idx] == 0
+        rw, ga, keep_env = score_groups(res, groups, is_safety, c)
+        adv = decision_advantages(res, rw, ga, groups, is_safety, c)
+        batch = decision_batch(res, adv, keep_env, groups, self.train_obj, self.batch, c.h_reuse)
         self.add_targets(batch)
         if len(batch["step"]):
             self.buffer.push(batch)
-        return collect_metrics(res, rw, ga, keep_env, groups, self.train_obj, seconds)
+        return collect_metrics(res, rw, ga, keep_env, groups, self.train_obj, seconds, batch["advantage"])
 
     def add_targets(self, batch: dict) -> None:
         """OGO's pace signal (the logged expert's travel over the horizon) and, with the

@@ -104,6 +104,14 @@ def mix_by_objective(rewards: dict[str, np.ndarray], safety: np.ndarray, mix: st
     return np.where(safety, rewards["r_coll"], eff)
 
 
+def step_margins(result) -> np.ndarray:
+    """(B, T) the capped TTC r_coll is the minimum of (s, in [0, T_max]): NaN and the
+    steps outside ``result.step_mask`` read as T_max, so ``step_margins(r).min(1) − T_max``
+    is :func:`rollout_rewards`' r_coll."""
+    ttc = np.nan_to_num(result.ttc, nan=result.t_max_s)
+    return _margin_ttc(ttc, result.step_mask, result.t_max_s, None)
+
+
 def rollout_rewards(result, cfg: RewardConfig = RewardConfig()) -> dict[str, np.ndarray]:
     """{"r_coll", "r_eff", "total", "rho", "critical_step"} (B,) of a finished rollout
     (``env.RolloutResult``); ``critical_step`` is the clip step r_coll is attained at
@@ -116,8 +124,7 @@ def rollout_rewards(result, cfg: RewardConfig = RewardConfig()) -> dict[str, np.
     from rad2cli.sim.metrics import progress_ratio
 
     rho = progress_ratio(result.progress, result.expert_progress)
-    ttc = np.nan_to_num(result.ttc, nan=result.t_max_s)
-    rc, crit = _worst(_margin_ttc(ttc, result.step_mask, result.t_max_s, None), result.t_max_s)
+    rc, crit = _worst(step_margins(result), result.t_max_s)
     out = combine(rc, r_eff(rho, cfg.rho_low, cfg.rho_high, cfg.rho_cap), cfg)
     out["rho"] = rho
     out["critical_step"] = crit

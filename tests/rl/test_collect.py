@@ -113,7 +113,7 @@ def test_the_buffer_reads_ogo_s_trigger_from_the_front_ttc_when_recorded():
     ga = group_advantages(np.array([0.0, 1.0]), groups.group)
     for rec_front, want in ((front, 3.0), (None, 0.5)):
         res = SimpleNamespace(decision_log=log, ttc=ttc, ttc_front=rec_front, t_max_s=3.0)
-        b = decision_batch(res, ga, np.ones(2, bool), groups, np.array([0]), 0, h_reuse=2)
+        b = decision_batch(res, ga.advantages[log.env], np.ones(2, bool), groups, np.array([0]), 0, h_reuse=2)
         np.testing.assert_allclose(b["min_ttc"], [want, want])
         np.testing.assert_allclose(b["weight"], [0.5, 0.5])
         np.testing.assert_allclose(b["advantage"], [-1.0, 1.0])

@@ -1,0 +1,67 @@
+"""Credit per latched interval: a decision's advantage from what its own interval (or
+the rest of its rollout) did, against the group's other rollouts at the same time.
+
+The paper's TC-GRPO gives every decision of rollout i the rollout's advantage A_i, so
+one scalar lands on all 13–25 decisions of a clip, the ones after the worst moment
+included. With ``RLConfig.credit``:
+
+- ``"interval"``: the safety reward of a decision at step t is the r_coll margin of its
+  own latched interval, ``R_i(t) = min_{t < s ≤ t + H_reuse} T_{i,s} − T_max`` (the
+  states its controls drive to; the TTC at t is the previous decision's doing);
+- ``"to_go"``: the bottleneck from the decision on, ``R_i(t) = min_{s > t} T_{i,s} −
+  T_max``; the first decision's equals the paper's r_coll.
+
+Every rollout of a group has a value at every step, so the baseline is the group's at
+the same step: ``A_{i,t} = (R_i(t) − mean_g R(t)) / std_g R(t)`` (0 where the group's
+rollouts agree). Only the safety term changes: a decision's reward is its rollout's
+ranking reward with r_coll replaced by R_i(t) where r_coll counts (safety clips under
+``reward_mix`` "objective", every clip under "sum"); efficiency decisions keep their
+rollout's r_eff, which is only measured at the end, so their advantage is A_i.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def interval_margins(margin: np.ndarray, h_reuse: int) -> np.ndarray:
+    """(B, T) ``min_{t < s ≤ t + h} margin[:, s]`` for every step t of (B, T) capped TTC
+    ``margin`` (steps past the end read as the last step, as ``interval_min_ttc``)."""
+    T = margin.shape[1]
+    idx = np.minimum(np.arange(T)[:, None] + 1 + np.arange(h_reuse)[None], T - 1)
+    return margin[:, idx].min(-1)
+
+
+def to_go_margins(margin: np.ndarray, t_max_s: float) -> np.ndarray:
+    """(B, T) ``min_{s > t} margin[:, s]`` for every step t (T_max after the last step)."""
+    suffix = np.minimum.accumulate(margin[:, ::-1], axis=1)[:, ::-1]
+    return np.concatenate([suffix[:, 1:], np.full((len(margin), 1), t_max_s)], axis=1)
+
+
+def step_rewards(credit: str, margin: np.ndarray, t_max_s: float, h_reuse: int, total: np.ndarray,
+                 r_coll: np.ndarray, coll_weight: np.ndarray) -> np.ndarray:
+    """(B, T) the reward a decision at step t of rollout b is ranked by: ``total`` (B,)
+    with its r_coll share (``coll_weight`` (B,) × ``r_coll`` (B,)) replaced by that of the
+    decision's interval (``credit`` "interval") or of the rest of the rollout ("to_go")."""
+    if credit == "interval":
+        local = interval_margins(margin, h_reuse) - t_max_s
+    elif credit == "to_go":
+        local = to_go_margins(margin, t_max_s) - t_max_s
+    else:
+        raise ValueError(f"credit must be interval or to_go, not {credit!r}")
+    w = np.asarray(coll_weight, np.float64)[:, None]
+    return np.asarray(total, np.float64)[:, None] + w * (local - np.asarray(r_coll, np.float64)[:, None])
+
+
+def decision_advantages(rewards: np.ndarray, group: np.ndarray, env: np.ndarray, step: np.ndarray,
+                        eps: float = 1e-8) -> np.ndarray:
+    """(D,) advantages of decisions (``env``, ``step``) (D,) from step rewards (B, T),
+    standardised over the rollouts of each environment's ``group`` (B,) at that step."""
+    _, g = np.unique(np.asarray(group), return_inverse=True)
+    onehot = np.zeros((g.max() + 1, len(g)))
+    onehot[g, np.arange(len(g))] = 1.0
+    n = onehot.sum(1, keepdims=True)
+    mean = onehot @ rewards / n
+    std = np.sqrt(onehot @ (rewards - mean[g]) ** 2 / n)
+    r, m, s = rewards[env, step], mean[g[env], step], std[g[env], step]
+    return np.where(s > eps, (r - m) / np.where(s > eps, s, 1.0), 0.0)
