@@ -46,11 +46,13 @@ VARIANTS = {
     "dual_clip": ["dual_clip=3"],
     "interval": ["credit=interval"],
     "to_go": ["credit=to_go"],
+    "to_go_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=to_go"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
 PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "defaults"),
-         ("cv_anchor", "defaults"), ("dual_clip", "defaults"), ("interval", "defaults"), ("to_go", "defaults"))
+         ("cv_anchor", "defaults"), ("dual_clip", "defaults"), ("interval", "defaults"), ("to_go", "defaults"),
+         ("to_go", "anchor_alone"), ("to_go_pure", "pure"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev")
 
