@@ -80,12 +80,12 @@ def finished_run(dataset: str, generator: str, cfg, seed: int) -> str | None:
 
 
 def run_variant(name: str, dataset: str, generator: str, seeds: list[int], batches: int, extra: list[str],
-                baselines: bool, reuse: bool = False) -> list[str]:
+                baselines: bool, reuse: bool = False, eval_every: int | None = None) -> list[str]:
     from rad2cli.overrides import apply_overrides
     from rad2cli.rl.config import RLConfig
     from rad2cli.rl.train import train_rl
 
-    cfg = apply_overrides(RLConfig(batches=batches, eval_every=batches, baselines=baselines),
+    cfg = apply_overrides(RLConfig(batches=batches, eval_every=eval_every or batches, baselines=baselines),
                           [*extra, *VARIANTS[name]], option="--set")
     runs = []
     for s in seeds:

@@ -143,6 +143,7 @@ def collect_metrics(res, rw: dict, ga, keep_env: np.ndarray, groups: Groups, obj
     m = {"rollout/reward_mean": float(rw["total"].mean()), "rollout/reward_std_in_group": float(ga.group_std.mean()),
          "rollout/collision_rate": float(res.collided.mean()), "rollout/rho_mean": float(rw["rho"].mean()),
          "rollout/filtered_share": float(1 - keep_env.mean()), "rollout/decisions": float(len(log)),
+         "rollout/env_steps": float(res.steps.sum()),
          "rollout/env_steps_per_s": int(res.steps.sum()) / max(seconds, 1e-9),
          "adv/mean": float(kept.mean() if len(kept) else 0.0),
          "adv/abs_mean": float(np.abs(kept).mean() if len(kept) else 0.0),
