@@ -273,7 +273,9 @@ class Execution:
     workers: int | None = None
     """Ray workers, one CPU each (None: all the CPUs Ray offers)."""
     device: str = "cpu"
-    """Where this process runs the networks: "cpu" or "cuda[:N]" (Ray workers: CPU)."""
+    """Where this process runs the networks: "cpu" (a seed fixes every result) or "cuda[:N]" (a
+    GPU; the simulator stays on the CPU, results differ from the CPU's in the last digits; Ray
+    workers run on the CPU)."""
 
     def __post_init__(self):
         from rad2cli.models.device import check_device_name

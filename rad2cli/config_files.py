@@ -37,7 +37,16 @@ from rad2cli.overrides import FLAT, apply_overrides, canonical_key, valid_keys
 
 
 def field_docs(cls) -> dict[str, str]:
-    """{field name: its docstring, whitespace collapsed} of a dataclass (empty where none)."""
+    """{field name: its docstring, whitespace collapsed} of a dataclass (empty where none),
+    the fields of its dataclass bases included."""
+    out: dict[str, str] = {}
+    for c in reversed(cls.__mro__):
+        if dataclasses.is_dataclass(c):
+            out.update({k: v for k, v in _own_field_docs(c).items() if v or k not in out})
+    return out
+
+
+def _own_field_docs(cls) -> dict[str, str]:
     try:
         tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
     except (OSError, TypeError):

@@ -6,6 +6,8 @@ from typing import List, Optional
 
 import typer
 
+from rad2cli.cli.config_options import execution_parameters, with_parameters
+
 
 def ablate_cmd(
     base: Optional[str] = typer.Option(None, "--base", help="Run every cell starts from (a pretrain run)."),
@@ -27,13 +29,7 @@ def ablate_cmd(
     resume: Optional[str] = typer.Option(None, "--resume", help="Finish an earlier ablation: rerun only its missing or failed cells."),
     fresh: bool = typer.Option(False, "--fresh", help="Run every cell again instead of reusing finished ones."),
     seed: int = typer.Option(0, "--seed", help="First seed."),
-    backend: str = typer.Option("local", "--backend", help="Where cells run: local (one after the other) or ray "
-                                                           "(one task per cell × seed on Ray workers)."),
-    ray_address: Optional[str] = typer.Option(None, "--ray-address", metavar="ADDR",
-                                              help="Ray cluster to join (auto, HOST:6379, ray://HOST:10001); default a "
-                                                   "local Ray instance. RAD2_HOME must be shared by its nodes."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Ray workers, one CPU each (default: all CPUs Ray "
-                                                                  "offers; at most one per cell run)."),
+    **execution,
 ):
     """Ablate settings over child runs; tabulate and plot the metrics.
 
@@ -44,6 +40,8 @@ def ablate_cmd(
     from rad2cli.ablate.grid import RL_PREFIX, AblateConfig, eval_config_cls, parse_grids
     from rad2cli.ablate.run import ablate, check_cell_backend, resume_config
     from rad2cli.ablate.summary import print_summary
+    from rad2cli.backends import Execution
+    from rad2cli.cli.config_options import given
     from rad2cli.cli.common import console
     from rad2cli.cli.progress import progress, progress_events
     from rad2cli.errors import Rad2InputError
@@ -51,7 +49,8 @@ def ablate_cmd(
 
     rl_set = tuple(a.strip()[len(RL_PREFIX):] for a in set_ if a.strip().startswith(RL_PREFIX))
     set_ = [a for a in set_ if not a.strip().startswith(RL_PREFIX)]
-    check_cell_backend(backend, ray_address, workers, tuple(set_))
+    ex = Execution(**given(Execution, execution))
+    check_cell_backend(ex.backend, ex.ray_address, ex.workers, tuple(set_))
     if resume is not None:
         if base or grid or preset:
             raise Rad2InputError("--resume takes the base and grid of the earlier ablation; drop --base/--grid/--preset",
@@ -68,7 +67,7 @@ def ablate_cmd(
         # rl cells report their batches on the same line as the cell (eval cells their stages)
         on_event = progress_events(prog, "rl batches", "batch", "batch")
         run_id, summary, results = ablate(cfg, resume=resume, fresh=fresh, on_event=on_event, argv=sys.argv,
-                                          backend=backend, ray_address=ray_address, workers=workers)
+                                          backend=ex.backend, ray_address=ex.ray_address, workers=ex.workers)
     con = console()
     print_summary(summary, cfg.keys, title=f"ablation {run_id} (clips {cfg.clips_group})", console=con)
     reused = int(results["reused"].sum())
@@ -78,6 +77,13 @@ def ablate_cmd(
     if failed:
         console(stderr=True).print(f"{failed} cell run(s) failed; rerun with: rad2 ablate --resume {run_id}")
         raise typer.Exit(1)
+
+
+CELLS = {"backend": "Here: where the cells run (local: one after the other; ray: one task per cell × seed).",
+         "ray_address": "RAD2_HOME must be shared by its nodes.", "workers": "At most one per cell run."}
+"""What the execution options mean for ``rad2 ablate`` (a cell's own rollouts: ``--set backend=...``)."""
+
+with_parameters(ablate_cmd, execution_parameters(skip=("device",), notes=CELLS))
 
 
 def register(root: typer.Typer) -> None:

@@ -19,10 +19,6 @@ def console(stderr: bool = False):
     return Console(stderr=stderr, highlight=False, width=None if tty else LOG_WIDTH, soft_wrap=not tty)
 
 
-DEVICE_HELP = ("Where the networks run: cpu (default; a seed fixes every result) or cuda[:N] (a GPU; the "
-               "simulator stays on the CPU, results differ from the CPU's in the last digits).")
-"""Help of every command's ``--device`` (rad2cli.models.device)."""
-
 LOG_WIDTH = 400
 """Console width when the output is not a terminal (Rich would otherwise assume 80)."""
 

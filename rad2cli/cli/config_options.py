@@ -10,6 +10,11 @@ the stages' resume) layers the sources, later over earlier:
 
 A new config field thereby is a new option, a ``--set`` key, a ``config.toml`` line and a
 ``--help`` entry, with no edit here.
+
+:func:`execution_parameters` are the options of :class:`rad2cli.backends.Execution`
+(``--backend``, ``--ray-address``, ``--workers``, ``--device``), the one source of those
+options for every command that takes them; :func:`with_parameters` adds generated options
+to a command whose ``**kwargs`` receives them.
 """
 
 from __future__ import annotations
@@ -36,17 +41,21 @@ def option_name(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def config_parameters(cls, aliases: dict[str, tuple[str, ...]] | None = None,
-                      panel: str = "Settings") -> list[inspect.Parameter]:
-    """Keyword parameters (typer options, default None) for every field of ``cls``;
-    ``aliases``: extra option names per field (kept for earlier command lines)."""
+def config_parameters(cls, aliases: dict[str, tuple[str, ...]] | None = None, panel: str = "Settings", *,
+                      only: tuple[str, ...] | None = None, skip: tuple[str, ...] = (),
+                      notes: dict[str, str] | None = None) -> list[inspect.Parameter]:
+    """Keyword parameters (typer options, default None) for every field of ``cls`` (those in
+    ``only`` if given, less those in ``skip``); ``aliases``: extra option names per field
+    (kept for earlier command lines); ``notes``: a sentence added to a field's help."""
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
-    aliases = aliases or {}
+    aliases, notes = aliases or {}, notes or {}
     out = []
     for f in dataclasses.fields(cls):
         if f.metadata.get(FLAT):  # a group whose keys are flat options too (--backend for execution.backend)
-            out += config_parameters(hints[f.name], aliases, panel)
+            out += config_parameters(hints[f.name], aliases, panel, only=only, skip=skip, notes=notes)
+            continue
+        if (only is not None and f.name not in only) or f.name in skip:
             continue
         tp = _option_type(hints[f.name])
         default = f.default if f.default is not dataclasses.MISSING else None
@@ -54,11 +63,35 @@ def config_parameters(cls, aliases: dict[str, tuple[str, ...]] | None = None,
         if tp is Optional[bool]:
             names = [f"{option_name(f.name)}/--no-{f.name.replace('_', '-')}"]
         shown = "none" if default is None else default
-        help_ = (docs.get(f.name) or f.name) + ("" if f.default is dataclasses.MISSING else f" (default: {shown})")
+        help_ = " ".join([docs.get(f.name) or f.name, *([notes[f.name]] if f.name in notes else [])])
+        help_ += "" if f.default is dataclasses.MISSING else f" (default: {shown})"
         out.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, annotation=tp,
                                      default=typer.Option(None, *names, help=help_, show_default=False,
                                                           rich_help_panel=panel)))
     return out
+
+
+EXECUTION_PANEL = "Where it runs (Execution)"
+"""The help panel of the :func:`execution_parameters`."""
+
+
+def execution_parameters(*, only: tuple[str, ...] | None = None, skip: tuple[str, ...] = (),
+                         notes: dict[str, str] | None = None, cls=None) -> list[inspect.Parameter]:
+    """:func:`config_parameters` of :class:`rad2cli.backends.Execution` (or ``cls``, a
+    subclass): one option per field, its docstring as help; ``only``/``skip``/``notes`` as
+    there. A field added to ``Execution`` is an option of every command built on these."""
+    from rad2cli.backends import Execution  # light: no torch, no Ray
+
+    return config_parameters(cls or Execution, panel=EXECUTION_PANEL, only=only, skip=skip, notes=notes)
+
+
+def with_parameters(fn, params: list[inspect.Parameter]):
+    """``fn`` with ``params`` added to the signature typer reads (its own parameters become
+    keyword-only; its ``**kwargs`` receives the added ones, None where not given)."""
+    own = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in inspect.signature(fn).parameters.values()
+           if p.kind is not inspect.Parameter.VAR_KEYWORD]
+    fn.__signature__ = inspect.Signature(own + list(params))
+    return fn
 
 
 def given(cls, values: dict[str, Any]) -> dict[str, Any]:
@@ -69,4 +102,5 @@ def given(cls, values: dict[str, Any]) -> dict[str, Any]:
     return {flat.get(k, k): v for k, v in values.items() if (k in names or k in flat) and v is not None}
 
 
-__all__ = ["config_parameters", "given", "option_name", "resolve"]
+__all__ = ["EXECUTION_PANEL", "config_parameters", "execution_parameters", "given", "option_name", "resolve",
+           "with_parameters"]

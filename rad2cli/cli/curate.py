@@ -7,7 +7,7 @@ from typing import List, Optional
 
 import typer
 
-from rad2cli.cli.common import DEVICE_HELP
+from rad2cli.cli.config_options import execution_parameters, with_parameters
 from rad2cli.sim import defaults
 
 
@@ -41,14 +41,10 @@ def curate_cmd(
     batch: Optional[int] = typer.Option(None, "--batch", help="Environments simulated at once (default 64; results do not depend on it)."),
     record: Optional[int] = typer.Option(None, "--record", help="Rollouts recorded for the viewer (default 4)."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Run seed (default 0)."),
-    backend: Optional[str] = typer.Option(None, "--backend", help="Where rollout chunks run: local (default) or ray (Ray workers)."),
-    ray_address: Optional[str] = typer.Option(None, "--ray-address", metavar="ADDR",
-                                              help="Ray cluster to join (default: start a local Ray instance)."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Ray workers, one CPU each (default: all CPUs Ray offers)."),
-    device: Optional[str] = typer.Option(None, "--device", help=DEVICE_HELP),
     config: Optional[Path] = typer.Option(None, "--config", help="Settings from a TOML file (a curate run's config.toml)."),
     set_: List[str] = typer.Option([], "--set", help="KEY=VALUE for any CurateConfig setting, e.g. screen.rho_min=0.9 "
                                                      "(repeatable)."),
+    **execution,
 ):
     """Keep clips where the pretrained policy's outcome is uncertain.
 
@@ -57,7 +53,9 @@ def curate_cmd(
     efficiency and splits each into train/eval subsets (NAME@VERSION:safety/eval)."""
     import sys
 
+    from rad2cli.backends import Execution
     from rad2cli.cli.common import console
+    from rad2cli.cli.config_options import given
     from rad2cli.cli.progress import progress, progress_events
     from rad2cli.config_files import resolve
     from rad2cli.recipes.curate import CurateConfig, curate
@@ -66,7 +64,7 @@ def curate_cmd(
 
     named = {"rollouts": rollouts, "h_reuse": h_reuse, "candidates": candidates, "sample_steps": steps,
              "sampler": sampler, "agents": agents, "eval_clips": eval_clips, "batch": batch, "clips": clips,
-             "record": record, "backend": backend, "ray_address": ray_address, "workers": workers, "device": device,
+             "record": record, **given(Execution, execution),
              "screen.std_threshold": std_threshold, "screen.ttc_margin_s": ttc_margin, "screen.rho_min": rho_min,
              "screen.rho_max": rho_max, "screen.objective": objective, "screen.category_ttc_s": category_ttc}
     cfg, run = resolve(CurateConfig, config_file=config, sets=set_, flags={k: v for k, v in named.items() if v is not None})
@@ -82,6 +80,9 @@ def curate_cmd(
     con = console()
     print_table(rep, title=f"curation — run {run_id} → dataset {ds.ref}", console=con)
     con.print(f"subsets: {', '.join(f'{ds.ref}:{k}' for k in ds.subsets)}")
+
+
+with_parameters(curate_cmd, execution_parameters())
 
 
 def register(root: typer.Typer) -> None:

@@ -6,7 +6,7 @@ from typing import Optional
 
 import typer
 
-from rad2cli.cli.common import DEVICE_HELP
+from rad2cli.cli.config_options import execution_parameters, with_parameters
 from rad2cli.recipes.demo import DemoConfig as _D  # light: option defaults come from the config
 
 
@@ -21,7 +21,7 @@ def demo(
     rl_batches: int = typer.Option(_D.rl_batches, "--rl-batches", help=f"RL batches ({_D.rl_clips_per_batch} clips x 4 rollouts each)."),
     quick: bool = typer.Option(False, "--quick", help="A few-minute smoke version of the whole chain."),
     seed: int = typer.Option(0, "--seed"),
-    device: str = typer.Option("cpu", "--device", help=DEVICE_HELP),
+    **execution,
 ):
     """Run the whole chain on synthetic logs, from ingest to RL.
 
@@ -31,6 +31,7 @@ def demo(
     curated eval subsets) and the ablation tables."""
     import time
 
+    from rad2cli.backends import Execution
     from rad2cli.cli.common import console
     from rad2cli.recipes.demo import DemoConfig, run_demo
     from rad2cli.errors import Rad2InputError
@@ -41,6 +42,7 @@ def demo(
     from rad2cli.cli.progress import progress, progress_events
 
     t0 = time.perf_counter()
+    device = execution["device"] if execution.get("device") is not None else Execution.device
     cfg = DemoConfig(clips=clips, val_clips=val_clips, epochs=epochs, max_steps=max_steps, eval_clips=eval_clips,
                      candidates=candidates, name=name, rl_batches=rl_batches, device=device)
     if quick:  # every stage, on a budget of minutes
@@ -81,6 +83,9 @@ def demo(
         con.print(f"see RL training: rad2 view {out['rl']}")
     for run_id, _, _ in out.get("ablations", []):
         con.print(f"see the ablation's curves: rad2 view {run_id}")
+
+
+with_parameters(demo, execution_parameters(only=("device",)))
 
 
 def register(root: typer.Typer) -> None:

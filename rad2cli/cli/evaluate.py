@@ -7,7 +7,7 @@ from typing import List, Optional
 
 import typer
 
-from rad2cli.cli.common import DEVICE_HELP
+from rad2cli.cli.config_options import execution_parameters, with_parameters
 from rad2cli.sim import defaults
 
 
@@ -34,11 +34,7 @@ def eval_cmd(
     baseline: List[str] = typer.Option([], "--baseline", help="Baseline planners (repeatable; default log_replay, constant_velocity, pdm)."),
     record: Optional[int] = typer.Option(None, "--record", help="Generator rollouts recorded for the viewer (default 8)."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Run seed (default 0)."),
-    backend: Optional[str] = typer.Option(None, "--backend", help="Where closed-loop chunks run: local (default) or ray (Ray workers)."),
-    ray_address: Optional[str] = typer.Option(None, "--ray-address", metavar="ADDR",
-                                              help="Ray cluster to join (auto, HOST:6379, ray://HOST:10001); default a local Ray instance."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Ray workers, one CPU each (default: all CPUs Ray offers)."),
-    device: Optional[str] = typer.Option(None, "--device", help=DEVICE_HELP),
+    **execution,
 ):
     """Score a planner closed- and open-loop on any datasets.
 
@@ -51,11 +47,12 @@ def eval_cmd(
     from rad2cli.recipes.evaluate import EvalConfig, evaluate
     from rad2cli.sim.results import print_table
 
-    from rad2cli.cli.config_options import resolve
+    from rad2cli.backends import Execution
+    from rad2cli.cli.config_options import given, resolve
 
     named = {"candidates": candidates, "sample_steps": steps, "sampler": sampler, "h_reuse": h_reuse, "agents": agents,
              "replan_ttc_s": replan_ttc, "baselines": tuple(baseline) or None, "record": record, "batch": batch,
-             "backend": backend, "ray_address": ray_address, "workers": workers, "device": device}
+             **given(Execution, execution)}
     cfg, run_table = resolve(EvalConfig, config_file=config, sets=set_,
                              flags={k: v for k, v in named.items() if v is not None})
     dataset = dataset or run_table.get("dataset") or None
@@ -70,6 +67,9 @@ def eval_cmd(
     con = console()
     print_table(ol, title=f"open loop — eval run {run_id}", console=con)
     print_table(cl, title=f"closed loop — eval run {run_id}", console=con)
+
+
+with_parameters(eval_cmd, execution_parameters())
 
 
 def register(root: typer.Typer) -> None:

@@ -12,7 +12,7 @@ from typing import List, Optional
 
 import typer
 
-from rad2cli.cli.common import DEVICE_HELP
+from rad2cli.cli.config_options import execution_parameters, with_parameters
 
 
 def pretrain(
@@ -29,13 +29,13 @@ def pretrain(
                                                "noise) or truncated (K-means anchors of the expert futures, stored in "
                                                "the checkpoint; 2 steps). Same as --model sampler=..."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Random seed (default 0; a resumed run keeps its own)."),
-    device: Optional[str] = typer.Option(None, "--device", help=DEVICE_HELP + " A resumed run keeps its own unless given."),
     resume: Optional[str] = typer.Option(None, "--resume",
                                          help="Continue a pretrain run from its last checkpoint, with its settings "
                                               "(options given here override them)."),
     config: Optional[Path] = typer.Option(None, "--config", help="Settings from a TOML file (a run's config.toml)."),
     set_: List[str] = typer.Option([], "--set", help="KEY=VALUE for any PretrainConfig setting, e.g. model.d_model=192 "
                                                      "or augment.prob=0.3 (repeatable)."),
+    **execution,
 ):
     """Imitation-learn the diffusion generator on expert driving.
 
@@ -49,7 +49,8 @@ def pretrain(
     from rad2cli.recipes.pretrain import PretrainConfig, model_sets, pretrain as run_pretrain, resume_config
 
     given = {k: v for k, v in {"epochs": epochs, "batch_size": batch_size, "lr": lr, "max_steps": max_steps,
-                               "sample_every": sample_every, "val_clips": val_clips, "device": device}.items()
+                               "sample_every": sample_every, "val_clips": val_clips,
+                               "device": execution.get("device")}.items()
              if v is not None}
     sets = [*set_, *model_sets(model, sampler)]  # --model is a named option: over --set
     if resume is not None:  # the resumed run's settings, unless given here
@@ -73,6 +74,10 @@ def pretrain(
                                        + ", ".join(f"{k[4:]} {v:.3f}" for k, v in e.items() if k.startswith("val/min"))))
         run_id = run_pretrain(dataset, cfg, seed=seed, resume=resume, on_event=on_event, argv=sys.argv)
     console().print(f"pretrain run [bold]{run_id}[/] (checkpoints in runs/{run_id}/checkpoints)")
+
+
+with_parameters(pretrain, execution_parameters(only=("device",),
+                                               notes={"device": "A resumed run keeps its own unless given."}))
 
 
 def register(root: typer.Typer) -> None:

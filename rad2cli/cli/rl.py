@@ -7,13 +7,12 @@ Thin: every ``RLConfig`` field is an option generated from the config
 
 from __future__ import annotations
 
-import inspect
 from pathlib import Path
 from typing import List, Optional
 
 import typer
 
-from rad2cli.cli.config_options import config_parameters
+from rad2cli.cli.config_options import config_parameters, with_parameters
 from rad2cli.rl.config import RLConfig
 
 ALIASES = {"candidates": ("-M",), "sample_steps": ("--steps", "-K"), "gamma_safe_s": ("--gamma-safe",),
@@ -69,9 +68,7 @@ def rl_cmd(
     con.print(f"view: rad2 view {run_id}    re-run: rad2 rl --config {Path('runs') / run_id / 'config.toml'}")
 
 
-_fixed = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in inspect.signature(rl_cmd).parameters.values()
-          if p.kind is not inspect.Parameter.VAR_KEYWORD]
-rl_cmd.__signature__ = inspect.Signature(_fixed + config_parameters(RLConfig, ALIASES, panel="RL settings (RLConfig)"))
+with_parameters(rl_cmd, config_parameters(RLConfig, ALIASES, panel="RL settings (RLConfig)"))
 
 
 def register(root: typer.Typer) -> None:

@@ -6,12 +6,12 @@ from typing import List, Optional
 
 import typer
 
+from rad2cli.cli.config_options import execution_parameters, with_parameters
 from rad2cli.sim import defaults
 
 app = typer.Typer(help="Drive a dataset's clips closed-loop with baseline planners.", no_args_is_help=True)
 
 
-@app.command("run")
 def run(
     dataset: str = typer.Option(..., "--dataset", help="Dataset NAME or NAME@VERSION."),
     planner: List[str] = typer.Option(["pdm"], "--planner", help="log_replay, constant_velocity or pdm (repeatable)."),
@@ -24,28 +24,29 @@ def run(
     seed: int = typer.Option(0, "--seed"),
     record: int = typer.Option(8, "--record", help="Rollouts recorded for the viewer (0: none)."),
     batch: int = typer.Option(64, "--batch", help="Environments simulated at once."),
-    backend: str = typer.Option("local", "--backend", help="Where chunks run: local (this process) or ray (Ray workers)."),
-    ray_address: Optional[str] = typer.Option(None, "--ray-address", metavar="ADDR",
-                                              help="Ray cluster to join (auto, HOST:6379, ray://HOST:10001); default a local Ray instance."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Ray workers, one CPU each (default: all CPUs Ray offers)."),
+    **execution,
 ):
     """Drive the dataset's clips with baseline planners; metrics table on screen and in the run."""
     import sys
 
     from rad2cli.backends import Execution
     from rad2cli.cli.common import console
+    from rad2cli.cli.config_options import given
     from rad2cli.recipes.simulate import SimConfig, simulate
     from rad2cli.sim.env import EnvConfig
     from rad2cli.sim.results import print_table
 
     cfg = SimConfig(planners=tuple(planner), clips=clips, scenario=scenario, record=record, batch=batch,
                     env=EnvConfig(h_reuse=h_reuse, agents=agents, replan_ttc_s=replan_ttc),
-                    execution=Execution(backend, ray_address, workers))
+                    execution=Execution(**given(Execution, execution)))
     from rad2cli.cli.progress import progress, progress_events
 
     with progress("simulating (rollouts)") as prog:
         run_id, metrics, _ = simulate(dataset, cfg, seed=seed, argv=sys.argv, on_event=progress_events(prog))
     print_table(metrics, title=f"closed loop — run {run_id}", console=console())
+
+
+app.command("run")(with_parameters(run, execution_parameters(skip=("device",))))  # baselines: no networks
 
 
 def register(root: typer.Typer) -> None:
