@@ -20,7 +20,7 @@ import pytest
 from rad2cli.backends import Execution, LocalBackend, RayBackend, make_backend, shard_of
 from rad2cli.errors import Rad2InputError
 from rad2cli.sim.env import EnvConfig
-from rad2cli.engine.closed_loop import ChunkSpec, PlannerSpec, build_planner, chunk_specs, closed_loop
+from rad2cli.engine.closed_loop import PlannerSpec, build_planner, closed_loop
 
 
 @pytest.fixture(scope="module")
@@ -106,18 +106,6 @@ def test_cli_refuses_unknown_backend_with_one_line(tmp_path, cmd):
                          env=env, capture_output=True, text=True)
     assert out.returncode == 2
     assert "--backend must be one of local, ray" in out.stderr and len(out.stderr.strip().splitlines()) == 1
-
-
-def test_chunk_specs_are_small_references(ds):
-    cfg = EnvConfig()
-    specs = chunk_specs(ds.clip_ids, [PlannerSpec("pdm")], cfg, seed=3, batch=4, rollouts=2,
-                        dataset_path=str(ds.path), groups={ds.clip_ids[0]: "safety"})
-    assert [len(s.clip_ids) for s in specs] == [2, 2, 2] and [s.first for s in specs] == [0, 2, 4]
-    assert specs[0].groups == {ds.clip_ids[0]: "safety"} and specs[1].groups == {}
-    assert all(s.clips is None for s in specs)
-    import pickle
-
-    assert len(pickle.dumps(specs[0])) < 4000  # ids, names, numbers: no clips, no models
 
 
 @pytest.mark.slow
@@ -282,11 +270,6 @@ def test_killed_driver_leaves_run_marked_killed(ray_session, ds, tmp_path):
     run_id = next(iter(new)).name
     res = CliRunner().invoke(app, ["runs", "ls", "--status", "killed"], env={"RAD2_HOME": str(home)})
     assert run_id in res.stdout, res.stdout
-
-
-def test_chunk_spec_shard_key_is_first_clip():
-    s = ChunkSpec(("c7", "c8"), (), EnvConfig(), 0)
-    assert s.shard_key == "c7"
 
 
 def test_unreachable_ray_address_is_refused_fast():

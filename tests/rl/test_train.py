@@ -374,3 +374,96 @@ def test_a_run_saves_its_config_and_re_runs_from_it(curated, monkeypatch):
     bad.write_text("dual_clip = 0.5\n")
     res = _rl(curated, monkeypatch, *base[:4], "--config", bad)
     assert res.exit_code == 2 and "dual_clip" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+class _FakeRec:
+    """An RLRecipe's surface as RLTraining drives it, recording the calls."""
+
+    def __init__(self):
+        self.batch, self.best, self.history, self.calls = 0, float("-inf"), [], []
+
+    def collect(self):
+        self.calls.append(("collect", self.batch))
+        return {"time/collect_s": 1.0, "rollout/reward_mean": 0.5}
+
+    def update_discriminator(self):
+        self.calls.append(("disc", self.batch))
+        return {"time/disc_s": 2.0}
+
+    def update_generator(self):
+        self.calls.append(("gen", self.batch))
+        return {"time/gen_s": 0.25}
+
+    def periodic_eval(self):
+        self.calls.append(("eval", self.batch))
+        self.history.append({"batch": self.batch})
+        return {"val/composite": float(self.batch), "time/eval_s": 0.5}
+
+    def save_state(self):
+        self.calls.append(("save_state", self.batch))
+
+    def load_state(self, folder):
+        self.calls.append(("load_state", folder))
+        self.batch, self.history = 2, [{"batch": 2}]
+
+
+class _FakeRun:
+    def __init__(self, path):
+        self.checkpoints_dir, self.logged = path, []
+
+    def log_metrics(self, step, values):
+        self.logged.append((step, dict(values)))
+
+
+def _training(tmp_path, **cfg):
+    from dataclasses import replace
+
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.train import RLTraining
+
+    live = []
+    live_fn = lambda step, values: live.append(step)  # noqa: E731
+    live_fn.close = lambda: live.append("closed")
+    (tmp_path / "ck").mkdir(exist_ok=True)
+    rec, run = _FakeRec(), _FakeRun(tmp_path / "ck")
+    return RLTraining(rec, run, replace(RLConfig(), **cfg), None, live_fn), rec, run, live
+
+
+def test_rl_training_batches_evaluated_every_eval_every_and_at_the_last(tmp_path):
+    from rad2cli.recipes.loop import run_recipe
+
+    events = []
+    tr, rec, run, live = _training(tmp_path, batches=5, eval_every=2, minutes=None)
+    run_recipe(tr, lambda k, i: events.append((k, i)))
+    assert [c for c in rec.calls if c[0] == "eval"] == [("eval", 2), ("eval", 4), ("eval", 5)]
+    assert rec.calls[:3] == [("collect", 0), ("disc", 0), ("gen", 0)]  # collect → D → G, then the batch counts
+    assert [s for s, _ in run.logged] == [1, 2, 3, 4, 5] and live == [1, 2, 3, 4, 5, "closed"]
+    assert run.logged[0][1]["time/batch_s"] == pytest.approx(3.25)  # collect + D + G
+    assert run.logged[1][1]["time/batch_s"] == pytest.approx(3.75) and run.logged[1][1]["val/composite"] == 2.0
+    assert [c[1] for c in rec.calls if c[0] == "save_state"][:5] == [1, 2, 3, 4, 5]  # after every batch
+    assert events[0] == ("start", {"total": 5, "done": 0}) and [i["batch"] for k, i in events[1:]] == [1, 2, 3, 4, 5]
+
+
+def test_rl_training_minutes_budget_ends_between_evaluations_with_one_more(tmp_path, monkeypatch):
+    import rad2cli.rl.train as train
+    from rad2cli.recipes.loop import run_recipe
+
+    clock = iter(range(0, 10_000, 25))  # each look at the clock: 25 s later
+    monkeypatch.setattr(train.time, "perf_counter", lambda: float(next(clock)))
+    tr, rec, run, _ = _training(tmp_path, batches=None, minutes=1.0, eval_every=4)
+    run_recipe(tr)
+    assert rec.batch == 2  # the clock starts at 25 s (start()); 50 and 75 s are within the minute, 100 s is not
+    assert [c for c in rec.calls if c[0] == "eval"] == [("eval", 2)]  # not due at 2: the final evaluation
+    assert run.logged[-1] == (2, {"val/composite": 2.0, "time/eval_s": 0.5})
+
+
+def test_rl_training_resume_loads_the_state_and_copies_the_best_checkpoints(tmp_path):
+    tr, rec, run, _ = _training(tmp_path, batches=3, eval_every=2)
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "generator_best.safetensors").write_bytes(b"g")
+    tr.resume(old)
+    assert rec.calls == [("load_state", old)] and rec.batch == 2
+    assert (run.checkpoints_dir / "generator_best.safetensors").read_bytes() == b"g"
+    assert not (run.checkpoints_dir / "discriminator_best.safetensors").exists()  # none saved: none copied
+    assert tr.start() == {"total": 3, "done": 2} and not tr.done()  # one batch left of 3
