@@ -1,9 +1,5 @@
 """The house measures (``benchmarks/house_measures.py``): the checker on hand-made trees, and
-what has been fixed in ``rad2cli/`` stays fixed.
-
-Modules being restructured elsewhere right now (:data:`IN_FLIGHT`) are left out of the
-assertions on the real tree.
-"""
+what has been fixed in ``rad2cli/`` stays fixed, in every module (no exemptions)."""
 
 from __future__ import annotations
 
@@ -19,16 +15,6 @@ _spec = importlib.util.spec_from_file_location("house_measures", REPO / "benchma
 house_measures = importlib.util.module_from_spec(_spec)
 sys.modules.setdefault("house_measures", house_measures)
 _spec.loader.exec_module(house_measures)
-
-IN_FLIGHT = ("rad2cli.rl", "rad2cli.recipes.evaluate", "rad2cli.cli.rl")
-"""Modules (and packages) under other hands at the time of writing: nothing is asserted
-about them, nor about private names read from them (``evaluate._checkpoint``)."""
-
-
-def _in_flight(entry: str) -> bool:
-    names = entry.replace(":", " ").replace("->", " ").split()
-    return any(n == m or n.startswith(m + ".") for n in names for m in IN_FLIGHT)
-
 
 def _tree(tmp_path: Path, files: dict[str, str]) -> Path:
     root = tmp_path / "pkg"
@@ -89,19 +75,19 @@ def test_no_import_circle(measures):
 
 
 def test_no_private_name_crosses_modules(measures):
-    assert [p for p in measures["private_imports"] if not _in_flight(p)] == []
+    assert measures["private_imports"] == []
 
 
 def test_no_upward_import(measures):
-    assert [u for u in measures["upward_imports"] if not _in_flight(u)] == []
+    assert measures["upward_imports"] == []
 
 
 def test_no_function_over_80_lines(measures):
-    assert [f for f in measures["long_functions"] if not _in_flight(f)] == []
+    assert measures["long_functions"] == []
 
 
 def test_no_module_over_500_lines(measures):
-    assert [m for m in measures["long_modules"] if not _in_flight(m)] == []
+    assert measures["long_modules"] == []
 
 
 def test_test_files_have_unique_basenames():
