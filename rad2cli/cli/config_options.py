@@ -1,7 +1,9 @@
 """Command-line options generated from a frozen dataclass config: one field, one option.
 
 ``config_parameters(RLConfig)`` gives one ``--field-name`` option per field (``--x/--no-x``
-for a bool), typed by the field, with the field's docstring and default as its help. Every
+for a bool), with the field's docstring and default as its help. An option other than a
+bool takes text that :func:`given` parses as ``--set`` does (:func:`rad2cli.overrides.parse_value`:
+``--rule-labels none`` is None, ``--batches x`` one line naming the option). Every
 option defaults to None, so :func:`given` can tell what the command line set without
 typer's private APIs. :func:`resolve` (:func:`rad2cli.config_files.resolve`, shared with
 the stages' resume) layers the sources, later over earlier:
@@ -27,14 +29,12 @@ from typing import Any, Optional
 import typer
 
 from rad2cli.config_files import field_docs, resolve
-from rad2cli.overrides import FLAT, flat_keys
+from rad2cli.overrides import FLAT, flat_keys, parse_value, resolve_key, type_name
 
 
-def _option_type(tp):
-    """The typer annotation of a field type: Optional of the scalar inside (str for others)."""
-    args = [a for a in typing.get_args(tp) if a is not type(None)]
-    base = args[0] if typing.get_origin(tp) is not None and args else tp
-    return Optional[base if base in (int, float, str, bool) else str]
+def _is_flag(tp) -> bool:
+    """A bool field (or bool | None): an ``--x/--no-x`` flag; every other field takes text."""
+    return tp is bool or [a for a in typing.get_args(tp) if a is not type(None)] == [bool]
 
 
 def option_name(name: str) -> str:
@@ -57,17 +57,18 @@ def config_parameters(cls, aliases: dict[str, tuple[str, ...]] | None = None, pa
             continue
         if (only is not None and f.name not in only) or f.name in skip:
             continue
-        tp = _option_type(hints[f.name])
+        flag = _is_flag(hints[f.name])
+        tp, metavar = (Optional[bool], None) if flag else (Optional[str], f"<{type_name(hints[f.name])}>")
         default = f.default if f.default is not dataclasses.MISSING else None
         names = [option_name(f.name), *aliases.get(f.name, ())]
-        if tp is Optional[bool]:
+        if flag:
             names = [f"{option_name(f.name)}/--no-{f.name.replace('_', '-')}"]
         shown = "none" if default is None else default
         help_ = " ".join([docs.get(f.name) or f.name, *([notes[f.name]] if f.name in notes else [])])
         help_ += "" if f.default is dataclasses.MISSING else f" (default: {shown})"
         out.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, annotation=tp,
                                      default=typer.Option(None, *names, help=help_, show_default=False,
-                                                          rich_help_panel=panel)))
+                                                          metavar=metavar, rich_help_panel=panel)))
     return out
 
 
@@ -96,10 +97,16 @@ def with_parameters(fn, params: list[inspect.Parameter]):
 
 def given(cls, values: dict[str, Any]) -> dict[str, Any]:
     """The fields of ``cls`` set on the command line (not None) among ``values``, by dotted
-    key (a :data:`~rad2cli.overrides.FLAT` group's options under its prefix)."""
+    key (a :data:`~rad2cli.overrides.FLAT` group's options under its prefix), each text
+    parsed to its field's type as a ``--set`` value is (``none`` → None for an optional field)."""
     names = {f.name for f in dataclasses.fields(cls)}
     flat = flat_keys(cls)
-    return {flat.get(k, k): v for k, v in values.items() if (k in names or k in flat) and v is not None}
+    out = {}
+    for k, v in values.items():
+        if (k in names or k in flat) and v is not None:
+            key = flat.get(k, k)
+            out[key] = parse_value(v, resolve_key(cls, key), option_name(k)) if isinstance(v, str) else v
+    return out
 
 
 __all__ = ["EXECUTION_PANEL", "config_parameters", "execution_parameters", "given", "option_name", "resolve",

@@ -139,3 +139,35 @@ def test_nested_configs_round_trip_as_tables(tmp_path):
     assert "c.toml" in str(e.value)
     with pytest.raises(Rad2InputError, match="unknown Outer setting 'inner.height'"):
         resolve(Outer, flags={"inner.height": 1})
+
+
+def test_named_options_parse_as_set_values_do():
+    """A named option's text goes through the --set parser: none is None for an optional
+    field, a bad number is one line naming the option (typer's typed options stored "none")."""
+    app, runner = _app(), CliRunner()
+    out = runner.invoke(app, ["--set", "rate_hz=2.5", "--rate-hz", "none"]).output
+    assert "rate_hz=None" in out  # the named option, over --set, is None, not the text "none"
+    assert "rate_hz=0.5" in runner.invoke(app, ["--rate-hz", " 0.5"]).output
+    res = runner.invoke(app, ["--steps", "many"])
+    assert isinstance(res.exception, Rad2InputError) and str(res.exception).startswith(
+        "--steps: 'many' is not a valid int")
+    assert given(Toy, {"steps": "4", "mode": "slow", "brand_new_knob": True, "rate_hz": None, "other": "x"}) == {
+        "steps": 4, "mode": "slow", "brand_new_knob": True}
+
+
+def test_rl_rule_labels_none_is_none(monkeypatch):
+    """``rad2 rl --rule-labels none``: the default source (None), as ``--set rule_labels=none``."""
+    import rad2cli.rl.train as train
+    from rad2cli.cli.main import app
+
+    seen = []
+
+    def fake_train_rl(dataset, generator, cfg, **kw):
+        seen.append(cfg)
+        raise typer.Exit(0)
+
+    monkeypatch.setattr(train, "train_rl", fake_train_rl)
+    for args in (["--rule-labels", "none"], ["--set", "rule_labels=none"], ["--rule-labels", "cv", "--workers", "none"]):
+        res = CliRunner().invoke(app, ["rl", "--dataset", "d", "--generator", "g", *args])
+        assert res.exit_code == 0, res.output
+    assert [c.rule_labels for c in seen] == [None, None, "cv"] and seen[2].execution.workers is None
