@@ -62,7 +62,8 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
             raise Rad2InputError(f"run {parent['id']} is a {parent.get('command')!r} run, not rl", field="resume")
         if not (Path(parent["path"]) / "checkpoints" / "training_state.pt").is_file():
             raise Rad2InputError("run has no training state to resume from", file=parent["path"], field="resume")
-        read_training_state(Path(parent["path"]) / "checkpoints" / "training_state.pt")  # refused before packing
+        state = read_training_state(Path(parent["path"]) / "checkpoints" / "training_state.pt")  # refused before packing
+        check_resumed_buffer(state, cfg, parent["id"])
         old = parent["config"]
         dataset, generator_run, seed = old["dataset"], old["generator_run"], parent.get("seed", seed)
     info = find_run(generator_run)
@@ -95,6 +96,17 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
         run.update(results={"batches": rec.batch, "best_val_composite": rec.best,
                             "seconds": time.perf_counter() - t_start})
         return run.id, table, head
+
+
+def check_resumed_buffer(state: dict, cfg: RLConfig, run_id: str) -> None:
+    """Refuse to resume a run whose buffered decisions were kept for the other side of
+    ``rule_mix`` > 0: with the anchor on a batch carries its rule labels, with it off none,
+    and the buffer mixes no two kinds (one line naming the field, exit 2)."""
+    labelled = {"rule_label" in b for b in state.get("buffer") or []}
+    if labelled and labelled != {cfg.rule_mix > 0}:
+        was = "on (rule_mix > 0)" if True in labelled else "off (rule_mix = 0)"
+        raise Rad2InputError(f"--resume {run_id}: its buffer was filled with the rule anchor {was}; resume it with "
+                             f"rule_mix on the same side of 0, or start a new run", field="rule_mix")
 
 
 class RLTraining:

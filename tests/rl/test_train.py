@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import json
+import re
 
 import numpy as np
 import pandas as pd
@@ -467,3 +468,38 @@ def test_rl_training_resume_loads_the_state_and_copies_the_best_checkpoints(tmp_
     assert (run.checkpoints_dir / "generator_best.safetensors").read_bytes() == b"g"
     assert not (run.checkpoints_dir / "discriminator_best.safetensors").exists()  # none saved: none copied
     assert tr.start() == {"total": 3, "done": 2} and not tr.done()  # one batch left of 3
+
+
+def test_resume_refuses_turning_the_rule_anchor_on_or_off(curated, monkeypatch):
+    """The buffer of a run without the anchor holds no rule labels (a KeyError in the first
+    D step before): switching rule_mix across 0 on --resume is one line naming it, exit 2."""
+    home = curated["home"]
+    base = ["--dataset", curated["curated"], "--generator", curated["pretrain"], *TINY, "--no-ogo", "--no-filter"]
+    res = _rl(curated, monkeypatch, *base, "--batches", 1, "--rule-mix", 0)
+    assert res.exit_code == 0, res.output
+    off = _runs(home)[-1]
+    before = _runs(home)
+    for args in (["--set", "rule_mix=1.0"], ["--rule-mix", "2"]):
+        res = _rl(curated, monkeypatch, "--resume", off.name, "--batches", 2, *args)
+        assert res.exit_code == 2, res.output
+        line = [l for l in res.stderr.splitlines() if l.strip()]
+        assert len(line) == 1 and "rule_mix" in line[0] and f"--resume {off.name}" in line[0], res.stderr
+    assert _runs(home) == before  # refused before any run starts
+    res = _rl(curated, monkeypatch, "--resume", off.name, "--batches", 2)  # the anchor still off: fine
+    assert res.exit_code == 0, res.output
+
+
+def test_check_resumed_buffer_known_cases():
+    from dataclasses import replace
+
+    from rad2cli.errors import Rad2InputError
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.train import check_resumed_buffer
+
+    on, off = RLConfig(), replace(RLConfig(), rule_mix=0.0)
+    labelled, bare = {"buffer": [{"rule_label": 1, "step": 0}]}, {"buffer": [{"step": 0}]}
+    for state, cfg in ((labelled, on), (bare, off), ({"buffer": []}, on), ({"buffer": []}, off), ({}, on)):
+        check_resumed_buffer(state, cfg, "r")  # same side of 0, or nothing buffered
+    for state, cfg, was in ((bare, on, "off (rule_mix = 0)"), (labelled, off, "on (rule_mix > 0)")):
+        with pytest.raises(Rad2InputError, match=r"rule anchor " + re.escape(was)):
+            check_resumed_buffer(state, cfg, "r")
