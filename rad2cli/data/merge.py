@@ -36,10 +36,10 @@ from typing import Iterator, NamedTuple
 
 import pandas as pd
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from rad2cli.data.clip import Clip
 from rad2cli.data.dataset import Dataset
+from rad2cli.data.parquet_io import read_table
 from rad2cli.data.refs import open_dataset
 from rad2cli.data.write import write_dataset
 from rad2cli.errors import Rad2InputError
@@ -83,9 +83,9 @@ def _extra_tables(parents: list, ids: list[dict[str, str]]) -> tuple[dict[str, p
         for t in ds.manifest.get("extra_tables") or []:
             p = ds.path / f"{t}.parquet"
             try:
-                df = pq.read_table(p).to_pandas()
-            except (pa.ArrowException, OSError) as e:
-                raise Rad2InputError(f"corrupt Parquet: {e}".splitlines()[0], file=p) from None
+                df = read_table(p).to_pandas()  # page checksums verified, as the clips, tracks and map are
+            except FileNotFoundError:
+                raise Rad2InputError(f"missing extra table {t!r}", file=p) from None
             if "clip_id" not in df.columns or t == MERGE_TABLE:
                 dropped.add(t)
                 continue

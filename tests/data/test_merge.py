@@ -123,3 +123,29 @@ def test_track_and_clip_fields_name_their_own_files(tmp_path, clip_factory):
     _rewrite(ds2.path / "clips.parquet", pa.table(cl, schema=pq.read_schema(ds2.path / "clips.parquet")))
     with pytest.raises(Rad2InputError, match=r"dt 5.0 s out of range .*clips\.parquet.*field dt"):
         open_dataset("e", tmp_path).clip("c0")
+
+
+def test_a_flipped_page_of_a_parents_extra_table_is_refused_naming_its_file(rad2_home, clip_factory):
+    """Extra tables (curation, say) are read with page checksums verified, as the clips,
+    tracks and map are: a flipped bit that would read back as a changed value is one line
+    naming the file (it was merged silently before)."""
+    from rad2cli.data.parquet_io import write_table
+
+    n = 4096
+    table = pa.table({"clip_id": ["c0"] * n, "value": np.arange(n, dtype=np.float64)})
+    a = write_dataset("a", [clip_factory("c0")], source="test", extra_tables={"curation": table})
+    write_dataset("b", [clip_factory("c2")], source="test")
+    p = a.path / "curation.parquet"
+    p.chmod(0o644)
+    write_table(table, p, compression="none", use_dictionary=False)  # plain doubles: a flip decodes silently
+    col = pq.ParquetFile(p).metadata.row_group(0).column(1)
+    b = bytearray(p.read_bytes())
+    b[col.data_page_offset + col.total_compressed_size // 2 + 8] ^= 1 << 3
+    p.write_bytes(bytes(b))
+    assert not pq.read_table(p).equals(table)  # what the merge read before: a changed value, no error
+    with pytest.raises(Rad2InputError, match=r"page checksum mismatch") as err:
+        merge_datasets(["a", "b"], "ab")
+    assert err.value.file == str(p)
+    p.unlink()
+    with pytest.raises(Rad2InputError, match="missing extra table 'curation'"):
+        merge_datasets(["a", "b"], "ab")
