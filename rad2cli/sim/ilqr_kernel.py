@@ -131,7 +131,7 @@ def _cost(Z, ref, rc, rs, w, prev_u, has_prev):
 @_jit
 def _jacobians(x, u, veh, A, Bm):
     """``dynamics.jacobians`` at one (state, control) into A (4, 4), Bm (4, 2)."""
-    dt, inv_l, vmax = veh[0], veh[1], veh[2]
+    dt, _, vmax = veh[0], veh[1], veh[2]
     L = veh[6]
     yaw, v = x[2], x[3]
     a, d = u[0], u[1]

@@ -16,7 +16,6 @@ def test_a_shape_bug_in_a_training_step_leaves_a_failed_run_with_its_checkpoint(
 
     monkeypatch.setenv("RAD2_HOME", str(tiny_chain["home"]))
     real = Generator.loss
-    calls = {"n": 0}
     epochs = {"n": 0}
 
     def buggy(self, obs, target, *a, **k):
