@@ -324,10 +324,14 @@ class RLRecipe:
         save_training_state(ck / "training_state.pt", state)  # atomic; a full disk is a one-line error
         self.save_weights("last")
 
-    def load_state(self, folder: Path) -> None:
+    STATE_KEYS = ("disc_opt", "gen_opt", "lam", "batch", "best")
+    """Keys every training state holds (:meth:`load_state` refuses one without them)."""
+
+    def load_state(self, folder: Path, state: dict | None = None) -> None:
+        """Restore from ``folder``'s training state (``state``: that state, already read)."""
         from rad2cli.models.checkpoint import load_discriminator, load_generator, read_training_state
 
-        st = read_training_state(folder / "training_state.pt", ("disc_opt", "gen_opt", "lam", "batch", "best"))
+        st = state if state is not None else read_training_state(folder / "training_state.pt", self.STATE_KEYS)
         if "gen" in st:
             self.gen.load_state_dict(st["gen"])
             self.disc.load_state_dict(st["disc"])

@@ -55,14 +55,15 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
     from rad2cli.tracking.runs import find_run, start_run
 
     device = resolve_device(cfg.execution.device)  # first: a machine without the device is told so before anything else
-    parent = None
+    parent = state = None
     if resume is not None:
         parent = find_run(resume)
         if parent.get("command") != "rl":
             raise Rad2InputError(f"run {parent['id']} is a {parent.get('command')!r} run, not rl", field="resume")
         if not (Path(parent["path"]) / "checkpoints" / "training_state.pt").is_file():
             raise Rad2InputError("run has no training state to resume from", file=parent["path"], field="resume")
-        state = read_training_state(Path(parent["path"]) / "checkpoints" / "training_state.pt")  # refused before packing
+        state = read_training_state(Path(parent["path"]) / "checkpoints" / "training_state.pt",
+                                    RLRecipe.STATE_KEYS)  # refused before packing; read once, loaded by RLTraining
         check_resumed_buffer(state, cfg, parent["id"])
         old = parent["config"]
         dataset, generator_run, seed = old["dataset"], old["generator_run"], parent.get("seed", seed)
@@ -88,7 +89,7 @@ def train_rl(dataset: str, generator_run: str | None, cfg: RLConfig = RLConfig()
         emit(on_event, "status", text=f"packing {sum(len(v) for k, v in data.items() if k != 'clips')} clips")
         rec.setup(data, gen, ckpt)
         t_start = time.perf_counter()
-        run_recipe(RLTraining(rec, run, cfg, on_event, _live(run)), on_event,
+        run_recipe(RLTraining(rec, run, cfg, on_event, _live(run), state=state), on_event,
                    resume=Path(parent["path"]) / "checkpoints" if parent is not None else None)
         emit(on_event, "status", text="final evaluation on the eval subsets")
         table, roll, traces = rec.final_tables()
@@ -114,19 +115,23 @@ class RLTraining:
     (:class:`rad2cli.recipes.loop.Recipe`): a unit is a batch — collect → update D →
     update G — evaluated every ``eval_every`` batches and at the last, until the batch or
     minute budget is spent; each batch's metrics logged (run, live recording) and the
-    training state saved after it. ``live``: the recording's curve logger (:func:`_live`)."""
+    training state saved after it. ``live``: the recording's curve logger (:func:`_live`);
+    ``state``: the resumed run's training state when the stage has read it already."""
 
     unit = "batch"
 
-    def __init__(self, rec: RLRecipe, run, cfg: RLConfig, on_event, live):
+    def __init__(self, rec: RLRecipe, run, cfg: RLConfig, on_event, live, state: dict | None = None):
         self.rec, self.run, self.cfg, self.on_event, self.live = rec, run, cfg, on_event, live
+        self.state, self.saved_at = state, None
         self.t_start = time.perf_counter()
 
     def resume(self, ckpt_dir: Path) -> None:
-        """The training state, and the best checkpoints ``rec.best`` refers to, copied over."""
+        """The training state (read here unless given), and the best checkpoints ``rec.best``
+        refers to, copied over."""
         import shutil
 
-        self.rec.load_state(ckpt_dir)
+        self.rec.load_state(ckpt_dir, state=self.state)
+        self.state = None  # loaded: its tensors need not stay alive
         for f in ("generator_best.safetensors", "discriminator_best.safetensors"):
             if (ckpt_dir / f).is_file():
                 shutil.copy2(ckpt_dir / f, self.run.checkpoints_dir / f)
@@ -159,13 +164,18 @@ class RLTraining:
         self.run.log_metrics(self.rec.batch, metrics)
         self.live(self.rec.batch, metrics)
         self.rec.save_state()
+        self.saved_at = self.rec.batch
         return {"batch": self.rec.batch, **metrics}
 
     def finish(self) -> None:
-        """An evaluation at the last batch when the budget ended between evaluations."""
+        """An evaluation at the last batch when the budget ended between evaluations; the
+        state saved again only if that changed it (or no batch ran here: a resumed run
+        that had nothing left to train still gets its own state)."""
         rec = self.rec
         if not rec.history or rec.history[-1]["batch"] != rec.batch:
             self.run.log_metrics(rec.batch, rec.periodic_eval())
+        elif self.saved_at == rec.batch:
+            return  # saved after the last batch, its evaluation included
         rec.save_state()
 
     def cleanup(self) -> None:

@@ -403,8 +403,8 @@ class _FakeRec:
     def save_state(self):
         self.calls.append(("save_state", self.batch))
 
-    def load_state(self, folder):
-        self.calls.append(("load_state", folder))
+    def load_state(self, folder, state=None):
+        self.calls.append(("load_state", folder, state))
         self.batch, self.history = 2, [{"batch": 2}]
 
 
@@ -416,7 +416,7 @@ class _FakeRun:
         self.logged.append((step, dict(values)))
 
 
-def _training(tmp_path, **cfg):
+def _training(tmp_path, state=None, **cfg):
     from dataclasses import replace
 
     from rad2cli.rl.config import RLConfig
@@ -427,7 +427,7 @@ def _training(tmp_path, **cfg):
     live_fn.close = lambda: live.append("closed")
     (tmp_path / "ck").mkdir(exist_ok=True)
     rec, run = _FakeRec(), _FakeRun(tmp_path / "ck")
-    return RLTraining(rec, run, replace(RLConfig(), **cfg), None, live_fn), rec, run, live
+    return RLTraining(rec, run, replace(RLConfig(), **cfg), None, live_fn, state=state), rec, run, live
 
 
 def test_rl_training_batches_evaluated_every_eval_every_and_at_the_last(tmp_path):
@@ -441,7 +441,8 @@ def test_rl_training_batches_evaluated_every_eval_every_and_at_the_last(tmp_path
     assert [s for s, _ in run.logged] == [1, 2, 3, 4, 5] and live == [1, 2, 3, 4, 5, "closed"]
     assert run.logged[0][1]["time/batch_s"] == pytest.approx(3.25)  # collect + D + G
     assert run.logged[1][1]["time/batch_s"] == pytest.approx(3.75) and run.logged[1][1]["val/composite"] == 2.0
-    assert [c[1] for c in rec.calls if c[0] == "save_state"][:5] == [1, 2, 3, 4, 5]  # after every batch
+    # after every batch, and not once more at the end: the last batch's state had its evaluation
+    assert [c[1] for c in rec.calls if c[0] == "save_state"] == [1, 2, 3, 4, 5]
     assert events[0] == ("start", {"total": 5, "done": 0}) and [i["batch"] for k, i in events[1:]] == [1, 2, 3, 4, 5]
 
 
@@ -456,15 +457,17 @@ def test_rl_training_minutes_budget_ends_between_evaluations_with_one_more(tmp_p
     assert rec.batch == 2  # the clock starts at 25 s (start()); 50 and 75 s are within the minute, 100 s is not
     assert [c for c in rec.calls if c[0] == "eval"] == [("eval", 2)]  # not due at 2: the final evaluation
     assert run.logged[-1] == (2, {"val/composite": 2.0, "time/eval_s": 0.5})
+    assert [c[1] for c in rec.calls if c[0] == "save_state"] == [1, 2, 2]  # again: the final evaluation is in it
 
 
 def test_rl_training_resume_loads_the_state_and_copies_the_best_checkpoints(tmp_path):
-    tr, rec, run, _ = _training(tmp_path, batches=3, eval_every=2)
+    read = {"batch": 2}  # the state train_rl read already (checked before packing): not read again
+    tr, rec, run, _ = _training(tmp_path, state=read, batches=3, eval_every=2)
     old = tmp_path / "old"
     old.mkdir()
     (old / "generator_best.safetensors").write_bytes(b"g")
     tr.resume(old)
-    assert rec.calls == [("load_state", old)] and rec.batch == 2
+    assert rec.calls == [("load_state", old, read)] and rec.batch == 2 and tr.state is None
     assert (run.checkpoints_dir / "generator_best.safetensors").read_bytes() == b"g"
     assert not (run.checkpoints_dir / "discriminator_best.safetensors").exists()  # none saved: none copied
     assert tr.start() == {"total": 3, "done": 2} and not tr.done()  # one batch left of 3
@@ -503,3 +506,12 @@ def test_check_resumed_buffer_known_cases():
     for state, cfg, was in ((bare, on, "off (rule_mix = 0)"), (labelled, off, "on (rule_mix > 0)")):
         with pytest.raises(Rad2InputError, match=r"rule anchor " + re.escape(was)):
             check_resumed_buffer(state, cfg, "r")
+
+
+def test_rl_training_resumed_with_nothing_left_saves_its_own_state(tmp_path):
+    """A run resumed at its budget trains no batch: finish saves the state once, into the new run."""
+    from rad2cli.recipes.loop import run_recipe
+
+    tr, rec, run, _ = _training(tmp_path, batches=2, eval_every=2)
+    run_recipe(tr, resume=tmp_path)
+    assert [c[0] for c in rec.calls] == ["load_state", "save_state"] and run.logged == []
