@@ -331,7 +331,7 @@ class RLRecipe:
         """Restore from ``folder``'s training state (``state``: that state, already read)."""
         from rad2cli.models.checkpoint import load_discriminator, load_generator, read_training_state
 
-        st = state if state is not None else read_training_state(folder / "training_state.pt", self.STATE_KEYS)
+        st = state if state is not None else read_training_state(folder / "training_state.pt", RLRecipe.STATE_KEYS)
         if "gen" in st:
             self.gen.load_state_dict(st["gen"])
             self.disc.load_state_dict(st["disc"])
