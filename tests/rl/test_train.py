@@ -487,9 +487,7 @@ def test_resume_refuses_turning_the_rule_anchor_on_or_off(curated, monkeypatch):
         assert res.exit_code == 2, res.output
         line = [l for l in res.stderr.splitlines() if l.strip()]
         assert len(line) == 1 and "rule_mix" in line[0] and f"--resume {off.name}" in line[0], res.stderr
-    assert _runs(home) == before  # refused before any run starts
-    res = _rl(curated, monkeypatch, "--resume", off.name, "--batches", 2)  # the anchor still off: fine
-    assert res.exit_code == 0, res.output
+    assert _runs(home) == before  # refused before any run starts (the same side of 0: test_check_resumed_buffer_…)
 
 
 def test_check_resumed_buffer_known_cases():
