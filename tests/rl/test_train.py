@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import json
+import re
 
 import numpy as np
 import pandas as pd
@@ -374,3 +375,141 @@ def test_a_run_saves_its_config_and_re_runs_from_it(curated, monkeypatch):
     bad.write_text("dual_clip = 0.5\n")
     res = _rl(curated, monkeypatch, *base[:4], "--config", bad)
     assert res.exit_code == 2 and "dual_clip" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+class _FakeRec:
+    """An RLRecipe's surface as RLTraining drives it, recording the calls."""
+
+    def __init__(self):
+        self.batch, self.best, self.history, self.calls = 0, float("-inf"), [], []
+
+    def collect(self):
+        self.calls.append(("collect", self.batch))
+        return {"time/collect_s": 1.0, "rollout/reward_mean": 0.5}
+
+    def update_discriminator(self):
+        self.calls.append(("disc", self.batch))
+        return {"time/disc_s": 2.0}
+
+    def update_generator(self):
+        self.calls.append(("gen", self.batch))
+        return {"time/gen_s": 0.25}
+
+    def periodic_eval(self):
+        self.calls.append(("eval", self.batch))
+        self.history.append({"batch": self.batch})
+        return {"val/composite": float(self.batch), "time/eval_s": 0.5}
+
+    def save_state(self):
+        self.calls.append(("save_state", self.batch))
+
+    def load_state(self, folder, state=None):
+        self.calls.append(("load_state", folder, state))
+        self.batch, self.history = 2, [{"batch": 2}]
+
+
+class _FakeRun:
+    def __init__(self, path):
+        self.checkpoints_dir, self.logged = path, []
+
+    def log_metrics(self, step, values):
+        self.logged.append((step, dict(values)))
+
+
+def _training(tmp_path, state=None, **cfg):
+    from dataclasses import replace
+
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.train import RLTraining
+
+    live = []
+    live_fn = lambda step, values: live.append(step)  # noqa: E731
+    live_fn.close = lambda: live.append("closed")
+    (tmp_path / "ck").mkdir(exist_ok=True)
+    rec, run = _FakeRec(), _FakeRun(tmp_path / "ck")
+    return RLTraining(rec, run, replace(RLConfig(), **cfg), None, live_fn, state=state), rec, run, live
+
+
+def test_rl_training_batches_evaluated_every_eval_every_and_at_the_last(tmp_path):
+    from rad2cli.recipes.loop import run_recipe
+
+    events = []
+    tr, rec, run, live = _training(tmp_path, batches=5, eval_every=2, minutes=None)
+    run_recipe(tr, lambda k, i: events.append((k, i)))
+    assert [c for c in rec.calls if c[0] == "eval"] == [("eval", 2), ("eval", 4), ("eval", 5)]
+    assert rec.calls[:3] == [("collect", 0), ("disc", 0), ("gen", 0)]  # collect → D → G, then the batch counts
+    assert [s for s, _ in run.logged] == [1, 2, 3, 4, 5] and live == [1, 2, 3, 4, 5, "closed"]
+    assert run.logged[0][1]["time/batch_s"] == pytest.approx(3.25)  # collect + D + G
+    assert run.logged[1][1]["time/batch_s"] == pytest.approx(3.75) and run.logged[1][1]["val/composite"] == 2.0
+    # after every batch, and not once more at the end: the last batch's state had its evaluation
+    assert [c[1] for c in rec.calls if c[0] == "save_state"] == [1, 2, 3, 4, 5]
+    assert events[0] == ("start", {"total": 5, "done": 0}) and [i["batch"] for k, i in events[1:]] == [1, 2, 3, 4, 5]
+
+
+def test_rl_training_minutes_budget_ends_between_evaluations_with_one_more(tmp_path, monkeypatch):
+    import rad2cli.rl.train as train
+    from rad2cli.recipes.loop import run_recipe
+
+    clock = iter(range(0, 10_000, 25))  # each look at the clock: 25 s later
+    monkeypatch.setattr(train.time, "perf_counter", lambda: float(next(clock)))
+    tr, rec, run, _ = _training(tmp_path, batches=None, minutes=1.0, eval_every=4)
+    run_recipe(tr)
+    assert rec.batch == 2  # the clock starts at 25 s (start()); 50 and 75 s are within the minute, 100 s is not
+    assert [c for c in rec.calls if c[0] == "eval"] == [("eval", 2)]  # not due at 2: the final evaluation
+    assert run.logged[-1] == (2, {"val/composite": 2.0, "time/eval_s": 0.5})
+    assert [c[1] for c in rec.calls if c[0] == "save_state"] == [1, 2, 2]  # again: the final evaluation is in it
+
+
+def test_rl_training_resume_loads_the_state_and_copies_the_best_checkpoints(tmp_path):
+    read = {"batch": 2}  # the state train_rl read already (checked before packing): not read again
+    tr, rec, run, _ = _training(tmp_path, state=read, batches=3, eval_every=2)
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "generator_best.safetensors").write_bytes(b"g")
+    tr.resume(old)
+    assert rec.calls == [("load_state", old, read)] and rec.batch == 2 and tr.state is None
+    assert (run.checkpoints_dir / "generator_best.safetensors").read_bytes() == b"g"
+    assert not (run.checkpoints_dir / "discriminator_best.safetensors").exists()  # none saved: none copied
+    assert tr.start() == {"total": 3, "done": 2} and not tr.done()  # one batch left of 3
+
+
+def test_resume_refuses_turning_the_rule_anchor_on_or_off(curated, monkeypatch):
+    """The buffer of a run without the anchor holds no rule labels (a KeyError in the first
+    D step before): switching rule_mix across 0 on --resume is one line naming it, exit 2."""
+    home = curated["home"]
+    base = ["--dataset", curated["curated"], "--generator", curated["pretrain"], *TINY, "--no-ogo", "--no-filter"]
+    res = _rl(curated, monkeypatch, *base, "--batches", 1, "--rule-mix", 0)
+    assert res.exit_code == 0, res.output
+    off = _runs(home)[-1]
+    before = _runs(home)
+    for args in (["--set", "rule_mix=1.0"], ["--rule-mix", "2"]):
+        res = _rl(curated, monkeypatch, "--resume", off.name, "--batches", 2, *args)
+        assert res.exit_code == 2, res.output
+        line = [l for l in res.stderr.splitlines() if l.strip()]
+        assert len(line) == 1 and "rule_mix" in line[0] and f"--resume {off.name}" in line[0], res.stderr
+    assert _runs(home) == before  # refused before any run starts (the same side of 0: test_check_resumed_buffer_…)
+
+
+def test_check_resumed_buffer_known_cases():
+    from dataclasses import replace
+
+    from rad2cli.errors import Rad2InputError
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.train import check_resumed_buffer
+
+    on, off = RLConfig(), replace(RLConfig(), rule_mix=0.0)
+    labelled, bare = {"buffer": [{"rule_label": 1, "step": 0}]}, {"buffer": [{"step": 0}]}
+    for state, cfg in ((labelled, on), (bare, off), ({"buffer": []}, on), ({"buffer": []}, off), ({}, on)):
+        check_resumed_buffer(state, cfg, "r")  # same side of 0, or nothing buffered
+    for state, cfg, was in ((bare, on, "off (rule_mix = 0)"), (labelled, off, "on (rule_mix > 0)")):
+        with pytest.raises(Rad2InputError, match=r"rule anchor " + re.escape(was)):
+            check_resumed_buffer(state, cfg, "r")
+
+
+def test_rl_training_resumed_with_nothing_left_saves_its_own_state(tmp_path):
+    """A run resumed at its budget trains no batch: finish saves the state once, into the new run."""
+    from rad2cli.recipes.loop import run_recipe
+
+    tr, rec, run, _ = _training(tmp_path, batches=2, eval_every=2)
+    run_recipe(tr, resume=tmp_path)
+    assert [c[0] for c in rec.calls] == ["load_state", "save_state"] and run.logged == []
