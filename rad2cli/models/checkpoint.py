@@ -55,8 +55,11 @@ def _tensor_hash(tensors: dict[str, torch.Tensor]) -> str:
 
 
 def configs_to_json(model: torch.nn.Module) -> str:
+    model_cfg = dataclasses.asdict(model.cfg)
+    if model_cfg.get("disc_encoder") == "own":  # the default: checkpoints stay as they were before the field
+        del model_cfg["disc_encoder"]
     return json.dumps({
-        "model": dataclasses.asdict(model.cfg),
+        "model": model_cfg,
         "plan": dataclasses.asdict(model.plan_cfg),
         "obs": dataclasses.asdict(model.obs_cfg),
         "bev": dataclasses.asdict(model.bev_cfg),

@@ -4,10 +4,19 @@
   features — the same basis as the BEV patch centres — and its time), a learnable [cls] token is prepended and a small transformer encoder runs over
   the Tp + 1 tokens; the [cls] output is the query Q_τ. Deviation: the ego state
   embedding is added to [cls], so D can judge a candidate against the current speed.
-- Scene: own map and agent encoders E*_m, E*_a (same classes as the generator's,
-  separate weights) and its own BEV CNN for T_b (the paper shares the perception BEV;
-  here the BEV CNN plays that role). :meth:`Discriminator.init_from_generator` copies all
-  three from a generator.
+- Scene (``ModelConfig.disc_encoder``):
+  - "own" (default, the paper's D): own map and agent encoders E*_m, E*_a (same classes
+    as the generator's, separate weights) and its own BEV CNN for T_b (the paper shares
+    the perception BEV; here the BEV CNN plays that role).
+    :meth:`Discriminator.init_from_generator` copies all three from a generator.
+  - "shared" (deviation, issue 31): no scene encoders. D reads the generator's fused
+    scene tokens E_scene (:meth:`Generator.encode_scene`, ordered [bev | map | agent |
+    route | ego]), split into its BEV, map and agent sets, so a decision encodes its
+    scene once for G and D. The tokens are read detached: G's encoder is frozen for D
+    (D's loss never trains G; G changes only by its own losses, e.g. OGO, and D then reads
+    the changed tokens). The planner hands D the tokens G computed for the decision;
+    training paths :meth:`~Discriminator.attach_encoder` the generator and D recomputes
+    them under no_grad. The ego embedding stays D's own (an MLP of 3 numbers).
 - Interaction: Ψ = cross-attention block (residual, pre-norm, MLP).
   O_m = Ψ(Q_τ, T*_m), O_b = Ψ(Q_τ, T_b), O_a = Ψ(Q_τ, T*_a), T_a∩m = Ψ(T*_a, T*_m),
   O_a∩m = Ψ(Q_τ, T_a∩m); score = σ(MLP([O_m; O_b; O_a; O_a∩m])).
@@ -29,6 +38,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from rad2cli.errors import Rad2InputError
 from rad2cli.models.device import to_device
 from rad2cli.models.encoders import (
     NUM_FOURIER,
@@ -47,6 +57,17 @@ from rad2cli.models.encoders import (
 from rad2cli.sim.types import AGENT_FEATURES, BEVConfig, Observation, ObsConfig, PlanConfig
 
 SCENE_SETS = ("map", "bev", "agent", "agent_map")
+
+
+class _EncoderRef:
+    """The generator a shared D reads its scene tokens from: held outside the module tree,
+    so it is in no state dict, not moved by ``.to`` and shared (not copied) by deepcopy."""
+
+    def __init__(self, gen: nn.Module):
+        self.gen = gen
+
+    def __deepcopy__(self, memo):
+        return self
 
 
 class DiscriminatorScene:
@@ -72,10 +93,16 @@ class Discriminator(nn.Module):
         self.cfg, self.plan_cfg, self.obs_cfg, self.bev_cfg = cfg, plan, obs, bev
         d, tp, h, r = cfg.d_model, plan.num_waypoints, cfg.num_heads, cfg.mlp_ratio
         self.num_waypoints = tp
-        # Same classes and attribute names as SceneEncoder, so weights copy across.
-        self.map_enc = MapEncoder(d)
-        self.agent_enc = AgentEncoder(d, obs.history_steps)
-        self.bev_enc = BEVEncoder(d, bev, cfg.bev_stem_channels)
+        self.shared = cfg.disc_encoder == "shared"
+        self._encoder: _EncoderRef | None = None
+        if not self.shared:  # same classes and attribute names as SceneEncoder, so weights copy across
+            self.map_enc = MapEncoder(d)
+            self.agent_enc = AgentEncoder(d, obs.history_steps)
+            self.bev_enc = BEVEncoder(d, bev, cfg.bev_stem_channels)
+        # where the BEV, map and agent tokens lie in the generator's E_scene (SceneEncoder's order)
+        nb = (bev.height_px // 16) * (bev.width_px // 16)
+        self.token_slices = {"bev": slice(0, nb), "map": slice(nb, nb + obs.num_map),
+                             "agent": slice(nb + obs.num_map, nb + obs.num_map + obs.num_agents)}
         self.ego_enc = EgoEncoder(d)
 
         self.point_mlp = mlp(3 + NUM_FOURIER, d, d)
@@ -93,22 +120,61 @@ class Discriminator(nn.Module):
 
     @torch.no_grad()
     def init_from_generator(self, gen: nn.Module) -> None:
-        """Copy the generator's map, agent, BEV and ego encoder weights (E*_· ← E_·)."""
-        for name in ("map_enc", "agent_enc", "bev_enc", "ego_enc"):
+        """Copy the generator's map, agent, BEV and ego encoder weights (E*_· ← E_·; a
+        shared D has only the ego embedding of its own)."""
+        for name in ("ego_enc",) if self.shared else ("map_enc", "agent_enc", "bev_enc", "ego_enc"):
             getattr(self, name).load_state_dict(getattr(gen.encoder, name).state_dict())
+
+    def check_encoder(self, gen: nn.Module) -> None:
+        """Refuse a generator whose scene tokens a shared D cannot read (other width,
+        observation or BEV layout), naming the discriminator's checkpoint and the field."""
+        where = getattr(self, "checkpoint_path", None)
+        for field, mine, theirs in (("model.d_model", self.cfg.d_model, gen.cfg.d_model),
+                                    ("obs", self.obs_cfg, gen.obs_cfg), ("bev", self.bev_cfg, gen.bev_cfg)):
+            if mine != theirs:
+                raise Rad2InputError("the shared-encoder discriminator cannot read this generator's scene tokens "
+                                     f"({field} differs)", file=where, field=field)
+
+    def attach_encoder(self, gen: nn.Module) -> Discriminator:
+        """Shared D: compute scene tokens with ``gen`` wherever none are handed in (training
+        on stored decisions). Not a submodule (:class:`_EncoderRef`). No-op for an own D."""
+        if self.shared:
+            self.check_encoder(gen)
+            self._encoder = _EncoderRef(gen)
+        return self
 
     def _with_null(self, name: str, tok: torch.Tensor, mask: torch.Tensor):
         B = tok.shape[0]
         null = self.null[name].expand(B, 1, -1)
         return torch.cat([tok, null], 1), torch.cat([mask, mask.new_ones(B, 1)], 1)
 
-    def encode_scene(self, obs: Observation) -> DiscriminatorScene:
-        """Key sets for the four cross-attentions (each with its null token)."""
+    def encode_scene(self, obs: Observation, tokens: tuple[torch.Tensor, torch.Tensor] | None = None
+                     ) -> DiscriminatorScene:
+        """Key sets for the four cross-attentions (each with its null token). A shared D
+        reads ``tokens`` = the generator's (E_scene (B, S_tok, d), mask (B, S_tok)) for these
+        observations, or computes them with the attached generator under no_grad."""
         check_observation(obs, self.obs_cfg, self.bev_cfg)
-        t_m = self.map_enc(obs.map_pts, obs.map_kind, obs.map_mask)
-        t_a, a_mask = self.agent_enc(obs.agents, obs.agent_kind, obs.agent_mask)
-        t_b = self.bev_enc(obs.bev)
-        m_kv = self._with_null("map", t_m, obs.map_mask)
+        if not self.shared:
+            t_m = self.map_enc(obs.map_pts, obs.map_kind, obs.map_mask)
+            t_a, a_mask = self.agent_enc(obs.agents, obs.agent_kind, obs.agent_mask)
+            return self._key_sets(t_m, obs.map_mask, t_a, a_mask, self.bev_enc(obs.bev))
+        if tokens is None:
+            if self._encoder is None:
+                raise RuntimeError("a shared-encoder discriminator needs its generator's scene tokens: pass tokens "
+                                   "or attach_encoder(generator) first")
+            with torch.no_grad():
+                tokens = self._encoder.gen.encode_scene(obs)
+        tok, mask = tokens[0].detach(), tokens[1]
+        if tok.shape[:2] != mask.shape or tok.shape[2] != self.cfg.d_model or mask.shape[1] < self.token_slices["agent"].stop:
+            raise ValueError(f"scene tokens {tuple(tok.shape)} / mask {tuple(mask.shape)} are not the generator's E_scene")
+        sl = self.token_slices
+        return self._key_sets(tok[:, sl["map"]], mask[:, sl["map"]], tok[:, sl["agent"]], mask[:, sl["agent"]],
+                              tok[:, sl["bev"]])
+
+    def _key_sets(self, t_m, m_mask, t_a, a_mask, t_b) -> DiscriminatorScene:
+        """Map tokens (B, Nm, d) and mask, agent tokens (B, Na, d) and mask, BEV tokens
+        (B, Nb, d) → the four key sets, agent×map included."""
+        m_kv = self._with_null("map", t_m, m_mask)
         # Agents attend to the map (padded agents' outputs are masked out below).
         t_am = self.agent_map(t_a, m_kv[1], keys=m_kv[0]) * a_mask[..., None]
         sets = {
@@ -163,13 +229,18 @@ class Discriminator(nn.Module):
         outs = [self.psi[k](q, scene.sets[k][1], keys=scene.sets[k][0]) for k in SCENE_SETS]
         return self.head(torch.cat(outs, -1)).squeeze(-1)
 
-    def logits(self, obs: Observation, traj: torch.Tensor) -> torch.Tensor:
+    def logits(self, obs: Observation, traj: torch.Tensor,
+               tokens: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
         """Pre-sigmoid scores (B, M), computed on the model's device and returned on the
-        observation's (rad2cli.models.device)."""
+        observation's (rad2cli.models.device). ``tokens``: the generator's scene tokens
+        for a shared D (:meth:`encode_scene`)."""
         home = obs.bev.device
         obs, traj = to_device(self.t_s.device, obs, traj)
-        return self.logits_from_scene(self.encode_scene(obs), obs, traj).to(home)
+        if tokens is not None:
+            tokens = to_device(self.t_s.device, *tokens)
+        return self.logits_from_scene(self.encode_scene(obs, tokens), obs, traj).to(home)
 
-    def forward(self, obs: Observation, traj: torch.Tensor) -> torch.Tensor:
+    def forward(self, obs: Observation, traj: torch.Tensor,
+                tokens: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
         """Scores s(τ) = σ(logit) ∈ [0, 1], shape (B, M)."""
-        return torch.sigmoid(self.logits(obs, traj))
+        return torch.sigmoid(self.logits(obs, traj, tokens))

@@ -113,6 +113,11 @@ class ModelConfig:
     disc_pairwise: bool = False
     """Add candidate–agent clearance features to Q_τ (see rad2cli.models.discriminator);
     ``rad2 rl`` turns it on unless ``--no-disc-pairwise`` (off here: the paper's D)."""
+    disc_encoder: str = "own"
+    """Where D's scene tokens come from (rad2cli.models.discriminator): "own" (its own map,
+    agent and BEV encoders, the paper's D) or "shared" (the generator's E_scene, computed
+    once per decision and read detached, i.e. G's encoder frozen for D; D keeps only its
+    candidate head). Left out of a checkpoint's configs when "own", so those are unchanged."""
 
     def __post_init__(self) -> None:
         if self.d_model < 8 or self.d_model % self.num_heads != 0:
@@ -134,6 +139,9 @@ class ModelConfig:
             raise Rad2InputError("num_candidates must be in 1..1024", field="num_candidates")
         if not 0.0 <= self.dropout < 1.0:
             raise Rad2InputError("dropout must be in [0, 1)", field="dropout")
+        if self.disc_encoder not in DISC_ENCODERS:
+            raise Rad2InputError(f"disc_encoder={self.disc_encoder!r} must be one of {', '.join(DISC_ENCODERS)}",
+                                 field="disc_encoder")
         if self.sampler not in SAMPLERS:
             raise Rad2InputError(f"sampler={self.sampler!r} must be one of {', '.join(SAMPLERS)}", field="sampler")
         if self.sampler == "truncated":  # checked only when used: a ddim model with train_steps ≤ 10 stays valid
@@ -156,6 +164,8 @@ SAMPLERS = ("ddim", "truncated")
 """Samplers of :class:`ModelConfig` ``sampler`` (rad2cli.models.generator)."""
 ANCHOR_DRAWS = ("learned", "uniform")
 """Values of :class:`ModelConfig` ``anchor_draw`` (rad2cli.models.anchors)."""
+DISC_ENCODERS = ("own", "shared")
+"""Values of :class:`ModelConfig` ``disc_encoder`` (rad2cli.models.discriminator)."""
 
 
 def check_sampler_name(sampler: str | None) -> None:

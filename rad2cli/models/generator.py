@@ -163,6 +163,7 @@ class Generator(nn.Module):
         return self.encoder(obs)
 
     def scene_context(self, obs: Observation) -> SceneContext:
+        """The scene encoded for the denoiser (:class:`SceneContext`); ``obs`` on the model's device."""
         tokens, mask = self.encode_scene(obs)
         m = mask[..., None].to(tokens.dtype)
         pooled = self.pool((tokens * m).sum(1) / m.sum(1))  # (B, d)
@@ -313,6 +314,7 @@ class Generator(nn.Module):
         sampler: str | None = None,
         anchor_keys: torch.Tensor | None = None,
         anchor_draw: str | None = None,
+        context: SceneContext | None = None,
     ) -> torch.Tensor:
         """M candidates per scene → (B, M, Tp, 2) ego frame (m), by DDIM (η = 0) from pure
         noise or by the truncated sampler from anchors (module docstring); ``sampler``
@@ -322,7 +324,9 @@ class Generator(nn.Module):
         which then fixes M; truncated also draws the anchor keys (B, N_a) from
         ``generator`` after the noise unless ``anchor_keys`` gives them; ``anchor_draw``
         None: the config's, :func:`~rad2cli.models.anchors.anchor_index`). The
-        scene is encoded once and shared by the M candidates and the K steps. Gradients
+        scene is encoded once and shared by the M candidates and the K steps (``context``:
+        already encoded by :meth:`scene_context` of these observations, e.g. to hand the
+        same tokens to a shared-encoder discriminator). Gradients
         flow if called outside no_grad/inference_mode. Runs on the model's device; the
         candidates come back on the observation's.
         """
@@ -333,7 +337,7 @@ class Generator(nn.Module):
         k = self.check_sampling_args(m, num_steps, sampler)
         home = obs.bev.device
         obs, noise, anchor_keys = to_device(self.alpha_bar.device, obs, noise, anchor_keys)
-        ctx = self.scene_context(obs)
+        ctx = self.scene_context(obs) if context is None else context
         B = obs.batch_size
         if noise is None:
             noise = self.initial_noise(B, m, generator)

@@ -5,11 +5,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from rad2cli.models.device import to_device
+
 
 class GeneratorPlanner:
     """M candidates from G_θ per decision (K = ``num_steps`` steps of ``sampler``: "ddim",
     "truncated", or None for the one the generator was pretrained for); scores from D_φ
-    when given, else uniform.
+    when given, else uniform. A shared-encoder D scores from the scene tokens G encoded
+    for the decision, so the scene is encoded once (rad2cli.models.discriminator).
 
     With uniform scores the rollout picks a candidate at random (``select="random"``),
     the imitation baseline of the paper's tables.
@@ -20,6 +23,8 @@ class GeneratorPlanner:
     def __init__(self, generator, num_candidates: int = 32, num_steps: int | None = None, seed: int = 0,
                  discriminator=None, name: str | None = None, sampler: str | None = None):
         generator.check_sampling_args(num_candidates, num_steps, sampler)
+        if getattr(discriminator, "shared", False):
+            discriminator.check_encoder(generator)
         self.gen = generator.eval()
         self.disc = discriminator.eval() if discriminator is not None else None
         self.M, self.K = num_candidates, num_steps
@@ -47,10 +52,14 @@ class GeneratorPlanner:
     @torch.inference_mode()
     def plan(self, obs, env, idx, rngs=None):
         noise = self.noise(rngs, len(idx))
-        cand = self.gen.sample(obs, self.M, self.K, generator=self.g, noise=noise, sampler=self.sampler,
-                               anchor_keys=self.anchor_keys(rngs))
-        if self.disc is not None:
-            scores = self.disc(obs, cand).numpy()
+        args = dict(generator=self.g, noise=noise, sampler=self.sampler, anchor_keys=self.anchor_keys(rngs))
+        if getattr(self.disc, "shared", False):  # one scene encoding for G and D
+            (o,) = to_device(self.gen.alpha_bar.device, obs)
+            ctx = self.gen.scene_context(o)
+            cand = self.gen.sample(o, self.M, self.K, context=ctx, **args)
+            scores = self.disc(o, cand, tokens=(ctx.tokens, ctx.mask)).cpu().numpy()
+            cand = cand.cpu()
         else:
-            scores = np.zeros(cand.shape[:2])
+            cand = self.gen.sample(obs, self.M, self.K, **args)
+            scores = self.disc(obs, cand).numpy() if self.disc is not None else np.zeros(cand.shape[:2])
         return cand.numpy().astype(np.float64), scores

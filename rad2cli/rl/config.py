@@ -62,6 +62,10 @@ class RLConfig:
     disc_pairwise: bool = True
     """Give D candidate–agent clearance features (``ModelConfig.disc_pairwise``, a deviation
     from the paper's D; False: the paper's D)."""
+    disc_encoder: str = "own"
+    """D's scene tokens (``ModelConfig.disc_encoder``): "own" encoders (the paper's D) or
+    "shared", the generator's, computed once per decision and read detached (G's encoder
+    frozen for D; D's updates recompute them with the current G under no_grad)."""
     disc_init: str = "scorer"
     """"head": D's encoders start from the generator's; "random": from scratch; "scorer":
     from the supervised rule-based scorer baseline (head init, then ``scorer_steps``
@@ -204,6 +208,8 @@ class RLConfig:
             bad("minutes (--minutes) must be positive", "minutes")
         if self.ratio not in RATIOS:
             bad(f"ratio must be one of {', '.join(RATIOS)}", "ratio")
+        if self.disc_encoder not in ("own", "shared"):
+            bad("disc_encoder must be own or shared", "disc_encoder")
         if self.disc_init not in DISC_INITS:
             bad(f"disc_init must be one of {', '.join(DISC_INITS)}", "disc_init")
         if not 0 < self.clip_eps < 1:

@@ -53,12 +53,13 @@ class RLRecipe:
         self.collect_env = replace(self.env_cfg, ttc_front=True) if c.ogo else self.env_cfg
         torch.manual_seed(self.seed)
         # built on the CPU, then moved: the same initial weights on every device
-        disc = Discriminator(replace(gen.cfg, disc_pairwise=c.disc_pairwise), gen.plan_cfg, gen.obs_cfg,
-                             gen.bev_cfg).to(self.device)
+        disc = Discriminator(replace(gen.cfg, disc_pairwise=c.disc_pairwise, disc_encoder=c.disc_encoder),
+                             gen.plan_cfg, gen.obs_cfg, gen.bev_cfg).to(self.device)
         if c.disc_init == "head":
             disc.init_from_generator(gen)
-        self.disc = disc.eval()
-        self.untrained = copy.deepcopy(disc).eval()
+        # a shared D's updates read the current G's tokens; the untrained D and the scorer read the pretrained G's
+        self.disc = disc.attach_encoder(gen).eval()
+        self.untrained = copy.deepcopy(disc).attach_encoder(self.pretrained).eval()
         self.disc_opt = torch.optim.AdamW(self.disc.parameters(), lr=c.disc_lr, weight_decay=1e-4)
         self.gen_opt = torch.optim.AdamW(self.gen.parameters(), lr=c.gen_lr, weight_decay=1e-4)
         self.lam = c.entropy_lambda0
@@ -308,6 +309,8 @@ class RLRecipe:
         ck = self.run.checkpoints_dir
         extra = {"run": self.run.id, "batch": self.batch}
         save_checkpoint(self.gen, ck / f"generator_{tag}.safetensors", extra)
+        if self.disc.shared:  # the generator whose scene tokens it reads (rad2 eval pairs them by tag)
+            extra = {**extra, "scene_encoder": f"generator_{tag}.safetensors"}
         save_checkpoint(self.disc, ck / f"discriminator_{tag}.safetensors", extra)
 
     def save_state(self) -> None:
@@ -392,8 +395,10 @@ class RLRecipe:
             with torch.random.fork_rng():  # trained or reused, the rest of the run sees the same torch RNG
                 scorer, stats = self.train_supervised_scorer()
         self.run.log_metrics(self.batch, stats)
-        save_checkpoint(scorer, self.run.checkpoints_dir / "scorer.safetensors",
-                        {"run": found[0] if found else self.run.id, "key": key, "stats": stats})
+        extra = {"run": found[0] if found else self.run.id, "key": key, "stats": stats}
+        if scorer.shared:  # it reads the pretrained generator's scene tokens
+            extra["scene_encoder"] = str(self.generator_ckpt)
+        save_checkpoint(scorer, self.run.checkpoints_dir / "scorer.safetensors", extra)
         self.scorer = scorer.eval()
         return self.scorer
 

@@ -162,6 +162,8 @@ def scorer_key(generator_ckpt, dataset_ref: str, train_ids: list[str], cfg, seed
             **{k: getattr(cfg, k) for k in SCORER_FIELDS}}
     if cfg.labels != "log":  # keys of runs made before the label choice existed stay valid
         spec["labels"] = cfg.labels
+    if cfg.disc_encoder != "own":  # likewise
+        spec["disc_encoder"] = cfg.disc_encoder
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 

@@ -253,7 +253,8 @@ def test_the_scorer_key_names_what_the_scorer_depends_on(tmp_path):
     changed = [scorer_key(ck, "d@v2", ["a", "b"], cfg, 0), scorer_key(ck, "d@v1", ["b", "a"], cfg, 0),
                scorer_key(ck, "d@v1", ["a", "b"], cfg, 1), scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, h_reuse=4), 0),
                scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, scorer_steps=10), 0),
-               scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, disc_init="head"), 0)]  # fitted from the head-initialised D
+               scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, disc_init="head"), 0),  # fitted from the head-initialised D
+               scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, disc_encoder="shared"), 0)]
     ck.write_bytes(b"other weights")
     changed.append(scorer_key(ck, "d@v1", ["a", "b"], cfg, 0))
     assert key not in changed and len(set(changed)) == len(changed)
@@ -326,12 +327,13 @@ def test_runs_record_their_device(curated):
     assert info["config"]["device"] == "cpu"
 
 
-@pytest.mark.parametrize("agents", ["log", "idm"])
-def test_a_fresh_batch_re_observes_to_selection_ratio_one(curated, monkeypatch, agents):
+@pytest.mark.parametrize("agents,encoder", [("log", "own"), ("idm", "own"), ("log", "shared")])
+def test_a_fresh_batch_re_observes_to_selection_ratio_one(curated, monkeypatch, agents, encoder):
     """Before D's first step on a batch, every decision's re-created observation gives the
     probability it was drawn with: the ratio is 1 (up to the rounding of another batch
     composition). With reactive agents this needs the agent inputs the decisions recorded
-    (tests/sim/test_rollout.py shows the logged agents' differ once agents react)."""
+    (tests/sim/test_rollout.py shows the logged agents' differ once agents react). A
+    shared-encoder D's update recomputes G's tokens, which must give the planner's scores."""
     from rad2cli.rl.config import RLConfig
     from rad2cli.rl.train import train_rl
     from rad2cli.tracking.runs import read_metrics
@@ -340,7 +342,7 @@ def test_a_fresh_batch_re_observes_to_selection_ratio_one(curated, monkeypatch, 
     monkeypatch.setenv("RAD2_HOME", str(home))
     cfg = RLConfig(group_size=2, candidates=4, sample_steps=1, clips_per_batch=2, val_clips=1, eval_every=1,
                    disc_steps=1, disc_minibatch=4096, baselines=False, filter=False, batches=1, disc_init="head",
-                   rule_mix=0.0, agents=agents, explore="softmax", temperature=1.0)
+                   rule_mix=0.0, agents=agents, explore="softmax", temperature=1.0, disc_encoder=encoder)
     run_id, _, _ = train_rl(curated["curated"], curated["pretrain"], cfg)
     m = read_metrics(home / "runs" / run_id).set_index("name").value
     assert m["rollout/decisions"] > 4
@@ -374,3 +376,29 @@ def test_a_run_saves_its_config_and_re_runs_from_it(curated, monkeypatch):
     bad.write_text("dual_clip = 0.5\n")
     res = _rl(curated, monkeypatch, *base[:4], "--config", bad)
     assert res.exit_code == 2 and "dual_clip" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_a_shared_encoder_run_scores_with_its_generator_and_evaluates(curated, monkeypatch):
+    """--disc-encoder shared end to end: the scorer (read from the pretrained G), the RL
+    update, the baselines and ``rad2 eval`` of the run, which pairs each saved D with the
+    generator saved beside it (recorded in the D checkpoint)."""
+    from rad2cli.models.checkpoint import checkpoint_extra, load_discriminator
+
+    home = curated["home"]
+    res = _rl(curated, monkeypatch, "--dataset", curated["curated"], "--generator", curated["pretrain"],
+              *[a for a in TINY if a != "--no-baselines"], "--batches", 1, "--disc-encoder", "shared",
+              "--disc-init", "scorer", "--rule-mix", 1.0)
+    assert res.exit_code == 0, res.output
+    run = _runs(home)[-1]
+    ck = run / "checkpoints"
+    d = load_discriminator(ck / "discriminator_last.safetensors")
+    assert d.shared and not any(k.startswith(("map_enc", "bev_enc")) for k in d.state_dict())
+    assert checkpoint_extra(ck / "discriminator_last.safetensors")["scene_encoder"] == "generator_last.safetensors"
+    assert checkpoint_extra(ck / "scorer.safetensors")["scene_encoder"].endswith(".safetensors")
+    table = pd.read_parquet(run / "results" / "closed_loop.parquet")
+    assert {"G + supervised scorer", "G + untrained D", "rad2 (last)"} <= set(table.planner)
+    res = runner.invoke(app, ["eval", run.name, "-M", "4", "-K", "1", "--clips", "2"])
+    assert res.exit_code == 0, res.output
+    res = _rl(curated, monkeypatch, "--dataset", curated["curated"], "--generator", curated["pretrain"], *TINY,
+              "--batches", 1, "--disc-encoder", "theirs")
+    assert res.exit_code == 2 and "disc_encoder" in res.stderr
