@@ -19,7 +19,10 @@ e.g. ``ddim:2``) times those samplers side by side instead: each repeat runs eve
 once in turn (so load on a shared CPU hits them alike), and reports per variant decisions/s
 with scoring, sampling alone, GFLOP per decision and the speed-up over the first variant.
 The generators share their weights (same seed); the truncated one gets random anchors
-(timing does not depend on their values).
+(timing does not depend on their values). A ``+shared`` suffix (``truncated:2+shared``)
+scores with a shared-encoder D (``ModelConfig.disc_encoder``): the decision's scene is
+encoded once, by G, and D reads those tokens, as ``GeneratorPlanner`` does; ``+own`` (the
+default) is D with its own encoders.
 
 Medians over ``--repeats`` timed runs after one warm-up. For stable CPU timings run with
 MALLOC_MMAP_THRESHOLD_=1073741824 MALLOC_TRIM_THRESHOLD_=1073741824 (glibc otherwise
@@ -102,12 +105,30 @@ def timed(fn, repeats: int, device: str) -> float:
     return statistics.median(out)
 
 
-def parse_variant(text: str, cfg: ModelConfig) -> tuple[str, int]:
-    """``ddim``, ``truncated`` or ``NAME:K`` → (sampler, K); K defaults to the sampler's."""
-    name, _, k = text.partition(":")
+def parse_variant(text: str, cfg: ModelConfig) -> tuple[str, int, str]:
+    """``ddim``, ``truncated``, ``NAME:K``, each optionally ``+own``/``+shared`` → (sampler,
+    K, D's encoder); K defaults to the sampler's, the encoder to "own"."""
+    spec, _, enc = text.partition("+")
+    name, _, k = spec.partition(":")
     if name not in ("ddim", "truncated"):
         raise SystemExit(f"--sampler: unknown sampler {name!r} (ddim, truncated)")
-    return name, int(k) if k else (cfg.trunc_sample_steps if name == "truncated" else cfg.sample_steps)
+    if enc not in ("", "own", "shared"):
+        raise SystemExit(f"--sampler: unknown discriminator encoder {enc!r} (own, shared)")
+    return name, int(k) if k else (cfg.trunc_sample_steps if name == "truncated" else cfg.sample_steps), enc or "own"
+
+
+def decide_fn(gen, disc, obs, m: int, k: int, seed):
+    """One decision batch with scoring: G samples, D scores, argmax. A shared D reads the
+    scene tokens G encoded for the decision (one encoding), as GeneratorPlanner does."""
+    if not disc.shared:
+        return lambda: disc(obs, gen.sample(obs, m, k, generator=seed)).argmax(1)
+
+    def decide():
+        ctx = gen.scene_context(obs)
+        cand = gen.sample(obs, m, k, generator=seed, context=ctx)
+        return disc(obs, cand, tokens=(ctx.tokens, ctx.mask)).argmax(1)
+
+    return decide
 
 
 def compare_samplers(args, variants: list[str]) -> dict:
@@ -116,40 +137,39 @@ def compare_samplers(args, variants: list[str]) -> dict:
     base = ModelConfig()
     plan, obs_cfg, bev_cfg, dev = PlanConfig(), ObsConfig(), BEVConfig(), args.device
     m = args.candidates or base.num_candidates
-    disc = Discriminator(replace(base, disc_pairwise=args.disc_pairwise), plan, obs_cfg, bev_cfg).to(dev).eval()
     obs = random_obs(args.batch, obs_cfg, bev_cfg, dev)
-    gens, runs = {}, {}
+    gens, discs, runs = {}, {}, {}
+    seed = torch.Generator(device=dev).manual_seed(0)
     for text in variants:
-        name, k = parse_variant(text, base)
+        name, k, enc = parse_variant(text, base)
         if name not in gens:
             torch.manual_seed(0)  # the same weights for every sampler
             gens[name] = Generator(replace(base, sampler=name), plan, obs_cfg, bev_cfg).to(dev).eval()
             if name == "truncated":
                 with torch.no_grad():
                     gens[name].anchors.normal_(generator=torch.Generator().manual_seed(1))
+        if enc not in discs:
+            torch.manual_seed(0)
+            discs[enc] = Discriminator(replace(base, disc_pairwise=args.disc_pairwise, disc_encoder=enc), plan, obs_cfg,
+                                       bev_cfg).to(dev).eval()
         gens[name].check_sampling_args(m, k)
-        runs[text] = (gens[name], k)
-    seed = torch.Generator(device=dev).manual_seed(0)
+        runs[text] = (gens[name], k, enc, decide_fn(gens[name], discs[enc], obs, m, k, seed))
     sync = torch.cuda.synchronize if dev.startswith("cuda") else (lambda: None)
     times = {v: {"decide": [], "sample": []} for v in variants}
     with torch.inference_mode():
-        def decide(g, k):
-            return disc(obs, g.sample(obs, m, k, generator=seed)).argmax(1)
-
         for rep in range(args.repeats + 1):  # repeat 0 warms up
-            for v, (g, k) in runs.items():
-                for what, fn in (("decide", lambda: decide(g, k)),
-                                 ("sample", lambda: g.sample(obs, m, k, generator=seed))):
+            for v, (g, k, _, decide) in runs.items():
+                for what, fn in (("decide", decide), ("sample", lambda: g.sample(obs, m, k, generator=seed))):
                     t0 = time.perf_counter()
                     fn()
                     sync()
                     if rep:
                         times[v][what].append(time.perf_counter() - t0)
         out = {}
-        for v, (g, k) in runs.items():
-            flops = model_flops(lambda: decide(g, k))
+        for v, (g, k, enc, decide) in runs.items():
+            flops = model_flops(decide)
             t_dec, t_gen = statistics.median(times[v]["decide"]), statistics.median(times[v]["sample"])
-            out[v] = {"sampler": g.cfg.sampler, "steps": k,
+            out[v] = {"sampler": g.cfg.sampler, "steps": k, "disc_encoder": enc,
                       "decisions_with_scoring_per_s": round(args.batch / t_dec, 1),
                       "scene_decisions_per_s": round(args.batch / t_gen, 1),
                       "gflop_per_decision": round(flops / args.batch / 1e9, 4),
@@ -188,8 +208,9 @@ def main() -> None:
                     help="D with candidate-agent clearance features, as rad2 rl builds it (default; --no-disc-pairwise: the paper's D)")
     ap.add_argument("--wait-policy", choices=["active", "passive"], default=None,
                     help="OMP_WAIT_POLICY for this process (default: the environment's)")
-    ap.add_argument("--sampler", nargs="+", default=None, metavar="NAME[:K]",
-                    help="compare samplers side by side (ddim, truncated; e.g. ddim truncated ddim:2 truncated:1)")
+    ap.add_argument("--sampler", nargs="+", default=None, metavar="NAME[:K][+ENC]",
+                    help="compare samplers side by side (ddim, truncated; +own/+shared: D's encoder; "
+                         "e.g. ddim truncated truncated:2+shared truncated:1+shared)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from rad2cli.ablate.compute import read_policy_compute, wants_compute, write_policy_compute
 from rad2cli.ablate.grid import Cell, eval_config
 from rad2cli.ablate.summary import TABLE_METRICS, select_row
 from rad2cli.errors import Rad2InputError
@@ -93,6 +94,7 @@ def result_row(info: dict, clips_group: str, planner: str | None, reused: bool) 
         try:
             m = select_row(pd.read_parquet(closed_loop_path(info)), clips_group, planner)
             row.update({k: float(m[k]) for k in TABLE_METRICS})
+            row.update(read_policy_compute(info))
         except (OSError, ValueError, KeyError) as e:
             row.update(status="failed", error=f"results: {e}".splitlines()[0][:300])
     return row
@@ -104,6 +106,8 @@ def run_cell(runner: Callable[[CellJob], str], job: CellJob, clips_group: str, p
 
     try:
         info = find_run(runner(job))
+        if wants_compute(job.cell) and info.get("status", "finished") == "finished":
+            write_policy_compute(info)
     except KeyboardInterrupt:
         raise
     except Exception as e:  # a failed cell is reported, not hidden (Rad2InputError included)

@@ -21,6 +21,10 @@ RL_PREFIX = "rl."
 PRESETS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
     # inference-time scaling (paper Tab. "candidate trajectories"): no training
     "M": (("candidates", ("8", "16", "32", "64", "128")),),
+    # the inference-compute curve of the base's own sampler (DDIM or truncated, fixed at
+    # pretraining): denoising steps K against quality, best-of-M ADE and decisions/s
+    # (rad2cli.ablate.compute); run it on a DDIM and a truncated base for sampler × steps
+    "sampler": (("sample_steps", ("1", "2", "4", "10")),),
     # the RL ablations of the paper; the keys name RLConfig fields (``rl.`` prefix)
     "pipeline": (("rl.pipeline", ("IL", "IL+OGO", "IL+OGO+IL", "IL+disc", "IL+OGO+IL+disc")),),
     "h_reuse": (("rl.h_reuse", ("2", "4", "8", "16")),),

@@ -25,7 +25,7 @@ from typing import NamedTuple
 from rad2cli.ablate.cells import (CHILD_COMMAND, RUNNERS, CellTask, closed_loop_path, failed_row, result_row, run_cell_task,
                                   run_eval_cell)
 from rad2cli.ablate.grid import AblateConfig, Cell, cell_eval_config
-from rad2cli.ablate.summary import TABLE_METRICS, plot_curves, record_curves, summarize, to_markdown
+from rad2cli.ablate.summary import TABLE_METRICS, plot_curves, record_curves, shown_metrics, summarize, to_markdown
 from rad2cli.errors import Rad2InputError
 from rad2cli.events import Events, emit
 from rad2cli.overrides import apply_overrides
@@ -102,7 +102,7 @@ def write_outputs(run, cfg: AblateConfig, base_id: str, summary, results) -> Non
     plot_curves(summary, cfg.keys, run.path / "plots")
     record_curves(run.path / "recording.rrd", run.id, summary, cfg.keys)
     for j, r in enumerate(summary.to_dict("records")):
-        run.log_metrics(j, {f"ablation/{m}": r[m] for m in TABLE_METRICS if math.isfinite(r[m])})
+        run.log_metrics(j, {f"ablation/{m}": r[m] for m in shown_metrics(summary) if math.isfinite(r[m])})
 
 
 class Planned(NamedTuple):

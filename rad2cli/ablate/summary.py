@@ -16,7 +16,14 @@ from typing import Callable
 
 TABLE_METRICS = ("CR", "AF-CR", "Safety@1", "Safety@2", "EP-Mean", "EP@1.0", "EP@0.9")
 """Columns of the ablation table (paper order)."""
-LOWER_IS_BETTER = frozenset({"CR", "AF-CR", "OR"})
+COMPUTE_METRICS = ("minADE", "decisions_per_s")
+"""Inference-compute columns, shown where the cells measured them (rad2cli.ablate.compute)."""
+LOWER_IS_BETTER = frozenset({"CR", "AF-CR", "OR", "minADE"})
+
+
+def shown_metrics(table) -> tuple[str, ...]:
+    """:data:`TABLE_METRICS`, then the :data:`COMPUTE_METRICS` ``table`` (results or summary) has."""
+    return TABLE_METRICS + tuple(m for m in COMPUTE_METRICS if m in table.columns)
 
 
 def select_row(closed_loop, clips_group: str = "all", planner: str | None = None) -> dict:
@@ -32,7 +39,7 @@ def select_row(closed_loop, clips_group: str = "all", planner: str | None = None
     return rows.iloc[0].to_dict()
 
 
-def summarize(results, keys: tuple[str, ...], metrics: tuple[str, ...] = TABLE_METRICS):
+def summarize(results, keys: tuple[str, ...], metrics: tuple[str, ...] | None = None):
     """Per-cell mean / std over seeds.
 
     ``results``: one row per cell × seed with ``cell`` (label), one column per grid key,
@@ -43,6 +50,7 @@ def summarize(results, keys: tuple[str, ...], metrics: tuple[str, ...] = TABLE_M
     import numpy as np
     import pandas as pd
 
+    metrics = shown_metrics(results) if metrics is None else metrics
     out = []
     for label, df in results.groupby("cell", sort=False):
         ok = df[df["status"] == "finished"]
@@ -57,13 +65,13 @@ def summarize(results, keys: tuple[str, ...], metrics: tuple[str, ...] = TABLE_M
     return pd.DataFrame(out)
 
 
-def best_cells(summary, metrics: tuple[str, ...] = TABLE_METRICS, digits: int = 3) -> dict[str, set[int]]:
+def best_cells(summary, metrics: tuple[str, ...] | None = None, digits: int = 3) -> dict[str, set[int]]:
     """Row positions holding the best mean per metric, compared as printed (``digits``
     decimals; ties all bold); NaN never best."""
     import numpy as np
 
     best = {}
-    for m in metrics:
+    for m in shown_metrics(summary) if metrics is None else metrics:
         v = summary[m].to_numpy(dtype=np.float64)
         if not np.isfinite(v).any():
             best[m] = set()
@@ -82,8 +90,9 @@ def format_cell(mean: float, std: float, digits: int = 3) -> str:
 
 
 def table_rows(summary, keys: tuple[str, ...], bold: Callable[[str], str],
-               metrics: tuple[str, ...] = TABLE_METRICS) -> tuple[list[str], list[list[str]]]:
+               metrics: tuple[str, ...] | None = None) -> tuple[list[str], list[list[str]]]:
     """Header and text rows of the table: the keys, seeds, the metrics (best bold via ``bold``), status."""
+    metrics = shown_metrics(summary) if metrics is None else metrics
     best = best_cells(summary, metrics)
     header = [*keys, "seeds", *metrics, "status"]
     rows = []
@@ -100,7 +109,7 @@ def table_rows(summary, keys: tuple[str, ...], bold: Callable[[str], str],
 
 def to_markdown(summary, keys: tuple[str, ...], title: str | None = None) -> str:
     header, rows = table_rows(summary, keys, lambda s: f"**{s}**")
-    arrows = {m: (" ↓" if m in LOWER_IS_BETTER else " ↑") for m in TABLE_METRICS}
+    arrows = {m: (" ↓" if m in LOWER_IS_BETTER else " ↑") for m in shown_metrics(summary)}
     head = [h + arrows.get(h, "") for h in header]
     lines = ([f"**{title}**", ""] if title else []) + ["| " + " | ".join(head) + " |",
                                                          "|" + "|".join("---" for _ in head) + "|"]
@@ -117,7 +126,7 @@ def print_summary(summary, keys: tuple[str, ...], title: str | None = None, cons
     header, rows = table_rows(summary, keys, lambda s: f"[bold]{s}[/bold]")
     t = Table(title=title)
     for h in header:
-        arrow = "" if h not in TABLE_METRICS else (" ↓" if h in LOWER_IS_BETTER else " ↑")
+        arrow = "" if h not in shown_metrics(summary) else (" ↓" if h in LOWER_IS_BETTER else " ↑")
         t.add_column(h + arrow, justify="left" if h == "status" else "right")
     for row in rows:
         t.add_row(*[c if c.startswith("[bold]") else escape(c) for c in row])
@@ -131,7 +140,7 @@ def _numeric(values: list[str]):
         return None
 
 
-def plot_curves(summary, keys: tuple[str, ...], folder: Path, metrics: tuple[str, ...] = TABLE_METRICS) -> list[Path]:
+def plot_curves(summary, keys: tuple[str, ...], folder: Path, metrics: tuple[str, ...] | None = None) -> list[Path]:
     """One PNG per metric against the first varied key (one line per combination of the
     others; error bars = std over seeds). Returns the files written."""
     import matplotlib
@@ -141,6 +150,7 @@ def plot_curves(summary, keys: tuple[str, ...], folder: Path, metrics: tuple[str
     import numpy as np
 
     folder.mkdir(parents=True, exist_ok=True)
+    metrics = shown_metrics(summary) if metrics is None else metrics
     x_key, rest = keys[0], keys[1:]
     written = []
     groups = summary.groupby(list(rest), sort=False) if rest else [((), summary)]
@@ -174,7 +184,7 @@ def plot_curves(summary, keys: tuple[str, ...], folder: Path, metrics: tuple[str
 
 
 def record_curves(path: Path, recording_id: str, summary, keys: tuple[str, ...],
-                  metrics: tuple[str, ...] = TABLE_METRICS) -> None:
+                  metrics: tuple[str, ...] | None = None) -> None:
     """The same curves in the run's Rerun recording: ``ablation/<metric>[/<others>]`` Scalars on a
     timeline named by the first varied key (its values when they are integers, else their index)."""
     import numpy as np
@@ -186,6 +196,7 @@ def record_curves(path: Path, recording_id: str, summary, keys: tuple[str, ...],
     except ImportError:  # no viewer package: the plots and tables still are
         return
 
+    metrics = shown_metrics(summary) if metrics is None else metrics
     x_key, rest = keys[0], keys[1:]
     timeline = x_key.replace("/", "_")
     with Recorder(path, recording_id, "train") as rec:
