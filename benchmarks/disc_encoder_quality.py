@@ -133,6 +133,7 @@ def main() -> None:
            "scorer_clips": a.scorer_clips, "seeds": {}}
     for s in a.seeds:
         out["seeds"][s] = one_seed(a, s)
+        print(json.dumps({"seed": s, **out["seeds"][s]}), file=sys.stderr, flush=True)  # partial results as they come
     out["seconds"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(out, indent=1))
 

@@ -13,7 +13,9 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
 - the entropy bonus: ``defaults`` against ``no_entropy``;
 - pure RL: ``pure`` (``rule_mix=0``) against the supervised scorer it starts from;
 - joint: ``joint`` (``ogo=true``) against ``defaults``;
-- a non-privileged anchor: ``cv_anchor`` (``rule_labels=cv``) against ``defaults``.
+- a non-privileged anchor: ``cv_anchor`` (``rule_labels=cv``) against ``defaults``;
+- D reading G's scene tokens: ``shared_encoder`` (``disc_encoder=shared``, its own
+  supervised scorer too) against ``defaults``.
 
 Only the first variant's runs evaluate the baselines; the others reuse them (the same
 seed, generator, dataset and scorer settings give the same baseline rollouts).
@@ -44,11 +46,12 @@ VARIANTS = {
     "cv_anchor": ["rule_labels=cv"],
     "joint": ["ogo=true"],
     "dual_clip": ["dual_clip=3"],
+    "shared_encoder": ["disc_encoder=shared"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
 PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "defaults"),
-         ("cv_anchor", "defaults"), ("dual_clip", "defaults"))
+         ("cv_anchor", "defaults"), ("dual_clip", "defaults"), ("shared_encoder", "defaults"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev")
 
