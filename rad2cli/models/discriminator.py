@@ -78,7 +78,9 @@ class DiscriminatorScene:
 
 
 class Discriminator(nn.Module):
-    """D_φ(τ | o): ``forward(obs, traj (B, M, Tp, 2)) -> scores (B, M)`` in [0, 1]."""
+    """D_φ(τ | o): ``forward(obs, traj (B, M, Tp, 2), tokens=None) -> scores (B, M)`` in
+    [0, 1]; ``tokens``: the generator's (E_scene (B, S_tok, d), mask (B, S_tok)) for a
+    shared-encoder D (``cfg.disc_encoder``), else unused."""
 
     architecture = "rad2.discriminator.cls-xattn.v1"
 
