@@ -69,7 +69,8 @@ def finished_run(dataset: str, generator: str, cfg, seed: int) -> str | None:
     for info in list_runs(command="rl", status="finished"):
         c = info.get("config") or {}
         if (info.get("seed") == seed and c.get("dataset") == ref and c.get("generator_run") == gen
-                and all(c.get(k) == v for k, v in want.items())):
+                and all(c.get(k, "own" if k == "disc_encoder" else None) == v  # runs from before the field: own
+                        for k, v in want.items())):
             found = info["id"]
     return found
 
