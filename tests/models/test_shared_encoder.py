@@ -24,8 +24,10 @@ def shared_disc(tiny, seed=0):
 
 
 def test_own_encoder_is_unchanged_bit_for_bit(tiny, make_obs):
-    """The default D: same weights for a seed and same scores as before the option, and its
-    checkpoint configs do not mention the option."""
+    """The default D: the weights for a seed and the scores recorded before the option, bit
+    for bit what the pre-change scene encoding gives, and checkpoint configs without the option."""
+    from rad2cli.models.discriminator import DiscriminatorScene
+
     cfg, plan, obs_cfg, bev = tiny
     torch.manual_seed(0)
     disc = Discriminator(replace(cfg, disc_pairwise=True), plan, obs_cfg, bev).eval()
@@ -33,7 +35,18 @@ def test_own_encoder_is_unchanged_bit_for_bit(tiny, make_obs):
     obs = make_obs(2, seed=3)
     traj = torch.randn(2, 3, disc.num_waypoints, 2, generator=torch.Generator().manual_seed(4)) * 10
     with torch.inference_mode():
-        assert disc.logits(obs, traj).tolist() == OWN_LOGITS
+        got = disc.logits(obs, traj)
+        # the pre-change encode_scene, verbatim in substance
+        t_m = disc.map_enc(obs.map_pts, obs.map_kind, obs.map_mask)
+        t_a, a_mask = disc.agent_enc(obs.agents, obs.agent_kind, obs.agent_mask)
+        t_b = disc.bev_enc(obs.bev)
+        m_kv = disc._with_null("map", t_m, obs.map_mask)
+        t_am = disc.agent_map(t_a, m_kv[1], keys=m_kv[0]) * a_mask[..., None]
+        sets = {"map": m_kv, "bev": disc._with_null("bev", t_b, torch.ones(t_b.shape[:2], dtype=torch.bool)),
+                "agent": disc._with_null("agent", t_a, a_mask), "agent_map": disc._with_null("agent_map", t_am, a_mask)}
+        old = disc.logits_from_scene(DiscriminatorScene(sets), obs, traj)
+    assert torch.equal(got, old)
+    torch.testing.assert_close(got, torch.tensor(OWN_LOGITS), rtol=0, atol=1e-5)  # recorded on another build
     assert not disc.shared and "disc_encoder" not in configs_to_json(disc)
 
 
@@ -116,3 +129,10 @@ def test_planner_with_shared_d_encodes_once(tiny, gen, make_obs, monkeypatch):
         want_s = disc(obs, want, tokens=gen.encode_scene(obs))
     np.testing.assert_array_equal(cand, want.numpy().astype(np.float64))
     np.testing.assert_array_equal(scores, want_s.numpy())
+    torch.manual_seed(1)  # an own D: the planner's scores are D(obs, candidates), as before the option
+    own = Discriminator(replace(tiny[0], disc_pairwise=True), *tiny[1:]).eval()
+    cand, scores = GeneratorPlanner(gen, num_candidates=6, discriminator=own).plan(
+        obs, None, np.arange(3), [np.random.default_rng(i) for i in range(3)])
+    with torch.inference_mode():
+        np.testing.assert_array_equal(scores, own(obs, want).numpy())
+    np.testing.assert_array_equal(cand, want.numpy().astype(np.float64))
