@@ -71,8 +71,8 @@ class RLConfig:
     frozen for D; D's updates recompute them with the current G under no_grad)."""
     disc_init: str = "scorer"
     """"head": D's encoders start from the generator's; "random": from scratch; "scorer":
-    from the supervised rule-based scorer baseline (head init, then ``scorer_steps``
-    supervised steps on rule labels of ``scorer_clips`` train clips)."""
+    from the supervised rule-based scorer baseline (a randomly initialised D, then
+    ``scorer_steps`` supervised steps on rule labels of ``scorer_clips`` train clips)."""
     clip_eps: float = 0.2
     """ε of the clipped ratio."""
     dual_clip: float | None = None
