@@ -164,7 +164,7 @@ def test_rl_on_ray_trains_exactly_as_local(ray_session, curated, monkeypatch, on
         res = CliRunner().invoke(app, base + extra)
         assert res.exit_code == 0, res.output
         runs.append(find_run(res.output.split("rad2 view ")[-1].split()[0]))
-    assert runs[1]["config"]["backend"] == "ray"
+    assert runs[1]["config"]["execution"]["backend"] == "ray"
     w = [load_file(f"{r['path']}/checkpoints/discriminator_last.safetensors") for r in runs]
     assert all(torch.equal(w[0][k], w[1][k]) for k in w[0])
     m = [read_metrics(r["path"]).query("name == 'rollout/reward_mean'").value.tolist() for r in runs]
