@@ -53,10 +53,11 @@ from torch.utils.flop_counter import FlopCounterMode, sdpa_flop  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from rad2cli.ablate.compute import random_observation  # noqa: E402
 from rad2cli.models.discriminator import Discriminator  # noqa: E402
 from rad2cli.models.encoders import ModelConfig  # noqa: E402
 from rad2cli.models.generator import Generator  # noqa: E402
-from rad2cli.sim.types import AGENT_FEATURES, BEVConfig, Observation, ObsConfig, PlanConfig  # noqa: E402
+from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig  # noqa: E402
 
 TARGET_DECISIONS_PER_S = 400
 """Issue 13's policy target: scene decisions/s with scoring at B = 64, M = 32, K = 10."""
@@ -72,20 +73,8 @@ def model_flops(fn) -> int:
 
 
 def random_obs(batch: int, obs: ObsConfig, bev: BEVConfig, device: str) -> Observation:
-    g = torch.Generator().manual_seed(0)
-    o = Observation(
-        bev=torch.rand(batch, len(bev.channels), bev.height_px, bev.width_px, generator=g),
-        map_pts=torch.randn(batch, obs.num_map, obs.map_points, 2, generator=g) * 20,
-        map_kind=torch.randint(0, 4, (batch, obs.num_map), generator=g),
-        map_mask=torch.rand(batch, obs.num_map, generator=g) < 0.8,
-        agents=torch.randn(batch, obs.num_agents, obs.history_steps, len(AGENT_FEATURES), generator=g) * 5,
-        agent_kind=torch.randint(0, 4, (batch, obs.num_agents), generator=g),
-        agent_mask=torch.rand(batch, obs.num_agents, obs.history_steps, generator=g) < 0.7,
-        route=torch.cumsum(torch.rand(batch, obs.route_points, 2, generator=g) * 3, 1),
-        route_mask=torch.ones(batch, obs.route_points, dtype=torch.bool),
-        ego=torch.rand(batch, 3, generator=g) * torch.tensor([15.0, 2.0, 0.2]),
-    )
-    return o.to(device)
+    """The ablation's timing observations (seed 0), on ``device``."""
+    return random_observation(batch, obs, bev, seed=0).to(device)
 
 
 def timed(fn, repeats: int, device: str) -> float:
