@@ -92,12 +92,12 @@ def decision_advantages(res, rw: dict, ga, groups: Groups, is_safety: np.ndarray
     log = res.decision_log
     if cfg.credit == "rollout":
         return ga.advantages[log.env]
-    from rad2cli.rl.credit import decision_advantages as per_step, step_rewards
+    from rad2cli.rl.credit import step_advantages, step_rewards
     from rad2cli.sim.rewards import RewardConfig, step_margins
 
     w = np.full(len(groups.group), RewardConfig().w_coll) if cfg.reward_mix == "sum" else np.asarray(is_safety, float)
     r = step_rewards(cfg.credit, step_margins(res), res.t_max_s, cfg.h_reuse, rw["total"], rw["r_coll"], w)
-    return per_step(r, groups.group, log.env, log.step)
+    return step_advantages(r, groups.group, log.env, log.step)
 
 
 def decision_batch(res, advantage: np.ndarray, keep_env: np.ndarray, groups: Groups, objective: np.ndarray,

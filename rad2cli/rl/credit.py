@@ -53,15 +53,13 @@ def step_rewards(credit: str, margin: np.ndarray, t_max_s: float, h_reuse: int, 
     return np.asarray(total, np.float64)[:, None] + w * (local - np.asarray(r_coll, np.float64)[:, None])
 
 
-def decision_advantages(rewards: np.ndarray, group: np.ndarray, env: np.ndarray, step: np.ndarray,
-                        eps: float = 1e-8) -> np.ndarray:
+def step_advantages(rewards: np.ndarray, group: np.ndarray, env: np.ndarray, step: np.ndarray) -> np.ndarray:
     """(D,) advantages of decisions (``env``, ``step``) (D,) from step rewards (B, T),
-    standardised over the rollouts of each environment's ``group`` (B,) at that step."""
+    standardised over the rollouts of each environment's ``group`` (B,) at that step:
+    :func:`~rad2cli.rl.advantages.group_advantages` with one group per (group, step)."""
+    from rad2cli.rl.advantages import group_advantages
+
+    B, T = rewards.shape
     _, g = np.unique(np.asarray(group), return_inverse=True)
-    onehot = np.zeros((g.max() + 1, len(g)))
-    onehot[g, np.arange(len(g))] = 1.0
-    n = onehot.sum(1, keepdims=True)
-    mean = onehot @ rewards / n
-    std = np.sqrt(onehot @ (rewards - mean[g]) ** 2 / n)
-    r, m, s = rewards[env, step], mean[g[env], step], std[g[env], step]
-    return np.where(s > eps, (r - m) / np.where(s > eps, s, 1.0), 0.0)
+    cells = (g[:, None] * T + np.arange(T)[None]).ravel()
+    return group_advantages(rewards.ravel(), cells).advantages.reshape(B, T)[env, step]

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from rad2cli.rl.credit import decision_advantages, interval_margins, step_rewards, to_go_margins
+from rad2cli.rl.credit import interval_margins, step_advantages, step_rewards, to_go_margins
 
 # Two rollouts of one clip, T = 6 steps, T_max = 3: rollout 0 comes within 1 s at step 2
 # and is clear afterwards; rollout 1 is clear until 0.5 s at step 5.
@@ -45,7 +45,7 @@ def test_decision_advantages_standardise_within_the_group_at_the_same_step():
     R = np.array([[-2.0, 0.0, 0.0],
                   [-1.0, -1.0, 0.0],
                   [-3.0, -3.0, -3.0]])
-    adv = decision_advantages(R, np.array([0, 0, 1]), env=np.array([0, 1, 0, 1, 0, 2]),
+    adv = step_advantages(R, np.array([0, 0, 1]), env=np.array([0, 1, 0, 1, 0, 2]),
                               step=np.array([0, 0, 1, 1, 2, 0]))
     # step 0: (-2, -1) → mean -1.5, std 0.5 → -1, +1; step 1: (0, -1) → +1, -1; step 2 agree → 0
     np.testing.assert_allclose(adv, [-1.0, 1.0, 1.0, -1.0, 0.0, 0.0])
