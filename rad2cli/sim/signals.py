@@ -171,9 +171,7 @@ def signal_infractions(state: np.ndarray, steps: np.ndarray, log_pose: np.ndarra
     # lines the logged ego crossed during the clip
     lu, lw, ldyaw = line_coordinates(log_pose[..., :2], log_pose[..., 2], xy, head)
     lcross = _crossings(lu, lw, ldyaw, log_valid[:, None] & mask[..., None], rules)
-    log_drove = np.zeros(mask.shape, bool)
-    for k in range(mask.shape[1]):
-        log_drove[:, k] = (lcross == k).any(1)
+    log_drove = (lcross[:, None, :] == np.arange(mask.shape[1])[None, :, None]).any(2)  # (B, K)
     zone = (ok & (u < 0) & (u >= -rules.stop_zone_m) & (np.abs(w) <= rules.lateral_tol_m)
             & (np.abs(dyaw) <= rules.max_heading_rad) & log_drove[..., None] & (cls == GO))
     standing = steps & (state[..., 3] < rules.stopped_speed_mps)
