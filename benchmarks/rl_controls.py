@@ -125,6 +125,24 @@ def summarise(runs: list[str]) -> tuple[dict, pd.DataFrame]:
     return out, pd.concat(rolls, ignore_index=True)
 
 
+def paired(rolls: dict[str, pd.DataFrame], pairs, base: pd.DataFrame) -> dict:
+    """Paired safety collisions (McNemar) of each variant pair in ``pairs`` present in
+    ``rolls`` (variant → rollouts of its runs, ``summarise``), and of every variant's last
+    checkpoint against IL and the supervised scorer in ``base`` (the runs that evaluated
+    the baselines)."""
+    out = {}
+    for x, y in pairs:
+        if x in rolls and y in rolls:
+            joint = pd.concat([rolls[x].assign(planner=rolls[x].planner + f" [{x}]"),
+                               rolls[y].assign(planner=rolls[y].planner + f" [{y}]")])
+            out[f"{x} vs {y}"] = paired_collisions(joint, f"rad2 (last) [{x}]", f"rad2 (last) [{y}]")
+    for ref in ("IL (random candidate)", "G + supervised scorer"):
+        for v, r in rolls.items():
+            out[f"{v} vs {ref}"] = paired_collisions(pd.concat([r[r.planner == "rad2 (last)"], base[base.planner == ref]]),
+                                                    "rad2 (last)", ref)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--dataset", required=True)
@@ -142,19 +160,7 @@ def main() -> None:
         runs = run_variant(v, a.dataset, a.generator, a.seeds, a.batches, a.set, baselines=i == 0, reuse=a.reuse)
         out["variants"][v], rolls[v] = summarise(runs)
     base = rolls[a.variants[0]]
-    pairs = {}
-    for x, y in PAIRS:
-        if x in rolls and y in rolls:
-            joint = pd.concat([rolls[x].assign(planner=rolls[x].planner + f" [{x}]"),
-                               rolls[y].assign(planner=rolls[y].planner + f" [{y}]")])
-            pairs[f"{x} vs {y}"] = paired_collisions(joint, f"rad2 (last) [{x}]", f"rad2 (last) [{y}]")
-    def last(v):
-        return rolls[v][rolls[v].planner == "rad2 (last)"]
-
-    for ref in ("IL (random candidate)", "G + supervised scorer"):
-        for v in a.variants:
-            pairs[f"{v} vs {ref}"] = paired_collisions(pd.concat([last(v), base[base.planner == ref]]),
-                                                      "rad2 (last)", ref)
+    pairs = paired(rolls, PAIRS, base)
     out["paired_safety_collisions"] = pairs
     heads = base.groupby("planner").collided.mean()
     out["baselines_collision_rate_all_eval"] = {k: round(float(v), 4) for k, v in heads.items()

@@ -13,7 +13,8 @@ Each run evaluates the validation share and the eval subsets every ``--eval-ever
 batches. The validation share is what model selection reads; the eval subsets are
 reported only. Env-steps are the simulated steps of the collection rollouts
 (``rollout/env_steps``; older runs: env-steps/s × collection seconds). Writes a PNG with
-one panel per share (``--png``) and prints JSON of the curves and the final points.
+one panel per share (``--png``) and prints JSON of the curves, the last checkpoint's
+metrics and diagnostics, and its paired safety collisions (``rl_controls.paired``).
 At ``eval-every`` batch 0 every variant is the supervised scorer: its eval-subset level
 (from the runs' baselines) is drawn as a horizontal line.
 
@@ -33,7 +34,10 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from rl_controls import run_variant  # noqa: E402
+from rl_controls import paired, run_variant, summarise as summarise_runs  # noqa: E402
+
+PAIRS = (("defaults", "anchor_alone"), ("joint", "defaults"), ("pure", "anchor_alone"))
+"""The paired comparisons at the last checkpoint: TC-GRPO's own share, OGO's, the anchor's."""
 
 LABELS = {"pure": "(a) TC-GRPO alone", "anchor_alone": "(b) anchor alone", "defaults": "(c) TC-GRPO + anchor",
           "joint": "(d) joint (+ OGO)"}
@@ -124,16 +128,19 @@ def main() -> None:
     ap.add_argument("--png", type=Path, default=Path("rl_scaling.png"))
     a = ap.parse_args()
     t0 = time.perf_counter()
-    summary, runs = {}, {}
+    summary, runs, last, rolls = {}, {}, {}, {}
     for i, v in enumerate(a.variants):
         runs[v] = run_variant(v, a.dataset, a.generator, a.seeds, a.batches, a.set, baselines=i == 0,
                               reuse=a.reuse, eval_every=a.eval_every)
         summary[v] = summarise([run_curve(r) for r in runs[v]])
+        last[v], rolls[v] = summarise_runs(runs[v])
     scorer = scorer_level(runs[a.variants[0]][0])
     title = (f"{a.dataset}, {len(a.seeds)} seed(s), {a.batches} batches, " + (" ".join(a.set) or "defaults"))
     plot(summary, scorer, a.png, title)
     out = {"seeds": a.seeds, "batches": a.batches, "eval_every": a.eval_every, "set": a.set, "png": str(a.png),
            "scorer_eval_P": scorer, "runs": runs,
+           "last": {v: {k: x for k, x in s.items() if k != "runs"} for v, s in last.items()},
+           "paired_last": paired(rolls, PAIRS, rolls[a.variants[0]]),
            "curves": {v: s.round(4).to_dict(orient="list") for v, s in summary.items()},
            "seconds": round(time.perf_counter() - t0, 1)}
     print(json.dumps(out, indent=1, default=lambda x: None if isinstance(x, float) and np.isnan(x) else x))
