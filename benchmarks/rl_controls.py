@@ -55,7 +55,7 @@ VARIANTS = {
 
 PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "defaults"),
          ("cv_anchor", "defaults"), ("dual_clip", "defaults"), ("interval", "defaults"), ("to_go", "defaults"),
-         ("to_go", "anchor_alone"), ("to_go_pure", "pure"), ("shared_encoder", "defaults"))
+         ("to_go_pure", "pure"), ("shared_encoder", "defaults"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev")
 

@@ -36,8 +36,9 @@ import pandas as pd
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from rl_controls import paired, run_variant, summarise as summarise_runs  # noqa: E402
 
-PAIRS = (("defaults", "anchor_alone"), ("joint", "defaults"), ("pure", "anchor_alone"))
-"""The paired comparisons at the last checkpoint: TC-GRPO's own share, OGO's, the anchor's."""
+PAIRS = (("defaults", "anchor_alone"), ("joint", "defaults"))
+"""The paired comparisons at the last checkpoint, each changing one term: TC-GRPO's own
+share and OGO's ((a) is compared with the scorer it starts from, as every variant is)."""
 
 LABELS = {"pure": "(a) TC-GRPO alone", "anchor_alone": "(b) anchor alone", "defaults": "(c) TC-GRPO + anchor",
           "joint": "(d) joint (+ OGO)"}
