@@ -280,7 +280,7 @@ def tables_to_clips(clips_df: pd.DataFrame, tracks: pa.Table, map_tbl: pa.Table,
             clip_id=str(cid), source=str(row.source), scenario=str(row.scenario), dt=float(row.dt),
             ego_track_id=str(row.ego_track_id), track_ids=np.asarray(tids, dtype=object), kinds=kinds,
             valid=valid, map=elems, **arrs,
-            signals=rows_to_signals(s_groups.get(cid), T, str(cid), files.get("signals", file)),
+            signals=rows_to_signals(s_groups.get(cid), str(cid), files.get("signals", file)),
         )
         validate_clip(clip, file=file, files=files)
         out.append(clip)

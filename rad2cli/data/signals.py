@@ -92,23 +92,19 @@ def check_signals(clip: Clip, file: object = None) -> None:
                 f"0..{NUM_STATES - 1} ({', '.join(SIGNAL_STATES)})", "state")
 
 
-def rows_to_signals(rows: pd.DataFrame | None, num_steps: int, clip_id: str, file: object = None
+def rows_to_signals(rows: pd.DataFrame | None, clip_id: str, file: object = None
                     ) -> tuple[TrafficSignal, ...]:
     """One clip's rows of the signals table → its signals (None or no rows: none).
-    Nulls are refused here; the rest is :func:`check_signals`' job once the clip is built."""
+    Nulls are refused here; the rest (one state per step, known states) is
+    :func:`check_signals`' job once the clip is built."""
     if rows is None or not len(rows):
         return ()
     for col in SIGNALS_SCHEMA.names:
         if rows[col].isna().any():
             raise Rad2InputError("null value in the signals table", file=file, clip=clip_id, field=col)
-    out = []
-    for sid, lane, x, y, st in zip(rows["signal_id"], rows["lane_id"], rows["stop_x"], rows["stop_y"], rows["state"]):
-        st = np.asarray(st)
-        if st.ndim != 1 or st.shape[0] != num_steps:
-            raise Rad2InputError(f"signal {sid}: {len(st)} states for {num_steps} steps", file=file, clip=clip_id,
-                                 field="state")
-        out.append(TrafficSignal(str(sid), str(lane), float(x), float(y), st.astype(np.int8)))
-    return tuple(out)
+    return tuple(TrafficSignal(str(sid), str(lane), float(x), float(y), np.asarray(st, np.int8))
+                 for sid, lane, x, y, st in zip(rows["signal_id"], rows["lane_id"], rows["stop_x"], rows["stop_y"],
+                                                rows["state"]))
 
 
 def lane_heading(clip: Clip, sig: TrafficSignal) -> float:
