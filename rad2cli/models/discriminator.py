@@ -50,6 +50,7 @@ from rad2cli.models.encoders import (
     MapEncoder,
     ModelConfig,
     TransformerLayer,
+    bev_token_grid,
     check_observation,
     fourier_xy,
     mlp,
@@ -102,7 +103,7 @@ class Discriminator(nn.Module):
             self.agent_enc = AgentEncoder(d, obs.history_steps)
             self.bev_enc = BEVEncoder(d, bev, cfg.bev_stem_channels)
         # where the BEV, map and agent tokens lie in the generator's E_scene (SceneEncoder's order)
-        nb = (bev.height_px // 16) * (bev.width_px // 16)
+        nb = bev_token_grid(bev)[0] * bev_token_grid(bev)[1]
         self.token_slices = {"bev": slice(0, nb), "map": slice(nb, nb + obs.num_map),
                              "agent": slice(nb + obs.num_map, nb + obs.num_map + obs.num_agents)}
         self.ego_enc = EgoEncoder(d)

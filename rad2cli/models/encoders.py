@@ -363,6 +363,15 @@ class RouteEncoder(nn.Module):
         return tok * token_mask[..., None], token_mask
 
 
+BEV_PATCH_PX = 16
+"""Pixels per side of one BEV token (the BEV CNN's total stride)."""
+
+
+def bev_token_grid(bev: BEVConfig) -> tuple[int, int]:
+    """(rows, cols) of the BEV tokens of a raster of ``bev``'s size."""
+    return bev.height_px // BEV_PATCH_PX, bev.width_px // BEV_PATCH_PX
+
+
 class BEVEncoder(nn.Module):
     """T_b: BEV raster/features (B, C, H, W) → (B, H/16 · W/16, d) tokens via a strided
     CNN (s4, s2, s2) plus a 2-D positional embedding (learned per patch + a learned
@@ -378,7 +387,7 @@ class BEVEncoder(nn.Module):
             nn.Conv2d(stem[0], stem[1], 3, stride=2, padding=1), nn.GELU(),
             nn.Conv2d(stem[1], d, 3, stride=2, padding=1),
         )
-        self.grid = (bev.height_px // 16, bev.width_px // 16)
+        self.grid = bev_token_grid(bev)
         self.pos = nn.Parameter(torch.zeros(self.grid[0] * self.grid[1], d))
         nn.init.normal_(self.pos, std=0.02)
         # Patch centres in ego-frame metres (row-major like the flattened CNN output).
