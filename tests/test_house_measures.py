@@ -90,10 +90,109 @@ def test_no_module_over_500_lines(measures):
     assert measures["long_modules"] == []
 
 
-def test_test_files_have_unique_basenames():
-    """Test folders have no __init__.py, so two test files of one name cannot both be collected."""
-    from collections import Counter
+def _mirror(module: str) -> str:
+    """``rad2cli/X/Y.py`` → ``tests/X/test_Y.py`` (the file that tests it)."""
+    from pathlib import PurePosixPath
+
+    p = PurePosixPath(module)
+    return str(PurePosixPath("tests") / p.parent / f"test_{p.name}")
+
+
+# Modules without a mirror file yet (issue 32), in three blocks so they shrink independently: cli, rl, tracking, viz and the rest;
+UNMIRRORED_CLI = frozenset({
+    "cli/ablate.py",
+    "cli/common.py",
+    "cli/curate.py",
+    "cli/datasets.py",
+    "cli/demo.py",
+    "cli/evaluate.py",
+    "cli/ingest.py",
+    "cli/main.py",
+    "cli/pretrain.py",
+    "cli/rl.py",
+    "cli/runs.py",
+    "cli/sim.py",
+    "cli/view.py",
+    "engine/recording.py",
+    "errors.py",
+    "recipes/ingest.py",
+    "rl/config.py",
+    "rl/data.py",
+    "rl/recipe.py",
+    "rl/tables.py",
+    "safe_pickle.py",
+    "tracking/flatten.py",
+    "tracking/results.py",
+    "viz/inspect.py",
+    "viz/scene.py",
+    "viz/select.py",
+    "viz/signals.py",
+    "viz/training.py",
+})
+
+# data/ and data/sources/;
+UNMIRRORED_DATA = frozenset({
+    "data/clip.py",
+    "data/dataset.py",
+    "data/layout.py",
+    "data/objectives.py",
+    "data/parquet_io.py",
+    "data/refs.py",
+    "data/schema.py",
+    "data/signals.py",
+    "data/sources/av2.py",
+    "data/sources/av2_map.py",
+    "data/sources/av2_sensor.py",
+    "data/sources/common.py",
+    "data/sources/scenarionet.py",
+    "data/sources/synthetic/boxes.py",
+    "data/sources/synthetic/config.py",
+    "data/sources/synthetic/layouts.py",
+    "data/sources/synthetic/realise.py",
+    "data/sources/synthetic/roads.py",
+    "data/sources/synthetic/scenarios.py",
+    "data/sources/synthetic/scene.py",
+    "data/sources/synthetic/traffic.py",
+    "data/sources/womd.py",
+    "data/sources/womd_proto.py",
+    "data/staging.py",
+    "data/summary.py",
+    "data/verify.py",
+    "data/write.py",
+})
+
+# sim/ and models/.
+UNMIRRORED_SIM = frozenset({
+    "models/anchors.py",
+    "sim/bev_codec.py",
+    "sim/bev_providers.py",
+    "sim/decisions.py",
+    "sim/defaults.py",
+    "sim/idm_kernel.py",
+    "sim/ilqr_kernel.py",
+    "sim/observation_kernel.py",
+    "sim/parallel.py",
+    "sim/raster_canvas.py",
+    "sim/raster_draw.py",
+    "sim/raster_map.py",
+    "sim/reference.py",
+    "sim/selection.py",
+    "sim/signals.py",
+    "sim/trace.py",
+    "sim/ttc_kernel.py",
+    "sim/types.py",
+})
+
+
+def test_every_module_has_a_mirror_test_file():
+    """``rad2cli/X/Y.py`` is tested in ``tests/X/test_Y.py``; the lists above only shrink."""
     from pathlib import Path
 
-    names = Counter(p.name for p in (Path(__file__).parent).rglob("test_*.py"))
-    assert not [n for n, k in names.items() if k > 1], names
+    root = Path(__file__).resolve().parents[1]
+    modules = sorted(str(p.relative_to(root / "rad2cli")) for p in (root / "rad2cli").rglob("*.py")
+                     if p.name != "__init__.py")
+    pending = UNMIRRORED_CLI | UNMIRRORED_DATA | UNMIRRORED_SIM
+    missing = [m for m in modules if not (root / _mirror(m)).exists() and m not in pending]
+    assert missing == [], f"add a mirror test file for each: {missing}"
+    stale = sorted(m for m in pending if m not in modules or (root / _mirror(m)).exists())
+    assert stale == [], f"mirrored or gone, drop from the UNMIRRORED lists: {stale}"
