@@ -326,7 +326,8 @@ def curate(dataset: str, generator_run: str, cfg: CurateConfig = CurateConfig(),
             remote=[PlannerSpec("generator", "uniform", True, checkpoint=str(Path(ckpt).resolve()),
                                 candidates=cfg.candidates, steps=cfg.sample_steps)] + (
                 [PlannerSpec("log_replay")] if by_category else []))
-        emit(on_event, "stage", name="curate: rollouts", total=len(ids), unit="clips")
+        # closed_loop advances by clips × planners (the log replay under --objective category too)
+        emit(on_event, "stage", name="curate: rollouts", total=len(ids) * len(work["planners"]), unit="clip runs")
         rollouts, traces, _ = closed_loop(cfg=env_cfg, **work, backend=backend,
                                           seed=seed, record=cfg.record, batch=cfg.batch, rollouts=cfg.rollouts,
                                           on_event=on_event)

@@ -213,3 +213,26 @@ def test_a_curate_run_saves_its_config_and_re_runs_from_it(tiny_chain, monkeypat
     assert c["screen"]["rho_min"] == 0.9 and c["rollouts"] == 3 and c["screen"]["rho_max"] == 1.001
     res = _rad2(home, monkeypatch, "curate", "--generator", pre)
     assert res.exit_code == 2 and "--dataset" in res.stderr
+
+
+def test_progress_counts_every_planner_run(tiny_chain, monkeypatch):
+    """The rollouts stage's total is what its advances add up to; --objective category
+    adds a log replay per clip (it once read 200 % at the end)."""
+    from rad2cli.recipes.curate import CurateConfig, ScreenConfig, curate
+
+    monkeypatch.setenv("RAD2_HOME", str(tiny_chain["home"]))
+    seen = {"total": None, "done": 0}
+
+    def on_event(kind, info):
+        if kind == "stage" and info["name"] == "curate: rollouts":
+            seen["total"] = info["total"]
+        elif kind == "advance" and seen["total"] is not None:
+            seen["done"] += info["n"]
+
+    cfg = CurateConfig(rollouts=2, candidates=4, sample_steps=1, eval_clips=1, clips=6,
+                       screen=ScreenConfig(std_threshold=0.0, objective="category"))
+    try:
+        curate("tiny", tiny_chain["pretrain"], cfg, name="curprog", on_event=on_event)
+    except Exception as e:  # a tiny source may keep no clip; the rollouts ran all the same
+        assert "keeps no clip" in str(e)
+    assert seen["total"] == 6 * 2 and seen["done"] == seen["total"]
