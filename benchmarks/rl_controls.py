@@ -15,7 +15,13 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
 - joint: ``joint`` (``ogo=true``) against ``defaults``;
 - a non-privileged anchor: ``cv_anchor`` (``rule_labels=cv``) against ``defaults``;
 - D reading G's scene tokens: ``shared_encoder`` (``disc_encoder=shared``, its own
-  supervised scorer too) against ``defaults``.
+  supervised scorer too) against ``defaults``;
+- the reward and update options: ``eff_penalty`` (a collision on an efficiency clip costs
+  1 of r_eff), ``filter_rel`` (groups filtered at 0.1 × their objective's reward std) and
+  ``pg_age`` (the TC-GRPO term on decisions at most 1 batch old), each against ``defaults``.
+
+The efficiency clips get their own paired collisions (``paired_efficiency_collisions``):
+under ``rad2 curate --objective category`` many of them collide.
 
 Only the first variant's runs evaluate the baselines; the others reuse them (the same
 seed, generator, dataset and scorer settings give the same baseline rollouts).
@@ -50,12 +56,16 @@ VARIANTS = {
     "to_go": ["credit=to_go"],
     "to_go_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=to_go"],
     "shared_encoder": ["disc_encoder=shared"],
+    "eff_penalty": ["eff_collision_penalty=1"],
+    "filter_rel": ["filter_rel=0.1"],
+    "pg_age": ["pg_max_age=1"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
 PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "defaults"),
          ("cv_anchor", "defaults"), ("dual_clip", "defaults"), ("interval", "defaults"), ("to_go", "defaults"),
-         ("to_go_pure", "pure"), ("shared_encoder", "defaults"))
+         ("to_go_pure", "pure"), ("shared_encoder", "defaults"), ("eff_penalty", "defaults"), ("filter_rel", "defaults"),
+         ("pg_age", "defaults"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev")
 
@@ -108,15 +118,18 @@ def summarise(runs: list[str]) -> tuple[dict, pd.DataFrame]:
         h = pd.read_parquet(res / "headline.parquet").set_index("method")
         curves = pd.read_parquet(res / "curves.parquet")
         last = h.loc["rad2 (last)"]
+        roll = pd.read_parquet(res / "rollouts.parquet")
+        eff = roll[(roll.planner == "rad2 (last)") & (roll.group == "efficiency")]
         rows.append({"safety CR": last["safety CR"], "safety Safety@1": last["safety Safety@1"],
                      "efficiency EP@1.0": last["efficiency EP@1.0"],
+                     "efficiency CR": float(eff.collided.mean()) if len(eff) else float("nan"),
                      "val P (last)": float(curves["val/composite"].iloc[-1])})
         m = read_metrics(info["path"])
         d = {k: float(m[m.name == k].value.mean()) for k in DIAGNOSTICS if (m.name == k).any()}
         for k in sorted(set(m.name[m.name.str.match(r"disc/age\d+/clip_fraction")])):
             d[k] = float(m[m.name == k].value.mean())
         diag.append(d)
-        rolls.append(pd.read_parquet(res / "rollouts.parquet").assign(seed=info["seed"]))
+        rolls.append(roll.assign(seed=info["seed"]))
     t = pd.DataFrame(rows)
     dg = pd.DataFrame(diag)
     out = {k: {"mean": round(float(t[k].mean()), 4), "std": round(float(t[k].std(ddof=0)), 4)} for k in t}
@@ -125,21 +138,21 @@ def summarise(runs: list[str]) -> tuple[dict, pd.DataFrame]:
     return out, pd.concat(rolls, ignore_index=True)
 
 
-def paired(rolls: dict[str, pd.DataFrame], pairs, base: pd.DataFrame) -> dict:
-    """Paired safety collisions (McNemar) of each variant pair in ``pairs`` present in
-    ``rolls`` (variant → rollouts of its runs, ``summarise``), and of every variant's last
-    checkpoint against IL and the supervised scorer in ``base`` (the runs that evaluated
-    the baselines)."""
+def paired(rolls: dict[str, pd.DataFrame], pairs, base: pd.DataFrame, group: str = "safety") -> dict:
+    """Paired collisions (McNemar) on ``group``'s eval clips of each variant pair in
+    ``pairs`` present in ``rolls`` (variant → rollouts of its runs, ``summarise``), and of
+    every variant's last checkpoint against IL and the supervised scorer in ``base`` (the
+    runs that evaluated the baselines)."""
     out = {}
     for x, y in pairs:
         if x in rolls and y in rolls:
             joint = pd.concat([rolls[x].assign(planner=rolls[x].planner + f" [{x}]"),
                                rolls[y].assign(planner=rolls[y].planner + f" [{y}]")])
-            out[f"{x} vs {y}"] = paired_collisions(joint, f"rad2 (last) [{x}]", f"rad2 (last) [{y}]")
+            out[f"{x} vs {y}"] = paired_collisions(joint, f"rad2 (last) [{x}]", f"rad2 (last) [{y}]", group)
     for ref in ("IL (random candidate)", "G + supervised scorer"):
         for v, r in rolls.items():
             out[f"{v} vs {ref}"] = paired_collisions(pd.concat([r[r.planner == "rad2 (last)"], base[base.planner == ref]]),
-                                                    "rad2 (last)", ref)
+                                                    "rad2 (last)", ref, group)
     return out
 
 
@@ -162,6 +175,7 @@ def main() -> None:
     base = rolls[a.variants[0]]
     pairs = paired(rolls, PAIRS, base)
     out["paired_safety_collisions"] = pairs
+    out["paired_efficiency_collisions"] = paired(rolls, PAIRS, base, "efficiency")
     heads = base.groupby("planner").collided.mean()
     out["baselines_collision_rate_all_eval"] = {k: round(float(v), 4) for k, v in heads.items()
                                                 if not k.startswith("rad2")}
