@@ -100,34 +100,18 @@ def _mirror(module: str) -> str:
 
 # Modules without a mirror file yet (issue 32), in three blocks so they shrink independently: cli, rl, tracking, viz and the rest;
 UNMIRRORED_CLI = frozenset({
-    "cli/ablate.py",
-    "cli/common.py",
     "cli/curate.py",
     "cli/datasets.py",
     "cli/demo.py",
     "cli/evaluate.py",
     "cli/ingest.py",
-    "cli/main.py",
     "cli/pretrain.py",
     "cli/rl.py",
-    "cli/runs.py",
     "cli/sim.py",
-    "cli/view.py",
-    "engine/recording.py",
-    "errors.py",
-    "recipes/ingest.py",
     "rl/config.py",
     "rl/data.py",
     "rl/recipe.py",
     "rl/tables.py",
-    "safe_pickle.py",
-    "tracking/flatten.py",
-    "tracking/results.py",
-    "viz/inspect.py",
-    "viz/scene.py",
-    "viz/select.py",
-    "viz/signals.py",
-    "viz/training.py",
 })
 
 # data/ and data/sources/;

@@ -26,19 +26,6 @@ def _err_line(res) -> str:
     return lines[0]
 
 
-def test_help_is_instant_and_version():
-    t = time.perf_counter()
-    out = subprocess.run([sys.executable, "-m", "rad2cli.cli.main", "--help"], capture_output=True, text=True)
-    assert out.returncode == 0 and "ingest" in out.stdout
-    assert time.perf_counter() - t < 3.0  # includes interpreter start; heavy imports stay lazy
-    probe = subprocess.run([sys.executable, "-c", "import sys, rad2cli.cli.main; "
-                            "print(','.join(m for m in ('torch','pyarrow','cv2','rerun','pandas') if m in sys.modules))"],
-                           capture_output=True, text=True)
-    assert probe.stdout.strip() == ""
-    res = rad2("--version")
-    assert res.exit_code == 0 and res.stdout.startswith("rad2 ")
-
-
 @pytest.fixture(scope="module")
 def home(tmp_path_factory):
     import os

@@ -5,18 +5,14 @@ from __future__ import annotations
 import csv
 import io
 import json
-import sys
-from pathlib import Path
 
 import pandas as pd
 import pytest
+from fake_runs import chain, make_run
 from typer.testing import CliRunner
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tracking"))
-
-from fake_runs import chain, make_run  # noqa: E402
-from rad2cli.cli.main import app  # noqa: E402
-from rad2cli.tracking.runs import start_run  # noqa: E402
+from rad2cli.cli.main import app
+from rad2cli.tracking.runs import start_run
 
 runner = CliRunner()
 

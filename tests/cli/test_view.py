@@ -3,21 +3,17 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
+from blueprints import RL_METRICS, blueprint_views
+from fake_runs import make_run
+from tiny_scenes import small_trace
 from typer.testing import CliRunner
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tracking"))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from fake_runs import make_run  # noqa: E402
-from blueprints import RL_METRICS, blueprint_views  # noqa: E402
-
-from rad2cli.cli.main import app  # noqa: E402
-from rad2cli.viz.recording import Recorder  # noqa: E402
-from rad2cli.viz.scene import log_rollout  # noqa: E402
+from rad2cli.cli.main import app
+from rad2cli.viz.recording import Recorder
+from rad2cli.viz.scene import log_rollout
 
 runner = CliRunner()
 
@@ -33,14 +29,14 @@ def _err_line(res) -> str:
 
 
 @pytest.fixture
-def rl_run(rad2_home, make_trace) -> Path:
+def rl_run(rad2_home) -> Path:
     metrics = [(b, n, v * (1 + 0.1 * b)) for b in range(4) for n, v in RL_METRICS.items()
                if not n.startswith("final/")]
     metrics += [(3, f"final/{p}/{c}/{k}", 0.5) for p in ("pdm", "G + supervised scorer") for c in ("safety", "efficiency")
                 for k in ("CR", "EP@1.0")]
     run = make_run(rad2_home, "rl-1", "rl", metrics=metrics)
     with Recorder(run / "eval_recording.rrd", "rl-1", "sim") as rec:
-        log_rollout(rec, make_trace())
+        log_rollout(rec, small_trace())
     return run
 
 
@@ -102,3 +98,32 @@ def test_screenshot_of_rl_training_panels(rl_run, tmp_path):
     assert res.exit_code == 0, res.output
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert out.stat().st_size > 10_000
+
+
+def test_a_run_shows_its_recording_and_clip_cuts_one_clip_out(rad2_home, monkeypatch):
+    from rad2cli.viz.select import clip_keys
+
+    run = make_run(rad2_home, "sim-1", "sim run")
+    with Recorder(run / "recording.rrd", "sim-1", "sim") as rec:
+        for clip_id in ("ca", "cb"):
+            log_rollout(rec, small_trace(clip_id))
+    seen = []
+    monkeypatch.setattr("rad2cli.viz.viewer.open_viewer",
+                        lambda rrd, **kw: seen.append((Path(rrd), clip_keys(Path(rrd)), kw)) or 0)
+    res = rad2("view", "sim-1")
+    assert res.exit_code == 0, res.output
+    assert seen[-1][:2] == (run / "recording.rrd", ["ca", "cb"])
+    assert seen[-1][2] == {"web": False, "port": 9090, "screenshot": None, "at_s": None}
+    res = rad2("view", "sim-1", "--clip", "cb", "--web", "--port", 9999)
+    assert res.exit_code == 0, res.output
+    assert seen[-1][0].name == "clip.rrd" and seen[-1][1] == ["cb"] and seen[-1][2]["port"] == 9999
+    assert "http://127.0.0.1:9999" in res.stderr
+
+
+def test_a_run_without_a_recording_and_an_unknown_target(rad2_home, shown):
+    make_run(rad2_home, "pre-1", "pretrain")
+    res = rad2("view", "pre-1")
+    assert res.exit_code == 2 and "run has no recording" in _err_line(res) and "recording.rrd" in _err_line(res)
+    res = rad2("view", "nothing-here")
+    assert res.exit_code == 2 and "nothing-here" in _err_line(res)
+    assert "rrd" not in shown  # the viewer never opened

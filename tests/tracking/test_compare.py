@@ -12,7 +12,6 @@ import pytest
 from fake_runs import make_run
 from rad2cli.errors import Rad2InputError
 from rad2cli.tracking.compare import best_of, compare_runs, direction, to_csv, to_json, to_markdown
-from rad2cli.tracking.results import final_values, table_values
 from rad2cli.tracking.runs import find_run
 
 DIRS = {"CR": False, "Safety@1": True, "ADE": False}
@@ -47,15 +46,6 @@ def test_direction_and_best():
     assert best_of({"a": 1.0, "b": 2.0}, None) == []
     assert best_of({"a": 1.0190000000000001, "b": 1.019}, "higher") == []  # float noise is a tie
     assert best_of({"a": 0.5, "b": 0.5 + 1e-15, "c": 0.7}, "lower") == ["a", "b"]
-
-
-def test_result_tables_as_values():
-    df = pd.DataFrame({"planner": ["pdm", "gen"], "clips": ["all", "safety"], "CR": [0.25, 0.5]})
-    assert table_values(df, "closed_loop") == {"results/closed_loop/pdm/all/CR": 0.25,
-                                               "results/closed_loop/gen/safety/CR": 0.5}
-    assert table_values(pd.DataFrame({"planner": ["a", "a"], "CR": [0.1, 0.2]}), "t") == {}  # keys not unique
-    assert table_values(pd.DataFrame({"CR": [0.1]}), "t") == {"results/t/CR": 0.1}
-    assert table_values(pd.DataFrame({"clip_id": ["c0"], "reward": [1.0]}), "rollouts") == {}  # per clip
 
 
 def test_compare_diff_parents_and_metrics(two_runs):
@@ -98,8 +88,3 @@ def test_compare_needs_two_distinct_runs(two_runs):
         compare_runs(two_runs[:1])
     with pytest.raises(Rad2InputError, match="twice"):
         compare_runs([two_runs[0], two_runs[0]])
-
-
-def test_last_value_is_highest_step(tmp_path):
-    d = make_run(tmp_path, "r", metrics=[(5, "a", 1.0), (2, "a", 9.0), (5, "a", 2.0)])
-    assert final_values(d) == {"a": 2.0}
