@@ -108,10 +108,6 @@ UNMIRRORED_CLI = frozenset({
     "cli/pretrain.py",
     "cli/rl.py",
     "cli/sim.py",
-    "rl/config.py",
-    "rl/data.py",
-    "rl/recipe.py",
-    "rl/tables.py",
 })
 
 # data/ and data/sources/;
