@@ -99,16 +99,7 @@ def _mirror(module: str) -> str:
 
 
 # Modules without a mirror file yet (issue 32), in three blocks so they shrink independently: cli, rl, tracking, viz and the rest;
-UNMIRRORED_CLI = frozenset({
-    "cli/curate.py",
-    "cli/datasets.py",
-    "cli/demo.py",
-    "cli/evaluate.py",
-    "cli/ingest.py",
-    "cli/pretrain.py",
-    "cli/rl.py",
-    "cli/sim.py",
-})
+UNMIRRORED_CLI = frozenset()
 
 # data/ and data/sources/;
 UNMIRRORED_DATA = frozenset({
