@@ -177,7 +177,6 @@ UNMIRRORED_SIM = frozenset({
     "sim/raster_map.py",
     "sim/reference.py",
     "sim/selection.py",
-    "sim/signals.py",
     "sim/trace.py",
     "sim/ttc_kernel.py",
     "sim/types.py",
