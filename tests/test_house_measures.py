@@ -164,8 +164,6 @@ UNMIRRORED_DATA = frozenset({
 # sim/ and models/.
 UNMIRRORED_SIM = frozenset({
     "models/anchors.py",
-    "sim/bev_codec.py",
-    "sim/bev_providers.py",
     "sim/decisions.py",
     "sim/defaults.py",
     "sim/idm_kernel.py",
