@@ -1,4 +1,5 @@
-"""Hand-built clips for the BEV, warp and observation tests: a straight 3-lane road."""
+"""Hand-built clips for the BEV, warp and observation tests (a straight 3-lane road), and
+synthetic clips with map-sized polygons for the raster tests."""
 
 from __future__ import annotations
 
@@ -60,3 +61,12 @@ def road_clip(clip_id: str = "road", steps: int = 60, drivable_polygon: bool = T
 def road_scene():
     """SceneBatch of two clips: the road with a drivable polygon, and without (lane buffers)."""
     return pack_scenes([road_clip("road"), road_clip("road_nopoly", steps=40, drivable_polygon=False)])
+
+
+@pytest.fixture(scope="module")
+def town():
+    """Synthetic clips with map-sized drivable polygons (hundreds of vertices, most far off
+    the view) and lane lines leaving and re-entering it."""
+    from rad2cli.data.sources.synthetic import generate
+
+    return pack_scenes(list(generate(3, 11)))
