@@ -166,14 +166,9 @@ UNMIRRORED_SIM = frozenset({
     "models/anchors.py",
     "sim/decisions.py",
     "sim/defaults.py",
-    "sim/idm_kernel.py",
-    "sim/ilqr_kernel.py",
-    "sim/observation_kernel.py",
     "sim/parallel.py",
-    "sim/reference.py",
     "sim/selection.py",
     "sim/trace.py",
-    "sim/ttc_kernel.py",
     "sim/types.py",
 })
 

@@ -26,7 +26,6 @@ def test_encode_decode_roundtrip():
     assert decode(encode(np.full((8, 1, 1), 100.0, np.float32)))[6, 0, 0] == pytest.approx(31.75)  # clipped
 
 
-
 def test_planar_layout_roundtrip():
     rng = np.random.default_rng(4)
     for C in (8, 5, 1):

@@ -36,7 +36,6 @@ def test_reference_cache_lru(road_scene):
     assert ref.misses == 3
 
 
-
 def test_reference_cache_is_lazy(road_scene):
     ref = ReferenceBEV(CFG)
     got = ref.get(road_scene, np.array([0, 0, 1, 0]), np.array([4, 8, 4, 8]))
@@ -55,7 +54,6 @@ def test_reference_cache_is_lazy(road_scene):
     np.testing.assert_array_equal(full[12], ref.get(road_scene, 0, np.array([12]))[0])  # the dense copy serves gets
 
 
-
 def test_a_sparse_cache_holds_more_clips_in_the_same_budget(road_scene):
     """Every 8th step of both clips (13 rasters, 16 rows reserved) fits a 32-row budget that
     one whole 60-step clip would overflow; the rows read back are the rasters of those steps."""
@@ -68,7 +66,6 @@ def test_a_sparse_cache_holds_more_clips_in_the_same_budget(road_scene):
     assert ref.misses == 2 and ref.rasterised == 8 + 5  # both clips still cached, nothing drawn twice
     np.testing.assert_array_equal(to_chw(got[0], 8), rasterize(road_scene, 0, 56, road_scene.ego_log[0, 56], CFG))
     np.testing.assert_array_equal(to_chw(got[1], 8), rasterize(road_scene, 1, 32, road_scene.ego_log[1, 32], CFG))
-
 
 
 def test_raster_provider_protocol(road_scene):
@@ -89,7 +86,6 @@ def test_raster_provider_protocol(road_scene):
     np.testing.assert_array_equal(np.stack(views), p.reference(road_scene, np.array([0, 0, 1]), np.array([1, 0, 1])))
     assert all(np.shares_memory(v, p.cache._entry(road_scene, s).rows) for v, s in zip(views, (0, 0, 1)))
     assert reference_rows(p, road_scene, np.array([1]), np.array([2]))[0].base is not None  # what observe_at warps
-
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float16", "uint8"])
@@ -117,7 +113,6 @@ def test_precomputed_roundtrip(tmp_path, road_scene, dtype):
         np.testing.assert_allclose(dec, out.astype(np.float32) * 0.5)
     np.testing.assert_array_equal(p.decode(out), dec)
     np.testing.assert_array_equal(p.to_chw(out), out)
-
 
 
 def test_precomputed_errors(tmp_path, road_scene):

@@ -89,53 +89,6 @@ def test_batched_equals_per_item():
         np.testing.assert_allclose(track(start[i : i + 1], ref[i : i + 1], P)[0], U[i], atol=1e-10)
 
 
-def test_reference_constant_velocity_and_stationary():
-    s0 = np.array([[1.0, 2.0, np.pi / 4, 10.0], [0.0, 0.0, 0.3, 0.0]])
-    t = 0.5 * np.arange(1, 9)
-    d = np.array([np.cos(np.pi / 4), np.sin(np.pi / 4)])
-    wp = np.stack([s0[0, :2] + 10.0 * t[:, None] * d, np.zeros((8, 2))])
-    ref = reference_from_waypoints(s0, wp)
-    tt = 0.1 * np.arange(1, 41)
-    np.testing.assert_allclose(ref[0, :, :2], s0[0, :2] + 10.0 * tt[:, None] * d, atol=1e-9)
-    np.testing.assert_allclose(ref[0, :, 2], np.pi / 4, atol=1e-9)
-    np.testing.assert_allclose(ref[0, :, 3], 10.0, atol=1e-9)
-    # stationary plan: hold the current yaw, zero speed
-    np.testing.assert_allclose(ref[1, :, 2], 0.3)
-    np.testing.assert_allclose(ref[1, :, 3], 0.0, atol=1e-12)
-
-
-def _hold_yaw_numpy(heading, speed, yaw0, stationary):
-    """The yaw hold as a numpy loop over the horizon, vectorised over B (the definition)."""
-    from rad2cli.geometry import wrap_angle
-
-    yaw, prev = np.empty_like(heading), yaw0.copy()
-    for k in range(heading.shape[1]):
-        turn = wrap_angle(heading[:, k] - prev)
-        hold = (speed[:, k] < stationary) | (np.abs(turn) > 0.5 * np.pi)
-        speed[:, k] = np.where(np.abs(turn) > 0.5 * np.pi, 0.0, speed[:, k])
-        prev = np.where(hold, prev, prev + turn)  # continuous (unwrapped) yaw
-        yaw[:, k] = prev
-    return yaw
-
-
-def test_reference_compiled_yaw_hold_equals_the_numpy_loop(monkeypatch):
-    """Stops, standstills, reversals and wrap-arounds: the compiled hold gives the numpy
-    loop's reference bit for bit (and both stop where the plan turns back)."""
-    from rad2cli.sim import ilqr_kernel
-
-    rng = np.random.default_rng(5)
-    B = 300
-    s0 = np.stack([rng.normal(0, 5, B), rng.normal(0, 5, B), rng.uniform(-4, 4, B), rng.uniform(0, 15, B)], -1)
-    s0[:40, 3] = 0.0
-    wp = s0[:, None, :2] + np.cumsum(rng.normal(0, 2, (B, 10, 2)), 1)
-    wp[:30] = s0[:30, None, :2]  # stationary plans
-    compiled = reference_from_waypoints(s0, wp)
-    monkeypatch.setattr(ilqr_kernel, "hold_yaw", _hold_yaw_numpy)
-    numpy_loop = reference_from_waypoints(s0, wp)
-    assert np.array_equal(compiled, numpy_loop)
-    assert (compiled[..., 3] == 0).mean() > 0.2 and np.abs(compiled[..., 2]).max() > np.pi  # unwrapped
-
-
 # -- the fast path against the previous implementation (tests/sim/ilqr_reference.py) --------
 
 def _random_cases(B, seed, params=P):
