@@ -164,12 +164,6 @@ UNMIRRORED_DATA = frozenset({
 # sim/ and models/.
 UNMIRRORED_SIM = frozenset({
     "models/anchors.py",
-    "sim/decisions.py",
-    "sim/defaults.py",
-    "sim/parallel.py",
-    "sim/selection.py",
-    "sim/trace.py",
-    "sim/types.py",
 })
 
 
