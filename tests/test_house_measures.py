@@ -162,9 +162,7 @@ UNMIRRORED_DATA = frozenset({
 })
 
 # sim/ and models/.
-UNMIRRORED_SIM = frozenset({
-    "models/anchors.py",
-})
+UNMIRRORED_SIM = frozenset()
 
 
 def test_every_module_has_a_mirror_test_file():
