@@ -133,26 +133,7 @@ UNMIRRORED_DATA = frozenset({
 })
 
 # sim/ and models/.
-UNMIRRORED_SIM = frozenset({
-    "models/anchors.py",
-    "sim/bev_codec.py",
-    "sim/bev_providers.py",
-    "sim/decisions.py",
-    "sim/defaults.py",
-    "sim/idm_kernel.py",
-    "sim/ilqr_kernel.py",
-    "sim/observation_kernel.py",
-    "sim/parallel.py",
-    "sim/raster_canvas.py",
-    "sim/raster_draw.py",
-    "sim/raster_map.py",
-    "sim/reference.py",
-    "sim/selection.py",
-    "sim/signals.py",
-    "sim/trace.py",
-    "sim/ttc_kernel.py",
-    "sim/types.py",
-})
+UNMIRRORED_SIM = frozenset()
 
 
 def test_every_module_has_a_mirror_test_file():
