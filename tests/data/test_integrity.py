@@ -246,24 +246,3 @@ def test_verify_covers_subsets_and_extra_tables(rad2_home, clip_factory):
     assert got["subsets.json"][0] == "modified" and got["curation.parquet"][0] == "modified"
     assert got["manifest.json"] == ("modified", "content does not match the version hash")
 
-
-def test_ingest_refusal_names_the_source_file():
-    """Sources build clips through build_clip, which applies the bounds with the source file."""
-    from rad2cli.data.sources.common import build_clip
-
-    T = 60
-    t = np.arange(T) * 0.1
-    fields = {"x": np.stack([5.0 * t, 5.0 * t + 20]), "y": np.zeros((2, T)), "yaw": np.zeros((2, T)),
-              "vx": np.full((2, T), 5.0), "vy": np.zeros((2, T)), "length": np.full((2, T), 4.5),
-              "width": np.full((2, T), 2.0)}
-    kw = dict(file="scenario_x.parquet", clip_id="s1", source="av2", ego_track_id="AV", track_ids=["AV", "b"],
-              kinds=["vehicle", "vehicle"], times=t, valid=np.ones((2, T), bool))
-    far = MapElement("lane9", "lane_center", np.array([0.0, 3e7]), np.zeros(2))
-    assert build_clip(fields=fields, map_elements=[], **kw).num_tracks == 2
-    with pytest.raises(Rad2InputError) as e:
-        build_clip(fields=fields, map_elements=[far], **kw)
-    assert (e.value.file, e.value.clip, e.value.field) == ("scenario_x.parquet", "s1", "xs")
-    fields["length"][1, 7] = 45.0  # a 45 m box
-    with pytest.raises(Rad2InputError, match=r"box sizes must be in \(0, 30\] m") as e:
-        build_clip(fields=fields, map_elements=[], **kw)
-    assert (e.value.file, e.value.field) == ("scenario_x.parquet", "length")

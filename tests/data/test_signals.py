@@ -1,117 +1,30 @@
-"""Traffic-signal states: WOMD ``dynamic_map_states`` and ScenarioNet ``dynamic_map_states``
-records built in their real formats → the ``signals`` table → clips again; bad values;
-datasets without signals keep their version; the real samples carry none."""
+"""The ``signals`` table (``data/signals``): state names and indices, states held onto the
+grid, a clip's signals checked, rows ↔ signals, the lane heading at a stop point; WOMD
+records with signals → the table → clips again; bad values; datasets without signals keep
+their version; the real samples carry none. (Each source's own decoding of its signal
+records: ``tests/data/sources/test_womd.py``, ``test_scenarionet.py``.)"""
 
 from __future__ import annotations
 
 import json
-import pickle
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from source_records import tfrecord, womd_with_signals
 from typer.testing import CliRunner
 
 from rad2cli.cli.main import app
-from rad2cli.data.clip import SIGNAL_STATES
+from rad2cli.data import signals as sig
+from rad2cli.data.clip import SIGNAL_STATES, TrafficSignal
 from rad2cli.data.signals import hold_states
-from rad2cli.data.sources import scenarionet, womd, womd_proto
+from rad2cli.data.sources import scenarionet, womd
 from rad2cli.data.store import open_dataset, write_dataset
 from rad2cli.data.verify import verify_version
 from rad2cli.errors import Rad2InputError
-from test_sources_real import _tfrecord
 
 runner = CliRunner()
-STOP, CAUTION, GO = (SIGNAL_STATES.index(s) for s in ("stop", "caution", "go"))
-ARROW_GO = SIGNAL_STATES.index("arrow_go")
-
-
-def womd_with_signals(num_steps: int = 91, scenario_id: str = "lights") -> bytes:
-    """A Scenario (ego along +x at 5 m/s, lane 7 along +x, lane 8 beside it) whose dynamic
-    map states give lane 7 red for steps 0-39, yellow 40-49, green 50+ (stop point x = 30 m),
-    and lane 8 a green arrow from step 20 only (stop point (30, 3.5)); lane 9 is not in the map."""
-    sc = womd_proto.Scenario(scenario_id=scenario_id, sdc_track_index=0, current_time_index=10)
-    sc.timestamps_seconds.extend(0.1 * i for i in range(num_steps))
-    tr = sc.tracks.add(id=5, object_type=womd_proto.Track.TYPE_VEHICLE)
-    for i in range(num_steps):
-        tr.states.add(center_x=0.5 * i, center_y=0.0, length=4.5, width=2.0, velocity_x=5.0, valid=True)
-    for fid, y in ((7, 0.0), (8, 3.5)):
-        lane = sc.map_features.add(id=fid).lane
-        lane.polyline.extend(womd_proto.MapPoint(x=float(x), y=y) for x in range(0, 80, 2))
-    for i in range(num_steps):
-        dms = sc.dynamic_map_states.add()
-        st = womd_proto.message_class("TrafficSignalLaneState")
-        state = STOP if i < 40 else CAUTION if i < 50 else GO  # the enum order is SIGNAL_STATES'
-        dms.lane_states.append(st(lane=7, state=state, stop_point=womd_proto.MapPoint(x=30.0, y=0.0)))
-        if i >= 20:
-            dms.lane_states.append(st(lane=8, state=ARROW_GO, stop_point=womd_proto.MapPoint(x=30.0, y=3.5)))
-        if i == 60:
-            dms.lane_states.append(st(lane=9, state=STOP, stop_point=womd_proto.MapPoint(x=31.0, y=-3.5)))
-    return sc.SerializeToString()
-
-
-def scenarionet_with_lights(num_steps: int = 60) -> dict:
-    """A ScenarioNet scenario dict as the converters write it: the ego track, one lane and
-    two traffic lights (MetaDrive strings; one WOMD name; None where unobserved)."""
-    t = np.arange(num_steps) * 0.1
-    pos = np.stack([5.0 * t, np.zeros(num_steps), np.zeros(num_steps)], -1)
-    states = ["TRAFFIC_LIGHT_RED"] * 20 + ["TRAFFIC_LIGHT_YELLOW"] * 5 + ["TRAFFIC_LIGHT_GREEN"] * (num_steps - 25)
-    states[0] = None
-    return {
-        "id": "sn-lights", "length": num_steps,
-        "metadata": {"sdc_id": "ego", "sample_rate": 0.1, "ts": t},
-        "tracks": {"ego": {"type": "VEHICLE", "state": {
-            "position": pos, "heading": np.zeros(num_steps), "velocity": np.tile([5.0, 0.0], (num_steps, 1)),
-            "length": np.full(num_steps, 4.5), "width": np.full(num_steps, 2.0), "valid": np.ones(num_steps)}}},
-        "map_features": {"77": {"type": "LANE_SURFACE_STREET", "polyline": np.stack([np.arange(0, 60.0, 2),
-                                                                                       np.zeros(30)], -1)}},
-        "dynamic_map_states": {
-            "77": {"type": "TRAFFIC_LIGHT", "state": {"object_state": states}, "lane": 77,
-                   "stop_point": np.array([20.0, 0.0, 0.0], np.float32),
-                   "metadata": {"track_length": num_steps, "type": "TRAFFIC_LIGHT", "object_id": "77"}},
-            "91": {"type": "TRAFFIC_LIGHT", "state": {"object_state": ["LANE_STATE_ARROW_STOP"] * num_steps},
-                   "lane": "91", "stop_point": [21.0, 3.5],
-                   "metadata": {"track_length": num_steps, "type": "TRAFFIC_LIGHT", "object_id": "91"}},
-            "never": {"type": "TRAFFIC_LIGHT", "state": {"object_state": [None] * num_steps}, "lane": "5",
-                      "stop_point": None, "metadata": {}},  # nuPlan's converter: a light it never saw
-        },
-    }
-
-
-def test_womd_lane_states_become_signals():
-    clip = womd.read_scenario(womd_with_signals())
-    got = {s.signal_id: s for s in clip.signals}
-    assert sorted(got) == ["7", "8", "9"]
-    s7, s8, s9 = got["7"], got["8"], got["9"]
-    assert (s7.lane_id, s7.stop_x, s7.stop_y) == ("lane_center_7", 30.0, 0.0)
-    assert s7.state.tolist() == [STOP] * 40 + [CAUTION] * 10 + [GO] * 41
-    assert s8.lane_id == "lane_center_8" and s8.state.tolist() == [0] * 20 + [ARROW_GO] * 71
-    assert s8.classes().tolist() == [0] * 20 + [3] * 71  # an arrow counts as its colour
-    assert s9.lane_id == "" and s9.state.tolist() == [0] * 60 + [STOP] + [0] * 30  # lane not in the map
-
-
-def test_scenarionet_traffic_lights_become_signals(tmp_path):
-    (tmp_path / "s.pkl").write_bytes(pickle.dumps(scenarionet_with_lights(), protocol=4))
-    clip = scenarionet.read_scenario(tmp_path / "s.pkl")
-    got = {s.signal_id: s for s in clip.signals}
-    assert sorted(got) == ["77", "91"]  # the light without a stop point is left out
-    assert got["77"].lane_id == "lane_77" and (got["77"].stop_x, got["77"].stop_y) == (20.0, 0.0)
-    assert got["77"].state.tolist() == [0] + [STOP] * 19 + [CAUTION] * 5 + [GO] * 35
-    assert got["91"].lane_id == "" and got["91"].state.tolist() == [SIGNAL_STATES.index("arrow_stop")] * 60
-
-
-def test_scenarionet_bad_light_is_one_line(tmp_path):
-    sc = scenarionet_with_lights()
-    sc["dynamic_map_states"]["77"]["state"]["object_state"][5] = "PURPLE"
-    (tmp_path / "s.pkl").write_bytes(pickle.dumps(sc, protocol=4))
-    with pytest.raises(Rad2InputError) as e:
-        scenarionet.read_scenario(tmp_path / "s.pkl")
-    assert "PURPLE" in e.value.message and e.value.field == "dynamic_map_states.77.state.object_state"
-    sc["dynamic_map_states"]["77"]["state"]["object_state"] = ["TRAFFIC_LIGHT_RED"] * 7
-    (tmp_path / "s.pkl").write_bytes(pickle.dumps(sc, protocol=4))
-    with pytest.raises(Rad2InputError, match="must list 60 states"):
-        scenarionet.read_scenario(tmp_path / "s.pkl")
 
 
 def test_hold_states_resamples_by_last_observation():
@@ -120,8 +33,78 @@ def test_hold_states_resamples_by_last_observation():
     assert hold_states(times, np.array([[1, 3, 2]]), 0.1).tolist() == [[1] * 5 + [3] * 5 + [2]]
 
 
+def test_state_names_map_to_the_womd_enum_and_metadrive_lights():
+    assert sig.state_index("LANE_STATE_ARROW_GO") == SIGNAL_STATES.index("arrow_go") == 6
+    assert sig.state_index(b"LANE_STATE_FLASHING_CAUTION") == 8
+    assert [sig.state_index(f"TRAFFIC_LIGHT_{c}") for c in ("UNKNOWN", "RED", "YELLOW", "GREEN")] == [0, 1, 2, 3]
+    assert sig.state_index(None) == 0
+    with pytest.raises(Rad2InputError, match="unknown traffic-light state 'BLUE'") as e:
+        sig.state_index("BLUE", file="f.pkl", clip="c", field="dynamic_map_states.1")
+    assert (e.value.file, e.value.clip, e.value.field) == ("f.pkl", "c", "dynamic_map_states.1")
+
+
+def test_hold_states_keeps_an_on_grid_source_and_takes_several_signals():
+    times = np.arange(5) * 0.1 + 3.0  # already 10 Hz, starting at 3 s
+    st = np.array([[0, 1, 1, 2, 3], [6, 6, 6, 6, 0]])
+    assert hold_states(times, st, 0.1).tolist() == st.tolist()
+    assert hold_states(np.array([0.0, 0.25]), np.array([4, 5]), 0.1).tolist() == [[4, 4, 4]]  # 0.2 s still holds 4
+
+
+def _lit(clip, *signals):
+    return type(clip)(**{**clip.__dict__, "signals": tuple(signals)})
+
+
+def _signal(sid="7", state=None, **kw):
+    return TrafficSignal(sid, kw.pop("lane_id", "lane0"), kw.pop("stop_x", 30.0), kw.pop("stop_y", 0.0),
+                         np.full(81, 3, np.int8) if state is None else state)
+
+
+@pytest.mark.parametrize("signals, field, msg", [
+    ((_signal(""),), "signal_id", "empty signal id"),
+    ((_signal("7"), _signal("7")), "signal_id", "duplicate signal id '7'"),
+    ((_signal(lane_id=5),), "lane_id", "lane id is not a string"),
+    ((_signal(stop_y=float("nan")),), "stop_y", "NaN or infinite stop point"),
+    ((_signal(state=np.zeros(80, np.int8)),), "state", "80 states for 81 steps"),
+    ((_signal(state=np.full(81, 9, np.int8)),), "state", r"state 9 outside 0\.\.8"),
+    ((_signal(state=np.full(81, -1, np.int8)),), "state", "state -1 outside"),
+])
+def test_check_signals_names_clip_and_field(clip_factory, signals, field, msg):
+    sig.check_signals(_lit(clip_factory("c3"), _signal("a"), _signal("b")))
+    with pytest.raises(Rad2InputError, match=msg) as e:
+        sig.check_signals(_lit(clip_factory("c3"), *signals), file="signals.parquet")
+    assert (e.value.file, e.value.clip, e.value.field) == ("signals.parquet", "c3", field)
+
+
+def test_signals_to_table_and_back(clip_factory):
+    a = _lit(clip_factory("a"), _signal("7", stop_x=1.5), _signal("8", lane_id=""))
+    b = clip_factory("b")
+    t = sig.signals_to_table([a, b])
+    assert t.schema == sig.SIGNALS_SCHEMA and t["clip_id"].to_pylist() == ["a", "a"]
+    assert t["stop_x"].to_pylist() == [1.5, 30.0] and t["lane_id"].to_pylist() == ["lane0", ""]
+    assert sig.any_signals([b, a]) and not sig.any_signals([b])
+    back = sig.rows_to_signals(t.to_pandas(), "a")
+    assert [(s.signal_id, s.lane_id, s.stop_x) for s in back] == [("7", "lane0", 1.5), ("8", "", 30.0)]
+    assert back[0].state.dtype == np.int8 and back[0].state.tolist() == [3] * 81
+    assert sig.rows_to_signals(None, "a") == () and sig.rows_to_signals(t.to_pandas().iloc[:0], "a") == ()
+    rows = t.to_pandas()
+    rows.loc[1, "lane_id"] = None
+    with pytest.raises(Rad2InputError, match="null value") as e:
+        sig.rows_to_signals(rows, "a", file="signals.parquet")
+    assert (e.value.clip, e.value.field) == ("a", "lane_id")
+
+
+def test_lane_heading_at_the_stop_point(clip_factory):
+    c = clip_factory()
+    assert sig.lane_heading(c, _signal(lane_id="lane0")) == pytest.approx(0.0)
+    assert np.isnan(sig.lane_heading(c, _signal(lane_id="")))  # the map lacks the lane
+    assert np.isnan(sig.lane_heading(c, _signal(lane_id="b0")))  # a boundary, not a lane centre
+    xs = np.array([0.0, 0.0, 0.0])
+    north = type(c)(**{**c.__dict__, "map": (type(c.map[0])("n", "lane_center", xs, np.array([0.0, 5.0, 10.0])),)})
+    assert sig.lane_heading(north, _signal(lane_id="n", stop_x=0.0, stop_y=10.0)) == pytest.approx(np.pi / 2)
+
+
 def test_signals_table_round_trip_and_verify(rad2_home, tmp_path):
-    (tmp_path / "lights.tfrecord").write_bytes(_tfrecord(womd_with_signals(), womd_with_signals(scenario_id="b")))
+    (tmp_path / "lights.tfrecord").write_bytes(tfrecord(womd_with_signals(), womd_with_signals(scenario_id="b")))
     res = runner.invoke(app, ["ingest", "womd", str(tmp_path / "lights.tfrecord"), "--name", "lights"])
     assert res.exit_code == 0, res.output
     ds = open_dataset("lights")
@@ -171,7 +154,7 @@ def test_no_signals_no_table_and_the_same_version(tmp_path, clip_factory):
 
 
 def test_bad_value_in_signals_parquet_names_file_clip_field(rad2_home, tmp_path):
-    (tmp_path / "l.tfrecord").write_bytes(_tfrecord(womd_with_signals()))
+    (tmp_path / "l.tfrecord").write_bytes(tfrecord(womd_with_signals()))
     assert runner.invoke(app, ["ingest", "womd", str(tmp_path / "l.tfrecord"), "--name", "lights"]).exit_code == 0
     ds = open_dataset("lights")
     p = ds.path / "signals.parquet"
@@ -198,7 +181,7 @@ def test_real_samples_have_no_signals(shared_data, tmp_path):
 
 
 def test_show_and_merge_carry_signals(rad2_home, tmp_path, clip_factory):
-    (tmp_path / "l.tfrecord").write_bytes(_tfrecord(womd_with_signals()))
+    (tmp_path / "l.tfrecord").write_bytes(tfrecord(womd_with_signals()))
     assert runner.invoke(app, ["ingest", "womd", str(tmp_path / "l.tfrecord"), "--name", "lights"]).exit_code == 0
     write_dataset("plain", [clip_factory("p0")], source="test")
     res = runner.invoke(app, ["datasets", "show", "lights"])

@@ -8,24 +8,19 @@ are written only into pytest's tmp_path.
 from __future__ import annotations
 
 import importlib.util
-import os
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+from source_records import shared_data
 from typer.testing import CliRunner
 
-from rad2cli.data.sources import av2, av2_sensor
+from rad2cli.data.sources import av2_sensor
 from rad2cli.errors import Rad2InputError
 
 
-def _shared_data() -> Path:
-    env = os.environ.get("RAD2_SHARED_DATA")
-    return Path(env) if env else Path(__file__).resolve().parents[3] / "shared" / "data"
-
-
-DATA = _shared_data()
+DATA = shared_data()
 LOG_ID = "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
 PARKED = "400813eb-458d-45bc-ae11-7e9e50755bdb"  # a REGULAR_VEHICLE parked for the whole log
 
@@ -124,20 +119,12 @@ def test_city_frame_position_is_the_ego_frame_cuboid_moved_by_the_pose():
 
 def test_log_replay_is_collision_free_and_on_pace():
     """The other sources' sanity test (tests/sim/test_log_replay_sanity.py), on this log."""
-    path = Path(__file__).resolve().parents[1] / "sim" / "test_log_replay_sanity.py"
+    path = Path(__file__).resolve().parents[2] / "sim" / "test_log_replay_sanity.py"
     spec = importlib.util.spec_from_file_location("_log_replay_sanity", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     res = mod._check([_clip()])
     assert not res.collided.any()
-
-
-def test_av2_reads_forecasting_scenarios_and_sensor_logs():
-    _log()
-    clips = list(av2.read(DATA / "av2"))
-    assert sorted((c.source, c.clip_id) for c in clips) == [
-        ("av2", "0a1e6f0a-1817-4a98-b02e-db8c9327d151"), ("av2-sensor", LOG_ID)]
-    assert [c.clip_id for c in av2.read(_log() / "annotations.feather")] == [LOG_ID]
 
 
 def test_track_that_leaves_and_reenters_keeps_one_row(log_copy):

@@ -1,17 +1,16 @@
-"""WOMD through ``protobuf``: the schema built from the public protos, proto2 defaults,
-unknown fields, the CRC-32C wheel and its fallback, and ``--no-verify-crc``."""
+"""The WOMD message classes built from the public protos (``womd_proto``): field numbers and
+types as in scenario.proto / map.proto, messages built with the classes decode, proto2
+defaults and unknown fields (the TFRecord framing and its CRC: ``test_womd.py``)."""
 
 from __future__ import annotations
 
-import json
 import struct
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
+from source_records import field, scenario_record, varint
 
 from rad2cli.data.sources import womd, womd_proto
-from test_sources_real import _f, _scenario, _tfrecord, _varint
 
 
 def test_schema_matches_the_public_protos():
@@ -62,45 +61,14 @@ def test_messages_built_with_the_classes_decode():
 
 
 def test_proto2_defaults_and_unknown_fields():
-    base = womd.read_scenario(_scenario())
+    base = womd.read_scenario(scenario_record())
     # Unknown fields at every level (a future Scenario field, lidar 12, an ObjectState extra)
     # are skipped by the library; the clip is unchanged.
-    extra = _scenario() + _f(12, 2, b"\x08\x01lidar") + _f(99, 0, _varint(7)) + _f(9, 5, struct.pack("<f", 1.0))
+    extra = (scenario_record() + field(12, 2, b"\x08\x01lidar") + field(99, 0, varint(7))
+             + field(9, 5, struct.pack("<f", 1.0)))
     same = womd.read_scenario(extra)
     assert np.array_equal(same.x, base.x) and np.array_equal(same.valid, base.valid)
     # proto2 defaults: a state with only its centre set has heading 0 and is not valid.
-    state = _f(2, 1, struct.pack("<d", 1.0)) + _f(3, 1, struct.pack("<d", 2.0))
+    state = field(2, 1, struct.pack("<d", 1.0)) + field(3, 1, struct.pack("<d", 2.0))
     st = womd_proto.ObjectState.FromString(state)
     assert st.heading == 0.0 and st.valid is False and not st.HasField("heading")
-
-
-def test_crc32c_wheel_and_fallback_agree():
-    assert womd.crc32c_python(b"123456789") == 0xE3069283
-    data = np.random.default_rng(0).integers(0, 256, 4096, dtype=np.uint8).tobytes()
-    assert womd.crc32c(data) == womd.crc32c_python(data)
-    assert womd.crc32c(b"") == womd.crc32c_python(b"") == 0
-
-
-def test_crc_fallback_when_the_wheel_is_missing(monkeypatch, tmp_path):
-    monkeypatch.setattr(womd, "_google_crc32c", None)
-    assert womd.crc32c(b"123456789") == 0xE3069283
-    path = tmp_path / "one.tfrecord"
-    path.write_bytes(_tfrecord(_scenario()))
-    assert len(list(womd.read(path))) == 1
-
-
-def test_cli_no_verify_crc(tmp_path, rad2_home):
-    from rad2cli.cli.main import app
-
-    record = bytearray(_tfrecord(_scenario()))
-    record[-1] ^= 0xFF  # the payload's stored CRC is wrong; the payload itself is intact
-    path = tmp_path / "badcrc.tfrecord"
-    path.write_bytes(bytes(record))
-    runner = CliRunner()
-    res = runner.invoke(app, ["ingest", "womd", str(path), "--name", "w"])
-    assert res.exit_code == 2 and "CRC" in res.stderr and "record 0" in res.stderr
-    assert not (rad2_home / "datasets" / "w").exists()
-    res = runner.invoke(app, ["ingest", "womd", str(path), "--name", "w", "--no-verify-crc"])
-    assert res.exit_code == 0, res.output
-    (manifest,) = (rad2_home / "datasets" / "w").glob("*/manifest.json")
-    assert json.loads(manifest.read_text())["source"]["params"]["verify_crc"] is False
