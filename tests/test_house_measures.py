@@ -136,11 +136,8 @@ UNMIRRORED_DATA = frozenset({
     "data/dataset.py",
     "data/layout.py",
     "data/objectives.py",
-    "data/parquet_io.py",
     "data/refs.py",
-    "data/schema.py",
     "data/staging.py",
-    "data/verify.py",
     "data/write.py",
 })
 
