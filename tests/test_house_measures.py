@@ -131,15 +131,7 @@ UNMIRRORED_CLI = frozenset({
 })
 
 # data/ and data/sources/;
-UNMIRRORED_DATA = frozenset({
-    "data/clip.py",
-    "data/dataset.py",
-    "data/layout.py",
-    "data/objectives.py",
-    "data/refs.py",
-    "data/staging.py",
-    "data/write.py",
-})
+UNMIRRORED_DATA = frozenset()
 
 # sim/ and models/.
 UNMIRRORED_SIM = frozenset({

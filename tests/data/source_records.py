@@ -79,8 +79,8 @@ def scenario_record(num_steps=60, sdc=0, nan_at=None, packed_times=True) -> byte
             states += field(3, 2, st)
         msg += field(2, 2, field(1, 0, varint(100 + k)) + field(2, 0, varint(1)) + states)
     msg += field(5, 2, b"synthetic-scenario") + field(6, 0, varint(sdc))
-    point = lambda x, y: field(1, 1, struct.pack("<d", x)) + field(2, 1, struct.pack("<d", y))  # noqa: E731
-    lane = b"".join(field(8, 2, point(float(x), 0.0)) for x in range(0, 60))
+    point = lambda x, y: field(1, 1, struct.pack("<d", x)) + field(2, 1, struct.pack("<d", y))
+    lane = b"".join(field(8, 2, point(float(x), 0.0)) for x in range(60))
     msg += field(8, 2, field(1, 0, varint(7)) + field(3, 2, field(2, 0, varint(2)) + lane))
     cw = b"".join(field(1, 2, point(x, y)) for x, y in ((20, -3), (22, -3), (22, 3), (20, 3)))
     msg += field(8, 2, field(1, 0, varint(8)) + field(8, 2, cw))

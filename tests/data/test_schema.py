@@ -13,8 +13,15 @@ from dataset_files import small_dataset
 
 from rad2cli.data.clip import MapElement
 from rad2cli.data.parquet_io import write_table
-from rad2cli.data.schema import (MAX_ABS_COORD_M, SCHEMAS, check_table_schema, clip_origin, clips_to_tables,
-                                 tables_to_clips, validate_clip)
+from rad2cli.data.schema import (
+    MAX_ABS_COORD_M,
+    SCHEMAS,
+    check_table_schema,
+    clip_origin,
+    clips_to_tables,
+    tables_to_clips,
+    validate_clip,
+)
 from rad2cli.data.store import open_dataset
 from rad2cli.errors import Rad2InputError
 
@@ -82,7 +89,7 @@ def test_bounds_refuse_naming_clip_and_field(clip_factory, change, field):
 def test_bounds_accept_far_but_plausible_frames(clip_factory):
     """A UTM-like frame (northing 5e6 m) and a 30 m box pass; the origin is the ego's first position."""
     c = clip_factory("utm")
-    shift = lambda a: a + 5e6  # noqa: E731
+    shift = lambda a: a + 5e6
     c = type(c)(**{**c.__dict__, "y": shift(c.y),
                    "map": tuple(MapElement(m.element_id, m.kind, m.xs, shift(m.ys)) for m in c.map)})
     c.length[1] = 30.0
@@ -90,15 +97,15 @@ def test_bounds_accept_far_but_plausible_frames(clip_factory):
 
 
 @pytest.mark.parametrize("change, field, msg", [
-    (lambda c: dict(clip_id=""), "clip_id", "empty clip id"),
-    (lambda c: dict(dt=0.0), "dt", "out of range"),
-    (lambda c: dict(track_ids=np.array(["ego", "ego", "ped"], dtype=object)), "track_id", "duplicate track ids"),
-    (lambda c: dict(valid=np.r_[[np.zeros(81, bool)], c.valid[1:]]), "valid", "ego track has no valid step"),
+    (lambda c: {"clip_id": ""}, "clip_id", "empty clip id"),
+    (lambda c: {"dt": 0.0}, "dt", "out of range"),
+    (lambda c: {"track_ids": np.array(["ego", "ego", "ped"], dtype=object)}, "track_id", "duplicate track ids"),
+    (lambda c: {"valid": np.r_[[np.zeros(81, bool)], c.valid[1:]]}, "valid", "ego track has no valid step"),
     (lambda c: {k: getattr(c, k)[:, :41] for k in ("x", "y", "yaw", "vx", "vy", "length", "width", "valid")},
      "num_steps", "shorter than 5 s"),
-    (lambda c: dict(yaw=c.yaw[:, :10]), "yaw", "shape"),
-    (lambda c: dict(map=(MapElement("m", "lane_center", np.zeros(2), np.zeros(3)),)), "xs", "equal length"),
-    (lambda c: dict(map=(MapElement("m", "footpath", np.zeros(2), np.zeros(2)),)), "kind", "unknown map kind"),
+    (lambda c: {"yaw": c.yaw[:, :10]}, "yaw", "shape"),
+    (lambda c: {"map": (MapElement("m", "lane_center", np.zeros(2), np.zeros(3)),)}, "xs", "equal length"),
+    (lambda c: {"map": (MapElement("m", "footpath", np.zeros(2), np.zeros(2)),)}, "kind", "unknown map kind"),
 ])
 def test_structure_errors_name_the_table_of_the_field(clip_factory, change, field, msg):
     c = clip_factory("c1")

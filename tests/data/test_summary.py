@@ -1,12 +1,25 @@
-"""Clip summaries and the unexplained waits of the logged expert (issue 33: a planner that
-drives through an unmodelled red light must not decide EP-Mean)."""
+"""Clip summaries (``data/summary``) and the unexplained waits of the logged expert (issue 33:
+a planner that drives through an unmodelled red light must not decide EP-Mean)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
 
-from rad2cli.data.summary import expert_waits
+from rad2cli.data.summary import clip_summaries, clip_summary, expert_waits
+
+
+def test_clip_summary_known_answers(clip_factory):
+    c = clip_factory("s", steps=51, speed=8.0)  # 5 s at 8 m/s along +x
+    assert clip_summary(c) == {"clip_id": "s", "scenario": "unknown", "duration_s": pytest.approx(5.0), "tracks": 3,
+                               "map_elements": 7, "ego_distance_m": pytest.approx(40.0),
+                               "ego_max_speed_mps": pytest.approx(8.0)}
+    c.valid[0, 10:] = False  # only the first second observed: 0.9 s of travel
+    assert clip_summary(c)["ego_distance_m"] == pytest.approx(7.2)
+    c.valid[0, 1:] = False
+    assert clip_summary(c)["ego_distance_m"] == 0.0
+    assert [r["clip_id"] for r in clip_summaries([clip_factory("a"), clip_factory("b")])] == ["a", "b"]
 
 
 def _standing(clip):

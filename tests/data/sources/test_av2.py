@@ -105,4 +105,5 @@ def test_the_map_beside_a_scenario_is_its_own_or_the_only_one(av2_copy):
         list(av2.read(pq_file))
     assert str(e.value.file) == str(pq_file)
     other.unlink()
-    assert len(av2.read_scenario(pq_file, renamed).map) == len(list(av2.read(pq_file))[0].map)
+    (via_read,) = av2.read(pq_file)
+    assert len(av2.read_scenario(pq_file, renamed).map) == len(via_read.map)

@@ -19,7 +19,6 @@ from typer.testing import CliRunner
 from rad2cli.data.sources import av2_sensor
 from rad2cli.errors import Rad2InputError
 
-
 DATA = shared_data()
 LOG_ID = "7fab2350-7eaf-3b7e-a39d-6937a4c1bede"
 PARKED = "400813eb-458d-45bc-ae11-7e9e50755bdb"  # a REGULAR_VEHICLE parked for the whole log
@@ -128,7 +127,7 @@ def test_log_replay_is_collision_free_and_on_pace():
 
 
 def test_track_that_leaves_and_reenters_keeps_one_row(log_copy):
-    import pyarrow.feather as feather
+    from pyarrow import feather
 
     ann = log_copy / "annotations.feather"
     df = feather.read_table(ann).to_pandas()
@@ -167,7 +166,7 @@ def _raises(path: Path, *needles) -> str:
 
 def _edit(path: Path, edit) -> None:
     import pyarrow as pa
-    import pyarrow.feather as feather
+    from pyarrow import feather
 
     feather.write_feather(pa.Table.from_pandas(edit(feather.read_table(path).to_pandas()), preserve_index=False),
                           path)
@@ -256,7 +255,7 @@ def test_short_log_and_bad_sizes(log_copy):
 
 
 def _table(path: Path):
-    import pyarrow.feather as feather
+    from pyarrow import feather
 
     return feather.read_table(path).to_pandas()
 

@@ -116,7 +116,7 @@ def test_av2_boundary_average_matches_stored_centreline():
     data = json.loads(next(folder.rglob("log_map_archive_*.json")).read_text())
     errs = []
     for lane in data["lane_segments"].values():
-        xy = lambda pts: (np.array([p["x"] for p in pts]), np.array([p["y"] for p in pts]))  # noqa: E731
+        xy = lambda pts: (np.array([p["x"] for p in pts]), np.array([p["y"] for p in pts]))
         cx, cy = common.lane_centre_from_boundaries(xy(lane["left_lane_boundary"]), xy(lane["right_lane_boundary"]))
         sx, sy = xy(lane["centerline"])
         q, p = np.stack([cx, cy], 1), np.stack([sx, sy], 1)
@@ -134,8 +134,8 @@ def _kw(**change) -> dict:
     fields = {"x": np.stack([5.0 * t, 5.0 * t + 20]), "y": np.zeros((2, T)), "yaw": np.zeros((2, T)),
               "vx": np.full((2, T), 5.0), "vy": np.zeros((2, T)), "length": np.full((2, T), 4.5),
               "width": np.full((2, T), 2.0)}
-    kw = dict(file="scenario_x.parquet", clip_id="s1", source="av2", ego_track_id="AV", track_ids=["AV", "b"],
-              kinds=["vehicle", "vehicle"], times=t, valid=np.ones((2, T), bool), fields=fields, map_elements=[])
+    kw = {"file": "scenario_x.parquet", "clip_id": "s1", "source": "av2", "ego_track_id": "AV", "track_ids": ["AV", "b"],
+              "kinds": ["vehicle", "vehicle"], "times": t, "valid": np.ones((2, T), bool), "fields": fields, "map_elements": []}
     return {**kw, **change}
 
 
@@ -165,11 +165,11 @@ def test_build_clip_zeroes_invalid_steps_wraps_yaw_and_adds_the_route():
 
 
 @pytest.mark.parametrize("change, match, field", [
-    (dict(track_ids=["AV", "AV"]), "found more than once", "track_id"),
-    (dict(ego_track_id="EGO"), "'EGO' not found", "track_id"),
-    (dict(times=np.arange(T) * 0.05), r"lasts 3\.0 s, shorter than 5 s", "timestep"),
-    (dict(times=np.r_[np.arange(T - 1) * 0.1, 0.0]), "not strictly increasing", "timestep"),
-    (dict(valid=np.r_[[np.zeros(T, bool)], [np.ones(T, bool)]]), "ego track has no valid steps", "valid"),
+    ({"track_ids": ["AV", "AV"]}, "found more than once", "track_id"),
+    ({"ego_track_id": "EGO"}, "'EGO' not found", "track_id"),
+    ({"times": np.arange(T) * 0.05}, r"lasts 3\.0 s, shorter than 5 s", "timestep"),
+    ({"times": np.r_[np.arange(T - 1) * 0.1, 0.0]}, "not strictly increasing", "timestep"),
+    ({"valid": np.r_[[np.zeros(T, bool)], [np.ones(T, bool)]]}, "ego track has no valid steps", "valid"),
 ])
 def test_build_clip_refusals_name_the_source_field(change, match, field):
     with pytest.raises(Rad2InputError, match=match) as e:

@@ -11,7 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from source_records import CAUTION, GO, STOP, need_sample, raises_one_line, scenarionet_with_lights
+from source_records import (
+    CAUTION,
+    GO,
+    STOP,
+    need_sample,
+    raises_one_line,
+    scenarionet_with_lights,
+)
 
 from rad2cli.data.clip import SIGNAL_STATES
 from rad2cli.data.sources import scenarionet

@@ -8,8 +8,17 @@ import json
 
 import numpy as np
 import pytest
-from source_records import (ARROW_GO, CAUTION, GO, STOP, need_sample, raises_one_line, scenario_record, tfrecord,
-                            womd_with_signals)
+from source_records import (
+    ARROW_GO,
+    CAUTION,
+    GO,
+    STOP,
+    need_sample,
+    raises_one_line,
+    scenario_record,
+    tfrecord,
+    womd_with_signals,
+)
 from typer.testing import CliRunner
 
 from rad2cli.data.sources import womd
@@ -48,7 +57,7 @@ def test_womd_synthetic_records_decode(tmp_path):
 
 
 def test_the_real_sample_counts_and_map():
-    w = list(womd.read(need_sample("womd", "womd")))[0]
+    (w,) = womd.read(need_sample("womd", "womd"))
     assert w.num_tracks == 257 and w.num_steps == 91 and w.ego_index == 256
     assert (w.kinds == "vehicle").sum() == 189 and (w.kinds == "pedestrian").sum() == 68
     assert not w.map_of_kind("drivable_area") and w.map_of_kind("road_edge")

@@ -7,7 +7,11 @@ from __future__ import annotations
 import numpy as np
 from synthetic_geometry import sat_overlap
 
-from rad2cli.data.sources.synthetic.boxes import boxes_overlap, ego_overlaps, pair_overlaps
+from rad2cli.data.sources.synthetic.boxes import (
+    boxes_overlap,
+    ego_overlaps,
+    pair_overlaps,
+)
 
 
 def test_sat_helper_known_answers():

@@ -8,8 +8,12 @@ import dataclasses
 import pytest
 
 from rad2cli.data.sources.synthetic import generate_clip
-from rad2cli.data.sources.synthetic.config import (EFFICIENCY_SCENARIOS, SAFETY_SCENARIOS, SCENARIOS,
-                                                   SyntheticConfig)
+from rad2cli.data.sources.synthetic.config import (
+    EFFICIENCY_SCENARIOS,
+    SAFETY_SCENARIOS,
+    SCENARIOS,
+    SyntheticConfig,
+)
 from rad2cli.errors import Rad2InputError
 
 
@@ -33,10 +37,10 @@ def test_defaults_are_the_documented_values_and_frozen():
 
 
 @pytest.mark.parametrize("kw, field", [
-    (dict(scenarios=()), "scenarios"), (dict(duration_range_s=(0.5, 10.0)), "duration_range_s"),
-    (dict(duration_range_s=(10.0, 121.0)), "duration_range_s"), (dict(dt_s=0.001), "dt_s"), (dict(dt_s=2.0), "dt_s"),
-    (dict(max_tracks=1), "max_tracks"), (dict(traffic_density=-0.1), "traffic_density"),
-    (dict(max_pedestrians=-1), "traffic_density"), (dict(max_attempts=0), "traffic_density"),
+    ({"scenarios": ()}, "scenarios"), ({"duration_range_s": (0.5, 10.0)}, "duration_range_s"),
+    ({"duration_range_s": (10.0, 121.0)}, "duration_range_s"), ({"dt_s": 0.001}, "dt_s"), ({"dt_s": 2.0}, "dt_s"),
+    ({"max_tracks": 1}, "max_tracks"), ({"traffic_density": -0.1}, "traffic_density"),
+    ({"max_pedestrians": -1}, "traffic_density"), ({"max_attempts": 0}, "traffic_density"),
 ])
 def test_each_bad_field_is_named(kw, field):
     with pytest.raises(Rad2InputError) as e:

@@ -57,9 +57,9 @@ def test_open_road_elements_and_crosswalks():
     assert (cw.s_m, cw.d_lo_m, cw.d_hi_m) == (80.0, pytest.approx(right), pytest.approx(left))
     m = next(e for e in lay.map if e.kind == "crosswalk")
     assert m.xs.size == 5 and (m.xs[0], m.ys[0]) == (m.xs[-1], m.ys[-1])  # a closed outline
-    x, y = road.to_world(np.array([78.5, 81.5]), np.array([right, left]))
-    assert {round(v, 6) for v in m.xs} == {round(v, 6) for v in (x[0], x[1], road.to_world(78.5, left)[0],
-                                                                   road.to_world(81.5, right)[0])}
+    cx, cy = road.to_world(np.array([78.5, 81.5, 81.5, 78.5]), np.array([right, right, left, left]))
+    np.testing.assert_allclose(m.xs[:4], cx)  # 3 m wide, edge to edge, centred at s = 80 m
+    np.testing.assert_allclose(m.ys[:4], cy)
     lane = next(e for e in lay.map if e.element_id.startswith("lane-0-0"))
     step = np.hypot(np.diff(lane.xs), np.diff(lane.ys))
     assert step[:-1] == pytest.approx(1.5) and lane.xs.size == 135  # 200 m every 1.5 m, and its end
@@ -70,8 +70,8 @@ def test_open_road_elements_and_crosswalks():
 
 
 def test_junctions_and_their_stop_lines():
-    kw = dict(length_m=300.0, junction_s_m=150.0, n_fwd=1, n_onc=1, lane_width_m=3.5, speed_limit_mps=13.9,
-              cross_lanes_per_dir=1, spacing_m=1.5)
+    kw = {"length_m": 300.0, "junction_s_m": 150.0, "n_fwd": 1, "n_onc": 1, "lane_width_m": 3.5, "speed_limit_mps": 13.9,
+              "cross_lanes_per_dir": 1, "spacing_m": 1.5}
     four = junction(np.random.default_rng(1), tee_side=0, **kw)
     tee = junction(np.random.default_rng(1), tee_side=1, **kw)
     assert four.kind == "four_way" and tee.kind == "t_junction" and four.junction_s_m == 150.0
@@ -102,5 +102,5 @@ def test_on_ramp_lane_exists_from_its_start_to_its_end():
     i = road.index
     assert d0[i(40.0)] == pytest.approx(road.lane_d[1, 0] - 3.5 - 14.0)  # 14 m out where it starts
     assert d0[i(150.0)] == pytest.approx(road.lane_d[1, 0] - 3.5)  # alongside once joined
-    assert road.left_ok[0, i(124.0)] == False and road.left_ok[0, i(126.0)] == True  # noqa: E712 - 5 m past the join
+    assert road.left_ok[0, i(124.0)] == False and road.left_ok[0, i(126.0)] == True
     assert not road.right_ok[1].any()  # nobody moves onto the ramp

@@ -8,7 +8,15 @@ import re
 
 import numpy as np
 import pytest
-from synthetic_geometry import SEED, accel, clip_boxes, ego_hits, point_polyline_distance, sample_clips, speed
+from synthetic_geometry import (
+    SEED,
+    accel,
+    clip_boxes,
+    ego_hits,
+    point_polyline_distance,
+    sample_clips,
+    speed,
+)
 
 from rad2cli.data.clip import MAP_KINDS, TRACK_KINDS
 

@@ -7,14 +7,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rad2cli.data.sources.synthetic.roads import (DS_M, anticipated_speed, curvature_profile, integrate_curve,
-                                                  make_road, neighbour_masks, straight_lanes)
+from rad2cli.data.sources.synthetic.roads import (
+    DS_M,
+    anticipated_speed,
+    curvature_profile,
+    integrate_curve,
+    make_road,
+    neighbour_masks,
+    straight_lanes,
+)
 
 
 def test_curvature_profile_ramps_holds_and_ramps_back():
     s, k = curvature_profile(100.0, [(10.0, 10.0, 20.0, 0.02)])
     assert s[0] == 0.0 and s[-1] == 100.0 and np.allclose(np.diff(s), DS_M)
-    at = lambda v: k[int(round(v / DS_M))]  # noqa: E731
+    at = lambda v: k[round(v / DS_M)]
     assert at(5.0) == 0.0 and at(15.0) == pytest.approx(0.01) and at(20.0) == pytest.approx(0.02)
     assert at(40.0) == pytest.approx(0.02) and at(45.0) == pytest.approx(0.01) and at(50.0) == 0.0 and at(90.0) == 0.0
     _, two = curvature_profile(100.0, [(0.0, 10.0, 0.0, 0.01), (50.0, 10.0, 0.0, -0.01)])
@@ -65,7 +72,7 @@ def test_anticipated_speed_brakes_ahead_of_a_curve():
     road = _straight(length=300.0, curves=[(150.0, 1.0, 100.0, 1 / 50.0)])  # an r = 50 m arc from 151 m
     a_lat, b = 2.0, 1.0
     fwd = anticipated_speed(road, +1, a_lat, b)
-    i = lambda s: int(round(s / DS_M))  # noqa: E731
+    i = lambda s: round(s / DS_M)
     assert fwd[i(200.0)] == pytest.approx(np.sqrt(a_lat * 50.0))  # 10 m/s in the curve
     # 50 m before it: the speed from which braking at b reaches 10 m/s at the curve (~√(100 + 2·1·51))
     assert fwd[i(100.0)] == pytest.approx(np.sqrt(100.0 + 2 * b * 51.0), rel=0.02)

@@ -9,10 +9,25 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from synthetic_geometry import (PER_FAMILY, accel, by_family, constant_velocity_ego, ego_hits, lane_frame,
-                                point_polyline_distance, sample_clips, speed, start_lane)
+from synthetic_geometry import (
+    PER_FAMILY,
+    accel,
+    by_family,
+    constant_velocity_ego,
+    ego_hits,
+    lane_frame,
+    point_polyline_distance,
+    sample_clips,
+    speed,
+    start_lane,
+)
 
-from rad2cli.data.sources.synthetic import SCENARIOS, generate, generate_clip, scenario_of
+from rad2cli.data.sources.synthetic import (
+    SCENARIOS,
+    generate,
+    generate_clip,
+    scenario_of,
+)
 from rad2cli.data.sources.synthetic.scenarios import BUILDERS
 from rad2cli.errors import Rad2InputError
 

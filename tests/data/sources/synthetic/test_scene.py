@@ -10,8 +10,18 @@ import pytest
 
 from rad2cli.data.sources.synthetic.config import SyntheticConfig
 from rad2cli.data.sources.synthetic.layouts import open_road
-from rad2cli.data.sources.synthetic.scene import VEHICLE_FIELDS, Scene, driver_params, ego_params
-from rad2cli.data.sources.synthetic.traffic import KIND_CYCLIST, KIND_PEDESTRIAN, KIND_PHANTOM, CutIn
+from rad2cli.data.sources.synthetic.scene import (
+    VEHICLE_FIELDS,
+    Scene,
+    driver_params,
+    ego_params,
+)
+from rad2cli.data.sources.synthetic.traffic import (
+    KIND_CYCLIST,
+    KIND_PEDESTRIAN,
+    KIND_PHANTOM,
+    CutIn,
+)
 
 
 def _scene(max_tracks=40, steps=101) -> Scene:
