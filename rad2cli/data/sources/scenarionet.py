@@ -100,18 +100,7 @@ def read_scenario(file: Path) -> Clip:
         times = np.arange(num_steps) * dt
     stack = {k: np.stack([r[k] for r in rows]) for k in rows[0]}
     valid = stack.pop("valid")
-    # Sizes can be NaN on steps the converter left unobserved; fall back to kind defaults.
-    for name, col in (("length", 0), ("width", 1)):
-        defaults = np.asarray([common.kind_and_size(common.SCENARIONET_TYPES, str(tracks[k].get("type")))[1][col]
-                               for k in tracks])[:, None]
-        bad = ~np.isfinite(stack[name]) | (stack[name] <= 0)
-        stack[name] = np.where(bad, defaults, stack[name])
-    # ScenarioNet's nuScenes converter stores the ego's length and width swapped
-    # (1.73 m long, 4.08 m wide); a vehicle is never wider than long, so swap such tracks.
-    is_vehicle = np.asarray([k == "vehicle" for k in kinds])
-    swapped = is_vehicle & (np.nanmedian(stack["length"], 1) < np.nanmedian(stack["width"], 1))
-    if swapped.any():
-        stack["length"][swapped], stack["width"][swapped] = stack["width"][swapped], stack["length"][swapped].copy()
+    _fix_sizes(stack, [str(tracks[k].get("type")) for k in tracks], kinds)
     elems = read_map(features, file, clip_id)
     return common.build_clip(
         file=file, clip_id=clip_id, source=SOURCE, ego_track_id=ego, track_ids=ids, kinds=kinds, times=times,
@@ -121,6 +110,27 @@ def read_scenario(file: Path) -> Clip:
                      "vx": "state.velocity", "vy": "state.velocity", "length": "state.length",
                      "width": "state.width", "time": "metadata.ts", "valid": "state.valid"},
     )
+
+
+def _fix_sizes(stack: dict[str, np.ndarray], types: list[str], kinds: list[str]) -> None:
+    """Fill unobserved sizes of ``stack``'s (N, T) length and width with the kind defaults of
+    each track's source ``types``, and undo a converter's swap of length and width, in place."""
+    # Sizes can be NaN on steps the converter left unobserved; fall back to kind defaults.
+    defaults, bad = {}, {}
+    for name, col in (("length", 0), ("width", 1)):
+        defaults[name] = np.asarray([common.kind_and_size(common.SCENARIONET_TYPES, t)[1][col]
+                                     for t in types])[:, None]
+        bad[name] = ~np.isfinite(stack[name]) | (stack[name] <= 0)
+        stack[name] = np.where(bad[name], defaults[name], stack[name])
+    # ScenarioNet's nuScenes converter stores the ego's length and width swapped
+    # (1.73 m long, 4.08 m wide); a vehicle is never wider than long, so swap such tracks.
+    is_vehicle = np.asarray([k == "vehicle" for k in kinds])
+    swapped = is_vehicle & (np.nanmedian(stack["length"], 1) < np.nanmedian(stack["width"], 1))
+    if swapped.any():
+        stack["length"][swapped], stack["width"][swapped] = stack["width"][swapped], stack["length"][swapped].copy()
+        # A default filled in above was not swapped by the converter: the size it stands for keeps its default.
+        for name, other in (("length", "width"), ("width", "length")):
+            stack[name] = np.where(swapped[:, None] & bad[other], defaults[name], stack[name])
 
 
 def read_map(features: Mapping, file: Path, clip_id: str) -> list[MapElement]:

@@ -75,10 +75,10 @@ def test_a_vehicle_wider_than_long_is_swapped_back(tmp_path):
     sc.pop("dynamic_map_states")
     st = sc["tracks"]["ego"]["state"]
     st["length"], st["width"] = np.full(60, 1.73), np.full(60, 4.08)  # as the nuScenes converter stores the ego
-    st["length"][3] = np.nan  # an unobserved size: the kind default
+    st["length"][3] = np.nan  # unobserved at step 3: its length (stored as width) is real, its width the default
     c = scenarionet.read_scenario(_write(tmp_path, sc))
     assert c.length[0, 10] == pytest.approx(4.08) and c.width[0, 10] == pytest.approx(1.73)
-    assert c.width[0, 3] == pytest.approx(4.5)  # the vehicle default length 4.5, then swapped with the rest
+    assert c.length[0, 3] == pytest.approx(4.08) and c.width[0, 3] == pytest.approx(2.0)  # the vehicle default width
 
 
 # --- traffic lights --------------------------------------------------------------------------
