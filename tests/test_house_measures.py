@@ -102,35 +102,7 @@ def _mirror(module: str) -> str:
 UNMIRRORED_CLI = frozenset()
 
 # data/ and data/sources/;
-UNMIRRORED_DATA = frozenset({
-    "data/clip.py",
-    "data/dataset.py",
-    "data/layout.py",
-    "data/objectives.py",
-    "data/parquet_io.py",
-    "data/refs.py",
-    "data/schema.py",
-    "data/signals.py",
-    "data/sources/av2.py",
-    "data/sources/av2_map.py",
-    "data/sources/av2_sensor.py",
-    "data/sources/common.py",
-    "data/sources/scenarionet.py",
-    "data/sources/synthetic/boxes.py",
-    "data/sources/synthetic/config.py",
-    "data/sources/synthetic/layouts.py",
-    "data/sources/synthetic/realise.py",
-    "data/sources/synthetic/roads.py",
-    "data/sources/synthetic/scenarios.py",
-    "data/sources/synthetic/scene.py",
-    "data/sources/synthetic/traffic.py",
-    "data/sources/womd.py",
-    "data/sources/womd_proto.py",
-    "data/staging.py",
-    "data/summary.py",
-    "data/verify.py",
-    "data/write.py",
-})
+UNMIRRORED_DATA = frozenset()
 
 # sim/ and models/.
 UNMIRRORED_SIM = frozenset()
