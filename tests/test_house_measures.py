@@ -98,25 +98,18 @@ def _mirror(module: str) -> str:
     return str(PurePosixPath("tests") / p.parent / f"test_{p.name}")
 
 
-# Modules without a mirror file yet (issue 32), in three blocks so they shrink independently: cli, rl, tracking, viz and the rest;
-UNMIRRORED_CLI = frozenset()
-
-# data/ and data/sources/;
-UNMIRRORED_DATA = frozenset()
-
-# sim/ and models/.
-UNMIRRORED_SIM = frozenset()
-
-
 def test_every_module_has_a_mirror_test_file():
-    """``rad2cli/X/Y.py`` is tested in ``tests/X/test_Y.py``; the lists above only shrink."""
+    """``rad2cli/X/Y.py`` is tested in ``tests/X/test_Y.py`` (issue 32)."""
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
     modules = sorted(str(p.relative_to(root / "rad2cli")) for p in (root / "rad2cli").rglob("*.py")
                      if p.name != "__init__.py")
-    pending = UNMIRRORED_CLI | UNMIRRORED_DATA | UNMIRRORED_SIM
-    missing = [m for m in modules if not (root / _mirror(m)).exists() and m not in pending]
+    assert len(modules) > 100
+    missing = [m for m in modules if not (root / _mirror(m)).exists()]
     assert missing == [], f"add a mirror test file for each: {missing}"
-    stale = sorted(m for m in pending if m not in modules or (root / _mirror(m)).exists())
-    assert stale == [], f"mirrored or gone, drop from the UNMIRRORED lists: {stale}"
+
+
+def test_mirror_path():
+    assert _mirror("errors.py") == "tests/test_errors.py"
+    assert _mirror("data/sources/synthetic/roads.py") == "tests/data/sources/synthetic/test_roads.py"
