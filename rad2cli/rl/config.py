@@ -221,8 +221,10 @@ class RLConfig:
             bad("dual_clip must be above 1 (or none)", "dual_clip")
         if self.pg_max_age is not None and self.pg_max_age < 0:
             bad("pg_max_age must be at least 0 (or none)", "pg_max_age")
-        if not 0 < self.rho_compress < 1 or not self.rho_extend > 1:
+        if not 0 < self.rho_compress < 1:
             bad("need 0 < rho_compress < 1 < rho_extend", "rho_compress")
+        if not self.rho_extend > 1:
+            bad("need 0 < rho_compress < 1 < rho_extend", "rho_extend")
         if self.reward_mix not in ("sum", "objective"):
             bad("reward_mix must be sum or objective", "reward_mix")
         if self.explore not in ("softmax", "softmax-z"):
@@ -248,5 +250,7 @@ class RLConfig:
             bad("grad_terms_every must be at least 0", "grad_terms_every")
         if self.clips_per_task < 1:
             bad("clips_per_task must be at least 1", "clips_per_task")
-        if self.buffer_batches < 1 or self.eval_every < 1:
-            bad("buffer_batches and eval_every must be at least 1", "buffer_batches")
+        if self.buffer_batches < 1:
+            bad("buffer_batches must be at least 1", "buffer_batches")
+        if self.eval_every < 1:
+            bad("eval_every must be at least 1", "eval_every")

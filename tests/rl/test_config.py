@@ -54,7 +54,7 @@ def test_minutes_alone_is_a_budget():
     ({"dual_clip": 1.0}, "dual_clip"),
     ({"pg_max_age": -1}, "pg_max_age"),
     ({"rho_compress": 1.0}, "rho_compress"),
-    ({"rho_extend": 1.0}, "rho_compress"),
+    ({"rho_extend": 1.0}, "rho_extend"),
     ({"reward_mix": "max"}, "reward_mix"),
     ({"explore": "greedy"}, "explore"),
     ({"temperature": 0.0}, "temperature"),
@@ -68,7 +68,7 @@ def test_minutes_alone_is_a_budget():
     ({"grad_terms_every": -1}, "grad_terms_every"),
     ({"clips_per_task": 0}, "clips_per_task"),
     ({"buffer_batches": 0}, "buffer_batches"),
-    ({"eval_every": 0}, "buffer_batches"),
+    ({"eval_every": 0}, "eval_every"),
 ])
 def test_a_bad_value_names_its_field(kw, field):
     with pytest.raises(Rad2InputError) as e:
