@@ -29,6 +29,8 @@ def test_pyarrow_refuses_a_bit_flipped_inside_a_data_page(tmp_path):
         pq.read_table(p, page_checksum_verification=True)
     with pytest.raises(Rad2InputError, match=r"page checksum mismatch .*a\.parquet"):
         read_table(p)
+    flip_bit(old, chunk_middle(old, "x"))  # the same flip in a file without checksums: nothing to verify
+    assert not read_table(old).equals(t)
 
 
 def test_truncated_and_missing_files(tmp_path):
@@ -51,16 +53,3 @@ def test_parquet_error_tells_checksums_from_other_damage():
     other = parquet_error(ValueError(""), "f.parquet", "map table")
     assert other.message == "corrupt map table: ValueError" and other.field is None
 
-
-def test_written_files_carry_page_checksums(tmp_path):
-    """The writer sets the flag: a flipped page of a file we wrote fails; the same flip in
-    a file written without it reads back a changed value."""
-    t = pa.table({"x": np.arange(4096, dtype=np.float64)})
-    ours, plain = tmp_path / "ours.parquet", tmp_path / "plain.parquet"
-    write_table(t, ours, compression="none", use_dictionary=False)
-    pq.write_table(t, plain, compression="none", use_dictionary=False)
-    for p in (ours, plain):
-        flip_bit(p, chunk_middle(p, "x"))
-    assert not read_table(plain).equals(t)
-    with pytest.raises(Rad2InputError, match="page checksum mismatch"):
-        read_table(ours)
