@@ -67,6 +67,27 @@ def base_run(rad2_home):
     return run.id
 
 
+@pytest.fixture
+def stand_in(monkeypatch):
+    """``stand_in("pkg.mod.fn", fake)``: ``fake`` replaces ``fn`` for one test, and each call is
+    first bound to the real ``fn``'s signature, so a CLI test's stand-in recipe refuses (a
+    TypeError, exit 1) any call the real recipe would refuse: a renamed or missing argument."""
+    import importlib
+    import inspect
+
+    def use(target: str, fake):
+        module, name = target.rsplit(".", 1)
+        signature = inspect.signature(getattr(importlib.import_module(module), name))
+
+        def checked(*args, **kwargs):
+            signature.bind(*args, **kwargs)
+            return fake(*args, **kwargs)
+
+        monkeypatch.setattr(target, checked)
+
+    return use
+
+
 @pytest.fixture(scope="module")
 def ray_session():
     """A local Ray instance with 2 CPUs for one test module (skipped, with the reason, when

@@ -17,7 +17,7 @@ runner = CliRunner()
 
 
 @pytest.fixture
-def calls(monkeypatch):
+def calls(stand_in):
     seen = []
 
     def fake(dataset, generator, cfg, **kw):
@@ -25,7 +25,7 @@ def calls(monkeypatch):
         ds = SimpleNamespace(ref="tiny-curated@v1", subsets={"safety/train": [], "safety/eval": []})
         return "cur-1", ds, None, pd.DataFrame({"objective": ["safety"], "clips": [2]})
 
-    monkeypatch.setattr("rad2cli.recipes.curate.curate", fake)
+    stand_in("rad2cli.recipes.curate.curate", fake)
     return seen
 
 

@@ -48,7 +48,7 @@ def test_show_prints_counts_mix_and_one_row_per_clip(home, monkeypatch):
     assert "syn-3-00000" not in res.stdout  # clip rows only with --clips
 
 
-def test_merge_hands_over_refs_and_name(monkeypatch):
+def test_merge_hands_over_refs_and_name(stand_in):
     seen = []
 
     class DS(SimpleNamespace):
@@ -59,18 +59,18 @@ def test_merge_hands_over_refs_and_name(monkeypatch):
         seen.append((refs, name))
         return DS(ref="m@v1", path=Path("/d/m"), manifest={"parents": ["a@1", "b@2"], "merge": {"renamed_clips": 2}}), "mg-1"
 
-    monkeypatch.setattr("rad2cli.recipes.ingest.merge_datasets", fake)
+    stand_in("rad2cli.recipes.ingest.merge_datasets", fake)
     res = runner.invoke(app, ["datasets", "merge", "a", "b:safety/eval", "--name", "m"])
     assert res.exit_code == 0, res.output
     assert seen == [(["a", "b:safety/eval"], "m")]
     assert "dataset m@v1: 7 clips from 2 parents (2 clip ids namespaced) at /d/m  (run mg-1)" in res.stdout
 
 
-def test_verify_intact_and_a_failure(monkeypatch):
+def test_verify_intact_and_a_failure(stand_in):
     checks = [FileCheck("t@v1", "clips.parquet", "intact", "bytes", 0.01),
               FileCheck("t@v1", "map.parquet", "intact", "bytes", 0.02)]
     seen = []
-    monkeypatch.setattr("rad2cli.data.verify.verify_datasets", lambda ref, deep: seen.append((ref, deep)) or checks)
+    stand_in("rad2cli.data.verify.verify_datasets", lambda ref, deep: seen.append((ref, deep)) or checks)
     res = runner.invoke(app, ["datasets", "verify", "t", "--deep"])
     assert res.exit_code == 0 and seen == [("t", True)], res.output
     assert "2 files in 1 version(s) intact" in res.stdout

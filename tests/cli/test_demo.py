@@ -15,7 +15,7 @@ runner = CliRunner()
 
 
 @pytest.fixture
-def calls(monkeypatch):
+def calls(stand_in):
     seen = []
 
     def fake(cfg, **kw):
@@ -23,7 +23,7 @@ def calls(monkeypatch):
         t = pd.DataFrame({"planner": ["generator"], "clips": ["all"], "CR": [0.25]})
         return {"open_loop": t, "closed_loop": t, "dataset": "demo@v1", "pretrain": "pre-1", "eval": "ev-1"}
 
-    monkeypatch.setattr("rad2cli.recipes.demo.run_demo", fake)
+    stand_in("rad2cli.recipes.demo.run_demo", fake)
     return seen
 
 

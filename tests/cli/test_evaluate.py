@@ -14,7 +14,7 @@ runner = CliRunner()
 
 
 @pytest.fixture
-def calls(monkeypatch):
+def calls(stand_in):
     seen = []
 
     def fake(run, datasets, **kw):
@@ -22,7 +22,7 @@ def calls(monkeypatch):
         table = pd.DataFrame({"planner": ["generator"], "clips": ["all"], "CR": [0.25]})
         return "eval-1", table, table.assign(CR=0.5)
 
-    monkeypatch.setattr("rad2cli.recipes.evaluate.evaluate", fake)
+    stand_in("rad2cli.recipes.evaluate.evaluate", fake)
     return seen
 
 

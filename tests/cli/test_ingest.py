@@ -25,18 +25,18 @@ def _ds(name, n=3):
 
 
 @pytest.fixture
-def calls(monkeypatch):
+def calls(stand_in):
     seen = []
-    monkeypatch.setattr("rad2cli.recipes.ingest.ingest_synthetic",
+    stand_in("rad2cli.recipes.ingest.ingest_synthetic",
                         lambda name, clips, seed, **kw: seen.append(("synthetic", name, clips, seed, kw)) or (_ds(name), "ing-1"))
-    monkeypatch.setattr("rad2cli.recipes.ingest.ingest_path",
+    stand_in("rad2cli.recipes.ingest.ingest_path",
                         lambda source, path, name, **kw: seen.append((source, path, name, kw)) or (_ds(name), "ing-2"))
 
     def auto(paths, name, **kw):
         seen.append(("auto", paths, name, kw))
         parts = [(_ds(f"{name}-{p.name}"), f"ing-{i}") for i, p in enumerate(paths)]
         return parts, (_ds(name, 6), "merge-1") if name and len(paths) > 1 else None
-    monkeypatch.setattr("rad2cli.recipes.ingest.ingest_auto", auto)
+    stand_in("rad2cli.recipes.ingest.ingest_auto", auto)
     return seen
 
 

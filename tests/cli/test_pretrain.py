@@ -14,14 +14,14 @@ runner = CliRunner()
 
 
 @pytest.fixture
-def calls(monkeypatch):
+def calls(stand_in):
     seen = []
 
     def fake(dataset, cfg, **kw):
         seen.append((dataset, cfg, kw))
         return "pre-1"
 
-    monkeypatch.setattr("rad2cli.recipes.pretrain.pretrain", fake)
+    stand_in("rad2cli.recipes.pretrain.pretrain", fake)
     return seen
 
 

@@ -16,14 +16,14 @@ runner = CliRunner()
 
 
 @pytest.fixture
-def calls(monkeypatch):
+def calls(stand_in):
     seen = []
 
     def fake(dataset, generator, cfg, **kw):
         seen.append((dataset, generator, cfg, kw))
         return "rl-1", None, pd.DataFrame({"method": ["RAD-2"], "safety CR": [0.25]})
 
-    monkeypatch.setattr("rad2cli.rl.train.train_rl", fake)
+    stand_in("rad2cli.rl.train.train_rl", fake)
     return seen
 
 

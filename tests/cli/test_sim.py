@@ -14,14 +14,14 @@ runner = CliRunner()
 
 
 @pytest.fixture
-def calls(monkeypatch):
+def calls(stand_in):
     seen = []
 
     def fake(dataset, cfg, **kw):
         seen.append((dataset, cfg, kw))
         return "sim-run-1", pd.DataFrame({"planner": ["pdm"], "clips": ["all"], "CR": [0.125]}), None
 
-    monkeypatch.setattr("rad2cli.recipes.simulate.simulate", fake)
+    stand_in("rad2cli.recipes.simulate.simulate", fake)
     return seen
 
 
