@@ -41,7 +41,7 @@ def rl_run(rad2_home) -> Path:
 
 
 @pytest.fixture
-def shown(monkeypatch):
+def shown(stand_in):
     """Stand in for the viewer: note what it would show (read before the temp folder goes)."""
     seen = {}
 
@@ -50,7 +50,7 @@ def shown(monkeypatch):
         seen["views"] = blueprint_views(Path(rrd))
         return 0
 
-    monkeypatch.setattr("rad2cli.viz.viewer.open_viewer", fake)
+    stand_in("rad2cli.viz.viewer.open_viewer", fake)
     return seen
 
 
@@ -100,7 +100,7 @@ def test_screenshot_of_rl_training_panels(rl_run, tmp_path):
     assert out.stat().st_size > 10_000
 
 
-def test_a_run_shows_its_recording_and_clip_cuts_one_clip_out(rad2_home, monkeypatch):
+def test_a_run_shows_its_recording_and_clip_cuts_one_clip_out(rad2_home, stand_in):
     from rad2cli.viz.select import clip_keys
 
     run = make_run(rad2_home, "sim-1", "sim run")
@@ -108,8 +108,8 @@ def test_a_run_shows_its_recording_and_clip_cuts_one_clip_out(rad2_home, monkeyp
         for clip_id in ("ca", "cb"):
             log_rollout(rec, small_trace(clip_id))
     seen = []
-    monkeypatch.setattr("rad2cli.viz.viewer.open_viewer",
-                        lambda rrd, **kw: seen.append((Path(rrd), clip_keys(Path(rrd)), kw)) or 0)
+    stand_in("rad2cli.viz.viewer.open_viewer",
+             lambda rrd, **kw: seen.append((Path(rrd), clip_keys(Path(rrd)), kw)) or 0)
     res = rad2("view", "sim-1")
     assert res.exit_code == 0, res.output
     assert seen[-1][:2] == (run / "recording.rrd", ["ca", "cb"])
