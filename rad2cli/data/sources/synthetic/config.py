@@ -59,6 +59,6 @@ class SyntheticConfig:
             raise Rad2InputError(f"dt {self.dt_s} s outside [0.01, 1]", field="dt_s")
         if self.max_tracks < 2:
             raise Rad2InputError("max_tracks must be at least 2 (ego and one agent)", field="max_tracks")
-        if self.traffic_density < 0 or self.max_pedestrians < 0 or self.max_attempts < 1:
-            raise Rad2InputError("traffic_density, max_pedestrians must be >= 0 and max_attempts >= 1",
-                                 field="traffic_density")
+        for name, low in (("traffic_density", 0), ("max_pedestrians", 0), ("max_attempts", 1)):
+            if getattr(self, name) < low:
+                raise Rad2InputError(f"{name} must be >= {low}", field=name)

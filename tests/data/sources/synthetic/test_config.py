@@ -40,7 +40,7 @@ def test_defaults_are_the_documented_values_and_frozen():
     ({"scenarios": ()}, "scenarios"), ({"duration_range_s": (0.5, 10.0)}, "duration_range_s"),
     ({"duration_range_s": (10.0, 121.0)}, "duration_range_s"), ({"dt_s": 0.001}, "dt_s"), ({"dt_s": 2.0}, "dt_s"),
     ({"max_tracks": 1}, "max_tracks"), ({"traffic_density": -0.1}, "traffic_density"),
-    ({"max_pedestrians": -1}, "traffic_density"), ({"max_attempts": 0}, "traffic_density"),
+    ({"max_pedestrians": -1}, "max_pedestrians"), ({"max_attempts": 0}, "max_attempts"),
 ])
 def test_each_bad_field_is_named(kw, field):
     with pytest.raises(Rad2InputError) as e:
