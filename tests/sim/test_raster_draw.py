@@ -15,7 +15,7 @@ CFG = BEVConfig()
 
 def test_culling_skips_most_of_the_map(town):
     """White box: what the batch hands OpenCV is much less than the whole map, so the
-    pixel equality above is tested with culling at work."""
+    pixel equality of tests/sim/test_raster.py is tested with culling at work."""
     rng = np.random.default_rng(1)
     s, t, poses = random_samples(town, rng, 6)
     cms = [prepare_clip(town, int(i), CFG) for i in s]
