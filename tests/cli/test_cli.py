@@ -8,22 +8,9 @@ import sys
 import time
 
 import pytest
-from typer.testing import CliRunner
+from cli_run import err_line, rad2
 
-from rad2cli.cli.main import app
 from rad2cli.tracking.runs import read_metrics
-
-runner = CliRunner()
-
-
-def rad2(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-def _err_line(res) -> str:
-    lines = [l for l in res.stderr.splitlines() if l.strip()]
-    assert len(lines) == 1, res.stderr
-    return lines[0]
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +100,7 @@ def test_bad_input_one_line_exit_2(home, dataset, args, needle):
     before = sorted(p.name for p in (home / "runs").iterdir())
     res = rad2(*args)
     assert res.exit_code == 2, res.output
-    assert needle in _err_line(res)
+    assert needle in err_line(res)
     assert sorted(p.name for p in (home / "runs").iterdir()) == before  # no run left behind
 
 
@@ -122,15 +109,15 @@ def test_bad_checkpoint_and_sampling_args(home, dataset):
     if not pre:
         pytest.skip("needs the pretrain run of test_sim_pretrain_eval_view")
     res = rad2("eval", pre[0].name, "-M", 0)
-    assert res.exit_code == 2 and "num_candidates" in _err_line(res)
+    assert res.exit_code == 2 and "num_candidates" in err_line(res)
     res = rad2("eval", pre[0].name, "-K", 1000)
-    assert res.exit_code == 2 and "num_steps" in _err_line(res)
+    assert res.exit_code == 2 and "num_steps" in err_line(res)
     ck = pre[0] / "checkpoints" / "best.safetensors"
     data = ck.read_bytes()
     ck.write_bytes(data[: len(data) // 3])
     try:
         res = rad2("eval", pre[0].name, "--clips", 1)
-        assert res.exit_code == 2 and "best.safetensors" in _err_line(res)
+        assert res.exit_code == 2 and "best.safetensors" in err_line(res)
     finally:
         ck.write_bytes(data)
 
@@ -142,7 +129,7 @@ def test_corrupt_dataset_is_refused(home, dataset):
     p.write_bytes(data[:100])
     try:
         res = rad2("sim", "run", "--dataset", "tiny", "--clips", 1)
-        assert res.exit_code == 2 and "map.parquet" in _err_line(res)
+        assert res.exit_code == 2 and "map.parquet" in err_line(res)
     finally:
         p.write_bytes(data)
 
@@ -151,7 +138,7 @@ def test_view_screenshot_of_dataset_clip(home, dataset, tmp_path):
     out = tmp_path / "clip.png"
     res = rad2("view", dataset, "--clip", "syn-3-00000", "--screenshot", out)
     if res.exit_code == 2:
-        assert "mesa-vulkan-drivers" in _err_line(res)
+        assert "mesa-vulkan-drivers" in err_line(res)
     else:
         assert res.exit_code == 0, res.output
         assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -9,22 +9,9 @@ import json
 import pandas as pd
 import pytest
 from fake_runs import chain, make_run
-from typer.testing import CliRunner
+from cli_run import err_line, rad2
 
-from rad2cli.cli.main import app
 from rad2cli.tracking.runs import start_run
-
-runner = CliRunner()
-
-
-def rad2(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-def _err_line(res) -> str:
-    lines = [l for l in res.stderr.splitlines() if l.strip()]
-    assert len(lines) == 1, res.stderr
-    return lines[0]
 
 
 @pytest.fixture
@@ -69,7 +56,7 @@ def test_query(home):
     res = rad2("runs", "query", "select status, count(*) as n from runs group by status order by status")
     assert res.exit_code == 0 and "interrupted" in res.stdout and "3 row(s)" in res.stdout
     res = rad2("runs", "query", "select * from nowhere")
-    assert res.exit_code == 2 and "nowhere" in _err_line(res)
+    assert res.exit_code == 2 and "nowhere" in err_line(res)
 
 
 def test_lineage(home):
@@ -81,7 +68,7 @@ def test_lineage(home):
     res = rad2("runs", "lineage", "demo", "--format", "dot")
     assert res.exit_code == 0 and res.stdout.startswith("digraph") and r["lone"] in res.stdout
     res = rad2("runs", "lineage", "nothing-here")
-    assert res.exit_code == 2 and "unknown run or dataset" in _err_line(res)
+    assert res.exit_code == 2 and "unknown run or dataset" in err_line(res)
 
 
 def test_gc_dry_run_then_yes(home):
@@ -98,7 +85,7 @@ def test_gc_dry_run_then_yes(home):
     assert "nothing to delete" in res.stdout
     for args, needle in [(["--status", "running"], "never deletes running"), (["--older-than", "soon"], "invalid age")]:
         res = rad2("runs", "gc", *args)
-        assert res.exit_code == 2 and needle in _err_line(res)
+        assert res.exit_code == 2 and needle in err_line(res)
 
 
 def test_tag_and_ls_filter(home):
@@ -112,7 +99,7 @@ def test_tag_and_ls_filter(home):
     assert "tags: keep=yes stage=rl" in res.stdout and "first try" in res.stdout
     for args, needle in [(["m1"], "nothing to do"), (["m1", "novalue"], "needs a value"), (["m1", "a b=1"], "invalid tag")]:
         res = rad2("runs", "tag", *args)
-        assert res.exit_code == 2 and needle in _err_line(res)
+        assert res.exit_code == 2 and needle in err_line(res)
 
 
 def test_plot(home, tmp_path):
@@ -124,7 +111,7 @@ def test_plot(home, tmp_path):
     res = rad2("runs", "plot", "m1", "m2", "--metric", "train/loss", "--out", out)
     assert res.exit_code == 0 and out.read_bytes()[:4] == b"\x89PNG"
     res = rad2("runs", "plot", "m1", "--metric", "nope")
-    assert res.exit_code == 2 and "no run has metric" in _err_line(res)
+    assert res.exit_code == 2 and "no run has metric" in err_line(res)
 
 
 def test_show_reads_metrics_of_a_live_run(home):
@@ -142,4 +129,4 @@ def test_show_reads_metrics_of_a_live_run(home):
 def test_bad_input_is_one_line(home, args):
     res = rad2("runs", *args)
     assert res.exit_code == 2, res.output
-    _err_line(res)
+    err_line(res)

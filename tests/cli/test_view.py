@@ -9,23 +9,10 @@ import pytest
 from blueprints import RL_METRICS, blueprint_views
 from fake_runs import make_run
 from tiny_scenes import small_trace
-from typer.testing import CliRunner
+from cli_run import err_line, rad2
 
-from rad2cli.cli.main import app
 from rad2cli.viz.recording import Recorder
 from rad2cli.viz.scene import log_rollout
-
-runner = CliRunner()
-
-
-def rad2(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-def _err_line(res) -> str:
-    lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, res.stderr
-    return lines[0]
 
 
 @pytest.fixture
@@ -87,14 +74,14 @@ def test_bad_requests_are_one_line_exit_2(rl_run, rad2_home, shown, args, needle
     make_run(rad2_home, "pre-1", "pretrain")
     res = rad2(*args)
     assert res.exit_code == 2, res.output
-    assert needle in _err_line(res)
+    assert needle in err_line(res)
 
 
 def test_screenshot_of_rl_training_panels(rl_run, tmp_path):
     out = tmp_path / "rl.png"
     res = rad2("view", "rl-1", "--screenshot", out)
     if res.exit_code == 2 and "mesa-vulkan-drivers" in res.stderr:
-        pytest.skip(f"no software Vulkan renderer for the headless viewer: {_err_line(res)}")
+        pytest.skip(f"no software Vulkan renderer for the headless viewer: {err_line(res)}")
     assert res.exit_code == 0, res.output
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert out.stat().st_size > 10_000
@@ -123,7 +110,7 @@ def test_a_run_shows_its_recording_and_clip_cuts_one_clip_out(rad2_home, stand_i
 def test_a_run_without_a_recording_and_an_unknown_target(rad2_home, shown):
     make_run(rad2_home, "pre-1", "pretrain")
     res = rad2("view", "pre-1")
-    assert res.exit_code == 2 and "run has no recording" in _err_line(res) and "recording.rrd" in _err_line(res)
+    assert res.exit_code == 2 and "run has no recording" in err_line(res) and "recording.rrd" in err_line(res)
     res = rad2("view", "nothing-here")
-    assert res.exit_code == 2 and "nothing-here" in _err_line(res)
+    assert res.exit_code == 2 and "nothing-here" in err_line(res)
     assert "rrd" not in shown  # the viewer never opened

@@ -6,18 +6,12 @@ from __future__ import annotations
 
 import pandas as pd
 import pytest
-from typer.testing import CliRunner
+from cli_run import rad2
 
-from rad2cli.cli.main import app
 
-runner = CliRunner()
 TINY = ["--group-size", 2, "-M", 4, "-K", 1, "--clips-per-batch", 2, "--val-clips", 1, "--eval-every", 2,
         "--disc-steps", 1, "--no-baselines", "--filter-std", 0, "--scorer-steps", 3, "--scorer-clips", 2]
 EVAL = ["-M", 4, "-K", 1, "--baseline", "constant_velocity", "--record", 1]
-
-
-def rad2(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 def _last(home, kind: str) -> str:
