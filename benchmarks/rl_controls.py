@@ -138,6 +138,14 @@ def summarise(runs: list[str]) -> tuple[dict, pd.DataFrame]:
     return out, pd.concat(rolls, ignore_index=True)
 
 
+def baseline_safety_cr(base: pd.DataFrame) -> dict:
+    """Safety CR on safety/eval of each baseline in ``base`` (the runs that evaluated them),
+    mean ± std over the seeds: the rate the variants' "safety CR" is comparable with."""
+    r = base[(base.group == "safety") & ~base.planner.str.startswith("rad2")]
+    per_seed = r.groupby(["planner", "seed"]).collided.mean().groupby("planner")
+    return {k: {"mean": round(float(v.mean()), 4), "std": round(float(v.std(ddof=0)), 4)} for k, v in per_seed}
+
+
 def paired(rolls: dict[str, pd.DataFrame], pairs, base: pd.DataFrame, group: str = "safety") -> dict:
     """Paired collisions (McNemar) on ``group``'s eval clips of each variant pair in
     ``pairs`` present in ``rolls`` (variant → rollouts of its runs, ``summarise``), and of
@@ -176,9 +184,7 @@ def main() -> None:
     pairs = paired(rolls, PAIRS, base)
     out["paired_safety_collisions"] = pairs
     out["paired_efficiency_collisions"] = paired(rolls, PAIRS, base, "efficiency")
-    heads = base.groupby("planner").collided.mean()
-    out["baselines_collision_rate_all_eval"] = {k: round(float(v), 4) for k, v in heads.items()
-                                                if not k.startswith("rad2")}
+    out["baselines_safety_cr"] = baseline_safety_cr(base)
     out["seconds"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(out, indent=1))
 
