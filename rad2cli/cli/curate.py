@@ -29,9 +29,9 @@ def curate_cmd(
     rho_min: Optional[float] = typer.Option(None, "--rho-min", help="Efficiency: mean progress ratio under this (lagging; default 0.95)."),
     rho_max: Optional[float] = typer.Option(None, "--rho-max", help="Efficiency: mean progress ratio over this (rushing; default 1.10)."),
     objective: Optional[str] = typer.Option(None, "--objective",
-                                            help="How a clip's objective is decided: outcome (its rollouts; the default) or "
-                                                 "category (its scenario family or, for real logs, the logged expert's min "
-                                                 "TTC; then the outcome filter: the paper's order)."),
+                                            help="How a clip's objective is decided: category (the default and the paper's "
+                                                 "order: its scenario family or, for real logs, the logged expert's min TTC; "
+                                                 "then the outcome filter) or outcome (its rollouts alone)."),
     category_ttc: Optional[float] = typer.Option(None, "--category-ttc",
                                                  help="--objective category, a clip of no family: safety under this expert "
                                                       "min TTC (s; default 3.0)."),

@@ -61,9 +61,10 @@ class ScreenConfig:
     """Below this mean progress ratio a risk-free clip counts as efficiency (lagging)."""
     rho_max: float = 1.10
     """Above this mean progress ratio a risk-free clip counts as efficiency (rushing)."""
-    objective: str = "outcome"
-    """How a kept clip's objective is decided: "outcome" (from its rollouts alone) or
-    "category" (from the clip's category, then the outcome filter; module docstring)."""
+    objective: str = "category"
+    """How a kept clip's objective is decided: "category" (the paper's order: the clip's
+    category, then the outcome filter; module docstring) or "outcome" (from its rollouts
+    alone: any collision makes a clip safety)."""
     category_ttc_s: float = 3.0
     """``objective="category"``, a clip of no scenario family (real logs): safety when the
     logged expert's minimum TTC under log replay is under this (s; 3.0 = T_max: any

@@ -29,7 +29,7 @@ def test_screening_rule_on_a_hand_made_table():
                collision_share=[0.5, 0.25, 0.0, 0.0, 0.0, 0.0, 0.1],
                min_ttc=[0.0, 0.0, 0.8, 2.5, 2.5, 2.5, 0.0],
                rho_mean=[1.0, 1.0, 1.0, 0.5, 1.3, 1.0, 0.5])
-    out = screen(s, ScreenConfig(std_threshold=0.05, ttc_margin_s=1.0, rho_min=0.95, rho_max=1.10))
+    out = screen(s, ScreenConfig(std_threshold=0.05, ttc_margin_s=1.0, rho_min=0.95, rho_max=1.10, objective="outcome"))
     # c0 uniform; c1 collides; c2 under the TTC margin; c3 lags; c4 rushes; c5 on pace; c6 both → safety
     assert list(out.objective) == ["", "safety", "safety", "efficiency", "efficiency", "", "safety"]
     assert list(out.drop_reason) == ["uniform", "", "", "", "", "on pace", ""]
@@ -54,7 +54,8 @@ def test_category_objective_decides_first_then_filters_by_outcome():
     # c2 an efficiency family that collides (outcome: safety) on pace → dropped; c3 lags → efficiency
     assert list(out.objective) == ["", "safety", "", "efficiency", "", ""]
     assert list(out.drop_reason) == ["no risk", "", "on pace", "", "on pace", "uniform"]
-    assert list(screen(s, ScreenConfig()).objective) == ["efficiency", "safety", "safety", "efficiency", "", ""]
+    assert list(screen(s, ScreenConfig(objective="outcome")).objective) == ["efficiency", "safety", "safety", "efficiency", "", ""]
+    assert ScreenConfig().objective == "category"  # the paper's order is the default
     with pytest.raises(Exception, match="objective"):
         ScreenConfig(objective="vibes")
 
@@ -74,7 +75,7 @@ def test_statistics_from_rollouts():
 def test_split_is_disjoint_seeded_and_order_free():
     n = 40
     s = screen(_stats(collision_share=[0.5] * 25 + [0.0] * 15, rho_mean=[1.0] * 25 + [0.5] * 15,
-                      reward_std=[0.5] * n), ScreenConfig())
+                      reward_std=[0.5] * n), ScreenConfig(objective="outcome"))
     a = split(s, eval_clips=8, seed=1)
     subs = subsets_of(a)
     assert {k: len(v) for k, v in subs.items()} == {"safety/train": 17, "safety/eval": 8,
