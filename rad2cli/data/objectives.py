@@ -1,9 +1,10 @@
 """The paper's two objectives and how a clip's scenario family leans toward one.
 
 RL and curation split clips into *safety* (collision risk) and *efficiency* (sub-optimal
-progress) subsets. Curation decides a clip's objective from its rollouts; before that,
-only a source's scenario tag hints at it: the synthetic source's families are built to
-stress one objective each. Real logs carry no such tag ("other").
+progress) subsets. The synthetic source's families are built to stress one objective
+each, and ``rad2 curate --objective category`` (the default) takes a clip's objective
+from its family before the outcome filter. Real logs carry no such tag ("other"): their
+category comes from the logged expert's minimum TTC (``recipes.curate.clip_categories``).
 """
 
 from __future__ import annotations
