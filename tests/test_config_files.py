@@ -47,6 +47,7 @@ def test_flat_keys_name_the_group_fields():
         apply_overrides(EvalConfig(), ["backend=ray", "workers=0"])
 
 
+@pytest.mark.slow  # 10 s
 def test_an_old_flat_rl_config_toml_still_reads():
     """``rad2 rl --config runs/RUN/config.toml`` of a run made before the group: the same
     settings (execution included), the same [run] table."""

@@ -351,6 +351,7 @@ def test_a_fresh_batch_re_observes_to_selection_ratio_one(curated, monkeypatch, 
     assert m["disc/age0/ratio_mean"] == pytest.approx(1.0, abs=1e-5)
 
 
+@pytest.mark.slow  # two tiny RL runs, 14 s
 def test_a_run_saves_its_config_and_re_runs_from_it(curated, monkeypatch):
     """config.toml holds the resolved settings; --config re-runs them; --set and named
     options win over the file; bad keys and values in a file are one line naming it."""
