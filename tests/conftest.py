@@ -69,21 +69,35 @@ def base_run(rad2_home):
 
 @pytest.fixture
 def stand_in(monkeypatch):
-    """``stand_in("pkg.mod.fn", fake)``: ``fake`` replaces ``fn`` for one test, and each call is
-    first bound to the real ``fn``'s signature, so a CLI test's stand-in recipe refuses (a
-    TypeError, exit 1) any call the real recipe would refuse: a renamed or missing argument."""
+    """``stand_in("pkg.mod.fn", fake=None, returns=None)``: a stand-in replaces ``fn`` for one
+    test and the list it returns records every call as ``(*positional, keywords)`` (each
+    call bound to the real ``fn``'s signature with its defaults: the positional-or-keyword
+    parameters in order, then a dict of the keyword-only ones). The binding makes a CLI
+    test's stand-in recipe refuse (a TypeError, exit 1) any call the real recipe would
+    refuse: a renamed or missing argument. The stand-in returns ``fake(*args, **kwargs)``
+    when ``fake`` is given, else ``returns``."""
     import importlib
     import inspect
 
-    def use(target: str, fake):
+    def use(target: str, fake=None, *, returns=None) -> list:
         module, name = target.rsplit(".", 1)
         signature = inspect.signature(getattr(importlib.import_module(module), name))
+        seen = []
 
         def checked(*args, **kwargs):
-            signature.bind(*args, **kwargs)
-            return fake(*args, **kwargs)
+            bound = signature.bind(*args, **kwargs)
+            bound.apply_defaults()
+            pos = [v for k, v in bound.arguments.items()
+                   if signature.parameters[k].kind is inspect.Parameter.POSITIONAL_OR_KEYWORD]
+            kw = {k: v for k, v in bound.arguments.items()
+                  if signature.parameters[k].kind is inspect.Parameter.KEYWORD_ONLY}
+            kw.update(bound.kwargs if any(p.kind is inspect.Parameter.VAR_KEYWORD
+                                          for p in signature.parameters.values()) else {})
+            seen.append((*pos, kw))
+            return fake(*args, **kwargs) if fake is not None else returns
 
         monkeypatch.setattr(target, checked)
+        return seen
 
     return use
 

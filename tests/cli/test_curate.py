@@ -18,15 +18,9 @@ runner = CliRunner()
 
 @pytest.fixture
 def calls(stand_in):
-    seen = []
-
-    def fake(dataset, generator, cfg, **kw):
-        seen.append((dataset, generator, cfg, kw))
-        ds = SimpleNamespace(ref="tiny-curated@v1", subsets={"safety/train": [], "safety/eval": []})
-        return "cur-1", ds, None, pd.DataFrame({"objective": ["safety"], "clips": [2]})
-
-    stand_in("rad2cli.recipes.curate.curate", fake)
-    return seen
+    ds = SimpleNamespace(ref="tiny-curated@v1", subsets={"safety/train": [], "safety/eval": []})
+    return stand_in("rad2cli.recipes.curate.curate",
+                    returns=("cur-1", ds, None, pd.DataFrame({"objective": ["safety"], "clips": [2]})))
 
 
 def test_defaults_and_the_printed_subsets(calls):

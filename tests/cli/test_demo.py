@@ -16,22 +16,16 @@ runner = CliRunner()
 
 @pytest.fixture
 def calls(stand_in):
-    seen = []
-
-    def fake(cfg, **kw):
-        seen.append((cfg, kw))
-        t = pd.DataFrame({"planner": ["generator"], "clips": ["all"], "CR": [0.25]})
-        return {"open_loop": t, "closed_loop": t, "dataset": "demo@v1", "pretrain": "pre-1", "eval": "ev-1"}
-
-    stand_in("rad2cli.recipes.demo.run_demo", fake)
-    return seen
+    t = pd.DataFrame({"planner": ["generator"], "clips": ["all"], "CR": [0.25]})
+    return stand_in("rad2cli.recipes.demo.run_demo",
+                    returns={"open_loop": t, "closed_loop": t, "dataset": "demo@v1", "pretrain": "pre-1", "eval": "ev-1"})
 
 
 def test_defaults_are_the_demo_configs(calls):
     res = runner.invoke(app, ["demo"])
     assert res.exit_code == 0, res.output
-    (cfg, kw), = calls
-    assert cfg == DemoConfig() and kw["seed"] == 0
+    (cfg, seed, on_event, _), = calls
+    assert cfg == DemoConfig() and seed == 0 and callable(on_event)
     assert "dataset demo@v1; runs: pretrain pre-1, eval ev-1;" in res.stdout
     assert "rad2 view ev-1 --screenshot rollout.png" in res.stdout and "see RL training" not in res.stdout
 

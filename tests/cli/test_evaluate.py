@@ -15,15 +15,8 @@ runner = CliRunner()
 
 @pytest.fixture
 def calls(stand_in):
-    seen = []
-
-    def fake(run, datasets, **kw):
-        seen.append((run, datasets, kw))
-        table = pd.DataFrame({"planner": ["generator"], "clips": ["all"], "CR": [0.25]})
-        return "eval-1", table, table.assign(CR=0.5)
-
-    stand_in("rad2cli.recipes.evaluate.evaluate", fake)
-    return seen
+    table = pd.DataFrame({"planner": ["generator"], "clips": ["all"], "CR": [0.25]})
+    return stand_in("rad2cli.recipes.evaluate.evaluate", returns=("eval-1", table, table.assign(CR=0.5)))
 
 
 def test_defaults_are_the_eval_configs_and_the_run_picks_the_rest(calls):

@@ -15,14 +15,7 @@ runner = CliRunner()
 
 @pytest.fixture
 def calls(stand_in):
-    seen = []
-
-    def fake(dataset, cfg, **kw):
-        seen.append((dataset, cfg, kw))
-        return "pre-1"
-
-    stand_in("rad2cli.recipes.pretrain.pretrain", fake)
-    return seen
+    return stand_in("rad2cli.recipes.pretrain.pretrain", returns="pre-1")
 
 
 def test_defaults_and_the_run_line(calls):

@@ -17,14 +17,8 @@ runner = CliRunner()
 
 @pytest.fixture
 def calls(stand_in):
-    seen = []
-
-    def fake(dataset, generator, cfg, **kw):
-        seen.append((dataset, generator, cfg, kw))
-        return "rl-1", None, pd.DataFrame({"method": ["RAD-2"], "safety CR": [0.25]})
-
-    stand_in("rad2cli.rl.train.train_rl", fake)
-    return seen
+    return stand_in("rad2cli.rl.train.train_rl",
+                    returns=("rl-1", None, pd.DataFrame({"method": ["RAD-2"], "safety CR": [0.25]})))
 
 
 def test_defaults_and_the_printed_headline(calls):

@@ -15,14 +15,8 @@ runner = CliRunner()
 
 @pytest.fixture
 def calls(stand_in):
-    seen = []
-
-    def fake(dataset, cfg, **kw):
-        seen.append((dataset, cfg, kw))
-        return "sim-run-1", pd.DataFrame({"planner": ["pdm"], "clips": ["all"], "CR": [0.125]}), None
-
-    stand_in("rad2cli.recipes.simulate.simulate", fake)
-    return seen
+    table = pd.DataFrame({"planner": ["pdm"], "clips": ["all"], "CR": [0.125]})
+    return stand_in("rad2cli.recipes.simulate.simulate", returns=("sim-run-1", table, None))
 
 
 def test_defaults_reach_the_config(calls):
