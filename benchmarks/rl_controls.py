@@ -107,6 +107,11 @@ def run_variant(name: str, dataset: str, generator: str, seeds: list[int], batch
     return runs
 
 
+def mean_std(values: pd.Series) -> dict:
+    """Mean and population std over seeds, rounded as every table of these scripts prints them."""
+    return {"mean": round(float(values.mean()), 4), "std": round(float(values.std(ddof=0)), 4)}
+
+
 def summarise(runs: list[str]) -> tuple[dict, pd.DataFrame]:
     """(metrics and diagnostics, mean ± std over the runs; the runs' rollouts with a seed column)."""
     from rad2cli.tracking.runs import find_run, read_metrics
@@ -132,7 +137,7 @@ def summarise(runs: list[str]) -> tuple[dict, pd.DataFrame]:
         rolls.append(roll.assign(seed=info["seed"]))
     t = pd.DataFrame(rows)
     dg = pd.DataFrame(diag)
-    out = {k: {"mean": round(float(t[k].mean()), 4), "std": round(float(t[k].std(ddof=0)), 4)} for k in t}
+    out = {k: mean_std(t[k]) for k in t}
     out["diagnostics"] = {k: round(float(np.nanmean(dg[k])), 4) for k in dg}
     out["runs"] = runs
     return out, pd.concat(rolls, ignore_index=True)
@@ -143,7 +148,7 @@ def baseline_safety_cr(base: pd.DataFrame) -> dict:
     mean ± std over the seeds: the rate the variants' "safety CR" is comparable with."""
     r = base[(base.group == "safety") & ~base.planner.str.startswith("rad2")]
     per_seed = r.groupby(["planner", "seed"]).collided.mean().groupby("planner")
-    return {k: {"mean": round(float(v.mean()), 4), "std": round(float(v.std(ddof=0)), 4)} for k, v in per_seed}
+    return {k: mean_std(v) for k, v in per_seed}
 
 
 def paired(rolls: dict[str, pd.DataFrame], pairs, base: pd.DataFrame, group: str = "safety") -> dict:

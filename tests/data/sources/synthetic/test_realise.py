@@ -14,16 +14,11 @@ from synthetic_geometry import (
     clip_boxes,
     ego_hits,
     point_polyline_distance,
-    sample_clips,
     speed,
 )
 
 from rad2cli.data.clip import MAP_KINDS, TRACK_KINDS
 
-
-@pytest.fixture(scope="module")
-def clips():
-    return sample_clips()
 
 
 def test_clip_contract(clips):

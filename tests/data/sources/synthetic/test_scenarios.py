@@ -17,7 +17,6 @@ from synthetic_geometry import (
     ego_hits,
     lane_frame,
     point_polyline_distance,
-    sample_clips,
     speed,
     start_lane,
 )
@@ -31,10 +30,6 @@ from rad2cli.data.sources.synthetic import (
 from rad2cli.data.sources.synthetic.scenarios import BUILDERS
 from rad2cli.errors import Rad2InputError
 
-
-@pytest.fixture(scope="module")
-def clips():
-    return sample_clips()
 
 
 def test_same_seed_same_clip_and_different_seed_differs():
