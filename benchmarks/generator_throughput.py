@@ -24,6 +24,10 @@ scores with a shared-encoder D (``ModelConfig.disc_encoder``): the decision's sc
 encoded once, by G, and D reads those tokens, as ``GeneratorPlanner`` does; ``+own`` (the
 default) is D with its own encoders.
 
+``--linear onednn aten`` times every variant under each linear backend
+(rad2cli.models.linear: oneDNN's matmul at inference, or torch's ``F.linear``), in the same
+alternation; the variants are then named ``VARIANT@BACKEND``.
+
 Medians over ``--repeats`` timed runs after one warm-up. For stable CPU timings run with
 MALLOC_MMAP_THRESHOLD_=1073741824 MALLOC_TRIM_THRESHOLD_=1073741824 (glibc otherwise
 returns big buffers to the OS between calls, and timings jump).
@@ -57,6 +61,7 @@ from rad2cli.ablate.compute import random_observation  # noqa: E402
 from rad2cli.models.discriminator import Discriminator  # noqa: E402
 from rad2cli.models.encoders import ModelConfig  # noqa: E402
 from rad2cli.models.generator import Generator  # noqa: E402
+from rad2cli.models.linear import LINEAR_BACKENDS, active_backend, linear_backend, onednn_op  # noqa: E402
 from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig  # noqa: E402
 
 TARGET_DECISIONS_PER_S = 400
@@ -64,10 +69,11 @@ TARGET_DECISIONS_PER_S = 400
 
 
 def model_flops(fn) -> int:
-    """FLOPs of fn() by torch's FlopCounterMode, with the CPU flash-attention kernel
+    """FLOPs of fn() by torch's FlopCounterMode (linear layers on torch's own op, which it
+    counts; oneDNN's does the same products), with the CPU flash-attention kernel
     counted like the CUDA ones (torch leaves it out: 14 % of a decision's FLOPs at the defaults)."""
     cpu_sdpa = {torch.ops.aten._scaled_dot_product_flash_attention_for_cpu: sdpa_flop.__wrapped__}  # unwrapped: the mode wraps it
-    with FlopCounterMode(display=False, custom_mapping=cpu_sdpa) as fc:
+    with FlopCounterMode(display=False, custom_mapping=cpu_sdpa) as fc, linear_backend("aten"):  # it counts aten ops only
         fn()
     return fc.get_total_flops()
 
@@ -143,27 +149,33 @@ def compare_samplers(args, variants: list[str]) -> dict:
                                        bev_cfg).to(dev).eval()
         gens[name].check_sampling_args(m, k)
         runs[text] = (gens[name], k, enc, decide_fn(gens[name], discs[enc], obs, m, k, seed))
+    backends = args.linear or [active_backend()]
+    if len(backends) > 1:
+        runs = {f"{v}@{b}": (*run, b) for v, run in runs.items() for b in backends}
+    else:
+        runs = {v: (*run, backends[0]) for v, run in runs.items()}
     sync = torch.cuda.synchronize if dev.startswith("cuda") else (lambda: None)
-    times = {v: {"decide": [], "sample": []} for v in variants}
+    times = {v: {"decide": [], "sample": []} for v in runs}
     with torch.inference_mode():
         for rep in range(args.repeats + 1):  # repeat 0 warms up
-            for v, (g, k, _, decide) in runs.items():
+            for v, (g, k, _, decide, backend) in runs.items():
                 for what, fn in (("decide", decide), ("sample", lambda: g.sample(obs, m, k, generator=seed))):
-                    t0 = time.perf_counter()
-                    fn()
-                    sync()
-                    if rep:
-                        times[v][what].append(time.perf_counter() - t0)
+                    with linear_backend(backend):
+                        t0 = time.perf_counter()
+                        fn()
+                        sync()
+                        if rep:
+                            times[v][what].append(time.perf_counter() - t0)
         out = {}
-        for v, (g, k, enc, decide) in runs.items():
+        for v, (g, k, enc, decide, backend) in runs.items():
             flops = model_flops(decide)
             t_dec, t_gen = statistics.median(times[v]["decide"]), statistics.median(times[v]["sample"])
-            out[v] = {"sampler": g.cfg.sampler, "steps": k, "disc_encoder": enc,
+            out[v] = {"sampler": g.cfg.sampler, "steps": k, "disc_encoder": enc, "linear": backend,
                       "decisions_with_scoring_per_s": round(args.batch / t_dec, 1),
                       "scene_decisions_per_s": round(args.batch / t_gen, 1),
                       "gflop_per_decision": round(flops / args.batch / 1e9, 4),
                       "achieved_gflop_per_s_with_scoring": round(flops / t_dec / 1e9, 1)}
-    first = out[variants[0]]
+    first = next(iter(out.values()))
     for v in out.values():
         v["speedup_over_first"] = round(v["decisions_with_scoring_per_s"] / first["decisions_with_scoring_per_s"], 2)
         v["flop_ratio_first_over_this"] = round(first["gflop_per_decision"] / v["gflop_per_decision"], 2)
@@ -200,6 +212,8 @@ def main() -> None:
     ap.add_argument("--sampler", nargs="+", default=None, metavar="NAME[:K][+ENC]",
                     help="compare samplers side by side (ddim, truncated; +own/+shared: D's encoder; "
                          "e.g. ddim truncated truncated:2+shared truncated:1+shared)")
+    ap.add_argument("--linear", nargs="+", choices=LINEAR_BACKENDS, default=None,
+                    help="with --sampler: time each variant under these linear backends (default: the active one)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -227,6 +241,10 @@ def main() -> None:
         for name, (a, b, c) in (("1024x1024x1024", (1024, 1024, 1024)), ("2048x128x256", (2048, 128, 256))):
             x, w = torch.randn(a, b, device=dev), torch.randn(b, c, device=dev)
             mm[name] = round(2 * a * b * c / timed(lambda: x @ w, max(args.repeats, 20), dev) / 1e9, 1)
+            if dev == "cpu" and onednn_op() is not None:  # the product rad2cli.models.linear runs inference on
+                wt = w.t().contiguous()
+                mm[name + "_onednn"] = round(2 * a * b * c / timed(lambda: onednn_op()(x, wt, None, "none", [], ""),
+                                                                   max(args.repeats, 20), dev) / 1e9, 1)
 
     gen.train()
     opt = torch.optim.AdamW(gen.parameters(), lr=1e-4)

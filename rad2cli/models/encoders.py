@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from rad2cli.errors import Rad2InputError
+from rad2cli.models.linear import MLP, Linear
 from rad2cli.sim.types import (
     AGENT_FEATURES,
     AGENT_KINDS,
@@ -199,9 +200,9 @@ def fourier_xy(xy: torch.Tensor) -> torch.Tensor:
 NUM_FOURIER = 4 * len(FOURIER_PERIODS_M)
 
 
-def mlp(d_in: int, d_hidden: int, d_out: int, dropout: float = 0.0) -> nn.Sequential:
-    """Two-layer GELU MLP."""
-    return nn.Sequential(nn.Linear(d_in, d_hidden), nn.GELU(), nn.Dropout(dropout), nn.Linear(d_hidden, d_out))
+def mlp(d_in: int, d_hidden: int, d_out: int, dropout: float = 0.0) -> MLP:
+    """Two-layer GELU MLP (rad2cli.models.linear: inference on oneDNN)."""
+    return MLP(d_in, d_hidden, d_out, dropout)
 
 
 # ----------------------------------------------------------------------------- attention
@@ -218,9 +219,9 @@ class MultiheadCrossAttention(nn.Module):
     def __init__(self, d: int, heads: int, dropout: float = 0.0):
         super().__init__()
         self.h, self.dh = heads, d // heads
-        self.q = nn.Linear(d, d)
-        self.kv_proj = nn.Linear(d, 2 * d)
-        self.out = nn.Linear(d, d)
+        self.q = Linear(d, d)
+        self.kv_proj = Linear(d, 2 * d)
+        self.out = Linear(d, d)
         self.dropout = dropout
 
     def kv(self, keys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -396,7 +397,7 @@ class BEVEncoder(nn.Module):
         r, c = torch.meshgrid(rows, cols, indexing="ij")
         xy = torch.stack([(bev.ego_row_px - r) * bev.resolution_m, (bev.ego_col_px - c) * bev.resolution_m], -1)
         self.register_buffer("centre_feat", fourier_xy(xy.reshape(-1, 2)), persistent=False)
-        self.pos_proj = nn.Linear(NUM_FOURIER, d)
+        self.pos_proj = Linear(NUM_FOURIER, d)
         self.norm = nn.LayerNorm(d)
 
     @property

@@ -42,6 +42,7 @@ from rad2cli.models import anchors as anchoring
 from rad2cli.models.device import to_device
 from rad2cli.models.encoders import (ANCHOR_DRAWS, SAMPLERS, ModelConfig, MultiheadCrossAttention, SceneEncoder,
                                      check_observation, mlp)
+from rad2cli.models.linear import Linear
 from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig
 
 MAX_CANDIDATES = 1024
@@ -83,7 +84,7 @@ class DiTBlock(nn.Module):
         self.norm2 = nn.LayerNorm(d, elementwise_affine=False)
         self.attn = MultiheadCrossAttention(d, heads, dropout)
         self.mlp = mlp(d, mlp_ratio * d, d, dropout)
-        self.ada = nn.Linear(d, 6 * d)
+        self.ada = Linear(d, 6 * d)
         nn.init.zeros_(self.ada.weight)  # adaLN-Zero: every block starts as the identity
         nn.init.zeros_(self.ada.bias)
 
@@ -118,13 +119,13 @@ class Generator(nn.Module):
         d, tp = cfg.d_model, plan.num_waypoints
         self.num_waypoints = tp
         self.encoder = SceneEncoder(cfg, obs, bev)
-        self.pool = nn.Linear(d, d)
+        self.pool = Linear(d, d)
         self.t_mlp = mlp(d, d, d)
         self.in_mlp = mlp(tp * 2, d, d)
         self.blocks = nn.ModuleList(DiTBlock(d, cfg.num_heads, cfg.mlp_ratio, cfg.dropout) for _ in range(cfg.dit_layers))
         self.final_norm = nn.LayerNorm(d, elementwise_affine=False)
-        self.final_ada = nn.Linear(d, 2 * d)
-        self.out = nn.Linear(d, tp * 2)
+        self.final_ada = Linear(d, 2 * d)
+        self.out = Linear(d, tp * 2)
         for lin in (self.final_ada, self.out):  # start by predicting x0 = 0, i.e. constant velocity
             nn.init.zeros_(lin.weight)
             nn.init.zeros_(lin.bias)

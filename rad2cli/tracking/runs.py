@@ -65,6 +65,16 @@ def package_versions() -> dict:
     return out
 
 
+def numerics() -> dict:
+    """What decides a run's float32 rounding besides the code and the seed: the linear
+    backend (rad2cli.models.linear, ``RAD2_LINEAR``) and torch's intra-op thread count."""
+    import torch
+
+    from rad2cli.models.linear import active_backend
+
+    return {"linear": active_backend(), "torch_threads": torch.get_num_threads()}
+
+
 def _write_json_atomic(path: Path, obj: Any) -> None:
     tmp = path.parent / f".{path.name}.{secrets.token_hex(3)}.tmp"
     tmp.write_text(json.dumps(obj, indent=2, default=str))
@@ -150,6 +160,7 @@ def start_run(
         "seed": seed,
         "git": git_state(),
         "packages": package_versions(),
+        "numerics": numerics(),
         "parents": {"datasets": [], "runs": [], **(parents or {})},
         "pid": os.getpid(),
         "host": platform.node(),

@@ -25,6 +25,17 @@ def test_finished_run_moves_into_place(tmp_path):
     assert not list((tmp_path / ".staging").iterdir())
 
 
+def test_run_records_its_linear_backend_and_threads(tmp_path):
+    import torch
+
+    from rad2cli.models.linear import linear_backend
+
+    with linear_backend("aten"), start_run("eval", root=tmp_path, argv=["rad2", "eval"]) as run:
+        pass
+    info = json.loads((tmp_path / run.id / "run.json").read_text())
+    assert info["numerics"] == {"linear": "aten", "torch_threads": torch.get_num_threads()}
+
+
 def test_failure_interrupt_and_bad_input(tmp_path):
     with pytest.raises(ValueError):
         with start_run("a", root=tmp_path):
