@@ -18,7 +18,9 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
   supervised scorer too) against ``defaults``;
 - the reward and update options: ``eff_penalty`` (a collision on an efficiency clip costs
   1 of r_eff), ``filter_rel`` (groups filtered at 0.1 × their objective's reward std) and
-  ``pg_age`` (the TC-GRPO term on decisions at most 1 batch old), each against ``defaults``.
+  ``pg_age`` (the TC-GRPO term on decisions at most 1 batch old) and ``z_floor`` (the
+  scores' spread taken as at least 0.05 in exploration and the ratio), each against
+  ``defaults``.
 
 The efficiency clips get their own paired collisions (``paired_efficiency_collisions``):
 under ``rad2 curate --objective category`` many of them collide.
@@ -59,15 +61,17 @@ VARIANTS = {
     "eff_penalty": ["eff_collision_penalty=1"],
     "filter_rel": ["filter_rel=0.1"],
     "pg_age": ["pg_max_age=1"],
+    "z_floor": ["z_std_floor=0.05"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
 PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "defaults"),
          ("cv_anchor", "defaults"), ("dual_clip", "defaults"), ("interval", "defaults"), ("to_go", "defaults"),
          ("to_go_pure", "pure"), ("shared_encoder", "defaults"), ("eff_penalty", "defaults"), ("filter_rel", "defaults"),
-         ("pg_age", "defaults"))
+         ("pg_age", "defaults"), ("z_floor", "defaults"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
-               "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev")
+               "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev",
+               "disc/score_spread")
 
 
 def finished_run(dataset: str, generator: str, cfg, seed: int) -> str | None:

@@ -52,6 +52,11 @@ class RLConfig:
     M candidates: near-greedy however small the score gaps) or "softmax" (p ∝ exp(s/τ))."""
     temperature: float = 0.25
     """τ of the exploration rule (z units for softmax-z, score units for softmax)."""
+    z_std_floor: float = 0.0
+    """softmax-z: the spread of a decision's scores is taken as at least this (score units)
+    in exploration and in the TC-GRPO ratio alike (``Selector.std_floor``). The selection
+    ratio's gradient scales as 1/(τ·σ) in the spread σ, so an undecided D (σ → 0) takes the
+    loudest PG steps; a floor bounds them and draws such decisions nearly uniformly (0: off)."""
     batches: int | None = 40
     """Stop after this many batches (None: only the ``minutes`` budget)."""
     minutes: float | None = None
@@ -133,6 +138,13 @@ class RLConfig:
     """Learning rate of λ."""
     entropy_beta_max: float = 0.5
     """Upper bound of β = exp(λ) (λ stops rising at ln of this)."""
+    @property
+    def selector(self):
+        """The exploring selection rule of collection (rad2cli.sim.selection.Selector)."""
+        from rad2cli.sim.selection import Selector
+
+        return Selector(self.explore, self.temperature, self.z_std_floor)
+
     @property
     def labels(self) -> str:
         """The rule-label source in force (``rule_labels`` resolved)."""
@@ -231,6 +243,8 @@ class RLConfig:
             bad("explore must be softmax or softmax-z", "explore")
         if not self.temperature > 0:
             bad("temperature must be positive", "temperature")
+        if not self.z_std_floor >= 0:
+            bad("z_std_floor must be at least 0", "z_std_floor")
         if self.filter_rel is not None and not self.filter_rel >= 0:
             bad("filter_rel must be at least 0 (or none)", "filter_rel")
         if self.credit not in CREDITS:

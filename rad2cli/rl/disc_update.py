@@ -35,6 +35,10 @@ class DiscTerms(NamedTuple):
     """Mean Bernoulli entropy of the scores the bonus reads."""
     beta: float
     """The bonus's coefficient at this step."""
+    score_spread: float = float("nan")
+    """Median over the step's decisions of the spread (population std) of D's M scores:
+    the σ the softmax-z ratio divides by (``RLConfig.z_std_floor``); NaN when the M
+    candidates were not scored."""
 
 
 def disc_terms(disc, obs, data: dict, rows: np.ndarray, cfg, lam: float, batch: int) -> DiscTerms:
@@ -50,13 +54,15 @@ def disc_terms(disc, obs, data: dict, rows: np.ndarray, cfg, lam: float, batch: 
     if c.ratio == "selection":  # all M candidates: the chosen one's probability among its rivals
         s_all = torch.sigmoid(logit_all)
         new = selection_probability(s_all, torch.from_numpy(data["chosen"][rows]), c.temperature,
-                                    standardized=c.explore == "softmax-z")
+                                    standardized=c.explore == "softmax-z", std_floor=c.z_std_floor)
         old, s_ent = data["old_prob"][rows], s_all
     else:
         s_ent = new = disc(obs, torch.from_numpy(chosen_plans(data, rows))[:, None])[:, 0]
         old = data["old_score"][rows]
     with torch.no_grad():
         h_bar = float(bernoulli_entropy(s_ent).mean())
+        spread = (float(torch.sigmoid(logit_all).std(1, unbiased=False).median()) if logit_all is not None
+                  else float("nan"))
     beta = entropy_coefficient(lam, h_bar, c.entropy_target) if c.entropy else 0.0
     weight = data["weight"][rows]
     if c.pg_max_age is not None:
@@ -74,7 +80,7 @@ def disc_terms(disc, obs, data: dict, rows: np.ndarray, cfg, lam: float, batch: 
         anchor = torch.nn.functional.binary_cross_entropy_with_logits(
             logit_all, torch.from_numpy(data["rule_label"][rows]))
         loss = loss + c.rule_mix * anchor
-    return DiscTerms(loss, out, ent, anchor, h_bar, beta)
+    return DiscTerms(loss, out, ent, anchor, h_bar, beta, spread)
 
 
 def term_grad_norms(terms: DiscTerms, params: list, cfg) -> dict[str, float]:

@@ -93,15 +93,16 @@ def clipped_objective(new_scores: torch.Tensor, old_scores: torch.Tensor, advant
 
 
 def selection_probability(scores: torch.Tensor, chosen: torch.Tensor, temperature: float,
-                          standardized: bool = False) -> torch.Tensor:
+                          standardized: bool = False, std_floor: float = 0.0) -> torch.Tensor:
     """π(τ*|o) (D,) of the chosen candidates under the softmax selection rule
     p_m ∝ exp(s_m / τ) over all M scores (D, M) of a decision — the probability the
     exploring rollout drew τ* with. A ratio of these compares a candidate with its rivals,
     so a score shift shared by all M candidates (a state value) cancels out.
-    ``standardized``: the softmax of the scores standardised over the M (``softmax-z``)."""
+    ``standardized``: the softmax of the scores standardised over the M (``softmax-z``),
+    their spread taken as at least ``std_floor`` (``Selector.std_floor``)."""
     if standardized:
         from rad2cli.sim.selection import standardize
 
-        scores = standardize(scores)
+        scores = standardize(scores, std_floor=std_floor)
     logp = torch.log_softmax(scores / temperature, 1)
     return logp.gather(1, chosen[:, None].long())[:, 0].exp()

@@ -108,7 +108,7 @@ class RLRecipe:
         t0 = time.perf_counter()
         groups = draw_groups(self.rng(1), self.train_obj, c.clips_per_batch, c.group_size, self.batch)
         remote = self.remote_collection() if self.backend is not None and self.backend.name != "local" else None
-        res = collect_batch(self.train_scene, groups.scene_idx, groups.rollout_idx, c.explore, c.temperature,
+        res = collect_batch(self.train_scene, groups.scene_idx, groups.rollout_idx, c.selector,
                             self.collect_env, self.seed, c.clips_per_task,
                             local=(self.planner(self.gen, self.disc, "rad2"), self.providers["train"]), remote=remote)
         seconds = time.perf_counter() - t0
@@ -204,7 +204,8 @@ class RLRecipe:
                          "disc/approx_kl": pg.approx_kl, "disc/entropy": pg.entropy, "disc/beta": t.beta,
                          "disc/lambda": self.lam, "disc/grad_norm": float(gn), "disc/rule_bce": float(t.anchor.detach()),
                          "disc/neg_overshoot_share": pg.neg_overshoot_share,
-                         "disc/ratio_max_dev": float((pg.ratio - 1).abs().max())})
+                         "disc/ratio_max_dev": float((pg.ratio - 1).abs().max()),
+                         "disc/score_spread": t.score_spread})
         self.disc.eval()
         m = {k: float(np.mean([lg[k] for lg in logs])) for k in logs[0]}
         if grads:

@@ -31,6 +31,7 @@ import numpy as np
 
 from rad2cli.sim.decisions import DecisionLog
 from rad2cli.sim.env import EnvConfig, RolloutResult
+from rad2cli.sim.selection import Selector
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,7 @@ class CollectTask:
     once); scene_idx (E,): each environment's clip, a row of that scene; rollout_idx
     (E,): as :func:`~rad2cli.sim.rollout.run_closed_loop`. planner: a
     :class:`~rad2cli.engine.closed_loop.PlannerSpec` of the generator + discriminator with this
-    batch's weights reference. explore / temperature: the exploring selection rule.
+    batch's weights reference. select: the exploring selection rule.
     """
 
     dataset_path: str
@@ -49,8 +50,7 @@ class CollectTask:
     scene_idx: tuple[int, ...]
     rollout_idx: tuple[int, ...]
     planner: object
-    explore: str
-    temperature: float
+    select: Selector
     env: EnvConfig
     seed: int
 
@@ -60,15 +60,14 @@ class CollectTask:
         return self.scene_clip_ids[self.scene_idx[0]] if self.scene_idx else ""
 
 
-def rollout_shard(scene, planner, provider, env_cfg: EnvConfig, scene_idx, rollout_idx, explore: str,
-                  temperature: float, seed: int) -> RolloutResult:
+def rollout_shard(scene, planner, provider, env_cfg: EnvConfig, scene_idx, rollout_idx, select: Selector,
+                  seed: int) -> RolloutResult:
     """One task's rollouts (environments ``scene_idx`` (E,) of ``scene``) with the
     exploring selection, candidates recorded; decision ``env`` indices are the task's."""
     from rad2cli.sim.rollout import run_closed_loop
-    from rad2cli.sim.selection import Selector
 
     res, _ = run_closed_loop(scene, planner, env_cfg, scene_idx=np.asarray(scene_idx, np.int64),
-                             rollout_idx=np.asarray(rollout_idx, np.int64), select=Selector(explore, temperature),
+                             rollout_idx=np.asarray(rollout_idx, np.int64), select=select,
                              seed=seed, provider=provider, record_candidates=True)
     return res
 
@@ -86,7 +85,7 @@ def run_collect_task(task: CollectTask) -> RolloutResult:
     scene = cached("scenes", (task.dataset_path, task.scene_clip_ids),
                     lambda: pack_scenes(ds.clips(list(task.scene_clip_ids))))
     return rollout_shard(scene, build_planner(task.planner), provider, task.env, task.scene_idx, task.rollout_idx,
-                         task.explore, task.temperature, task.seed)
+                         task.select, task.seed)
 
 
 def shard_envs(scene_idx: np.ndarray, clips_per_task: int, lengths: np.ndarray | None = None) -> list[np.ndarray]:
@@ -169,7 +168,7 @@ def merge_results(parts: list[RolloutResult], envs: list[np.ndarray], num_envs: 
     return res
 
 
-def collect_batch(scene, scene_idx, rollout_idx, explore: str, temperature: float,
+def collect_batch(scene, scene_idx, rollout_idx, select: Selector,
                   env_cfg: EnvConfig, seed: int, clips_per_task: int, *, local=None, remote=None) -> RolloutResult:
     """The rollouts of one batch (environments ``scene_idx`` (B,) of the packed ``scene``)
     in tasks of ``clips_per_task`` clips: ``local=(planner, provider)`` runs them here,
@@ -181,13 +180,13 @@ def collect_batch(scene, scene_idx, rollout_idx, explore: str, temperature: floa
     shards = shard_envs(scene_idx, clips_per_task, scene.num_steps)
     if remote is None:
         planner, provider = local
-        parts = [rollout_shard(scene, planner, provider, env_cfg, scene_idx[e], rollout_idx[e], explore, temperature,
-                               seed) for e in shards]
+        parts = [rollout_shard(scene, planner, provider, env_cfg, scene_idx[e], rollout_idx[e], select, seed)
+                 for e in shards]
     else:
         backend, dataset_path, spec = remote
         ids = tuple(c.clip_id for c in scene.clips)
         tup = lambda a: tuple(int(x) for x in a)  # noqa: E731 - plain ints travel small and hash
-        tasks = [CollectTask(dataset_path, ids, tup(scene_idx[e]), tup(rollout_idx[e]), spec, explore,
-                             float(temperature), env_cfg, int(seed)) for e in shards]
+        tasks = [CollectTask(dataset_path, ids, tup(scene_idx[e]), tup(rollout_idx[e]), spec, select, env_cfg,
+                             int(seed)) for e in shards]
         parts = backend.map(run_collect_task, tasks)
     return merge_results(parts, shards, B, int(scene.num_steps.max()))

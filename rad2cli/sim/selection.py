@@ -27,10 +27,15 @@ import numpy as np
 SELECTORS = ("argmax", "uniform", "softmax", "softmax-z")
 
 
-def standardize(scores, eps: float = 1e-6):
-    """Scores (P, M) standardised per row: (s − mean) / (std + eps) (numpy or torch)."""
-    mean = scores.mean(1, keepdims=True) if isinstance(scores, np.ndarray) else scores.mean(1, keepdim=True)
-    std = scores.std(1, keepdims=True) if isinstance(scores, np.ndarray) else scores.std(1, unbiased=False, keepdim=True)
+def standardize(scores, eps: float = 1e-6, std_floor: float = 0.0):
+    """Scores (P, M) standardised per row: (s − mean) / (max(std, std_floor) + eps) (numpy
+    or torch). ``std_floor`` > 0 stops a row whose scores barely differ from being blown up
+    to unit spread."""
+    numpy = isinstance(scores, np.ndarray)
+    mean = scores.mean(1, keepdims=True) if numpy else scores.mean(1, keepdim=True)
+    std = scores.std(1, keepdims=True) if numpy else scores.std(1, unbiased=False, keepdim=True)
+    if std_floor > 0:
+        std = np.maximum(std, std_floor) if numpy else std.clamp_min(std_floor)
     return (scores - mean) / (std + eps)
 
 
@@ -47,13 +52,19 @@ class Selector:
     rule: str = "argmax"
     """argmax, uniform or softmax."""
     temperature: float = 0.1
-    """τ of the softmax rule (score units)."""
+    """τ of the softmax rule (score units; z units for softmax-z)."""
+    std_floor: float = 0.0
+    """softmax-z only: the scores' spread is taken as at least this (score units), so a
+    decision whose candidates' scores barely differ is drawn nearly uniformly instead of as
+    greedily as a decided one (0: the plain standardisation)."""
 
     def __post_init__(self):
         if self.rule not in SELECTORS:
             raise ValueError(f"selection rule must be one of {SELECTORS}, not {self.rule!r}")
         if not self.temperature > 0:
             raise ValueError("softmax temperature must be positive")
+        if not self.std_floor >= 0:
+            raise ValueError("std_floor must be at least 0")
 
     def probabilities(self, scores: np.ndarray) -> np.ndarray:
         """Selection distribution (P, M) over candidates."""
@@ -66,7 +77,7 @@ class Selector:
             p[np.arange(P), np.argmax(scores, 1)] = 1.0
             return p
         if self.rule == "softmax-z":
-            scores = standardize(scores)
+            scores = standardize(scores, std_floor=self.std_floor)
         z = np.exp((scores - scores.max(1, keepdims=True)) / self.temperature)
         return z / z.sum(1, keepdims=True)
 

@@ -58,6 +58,7 @@ def test_minutes_alone_is_a_budget():
     ({"reward_mix": "max"}, "reward_mix"),
     ({"explore": "greedy"}, "explore"),
     ({"temperature": 0.0}, "temperature"),
+    ({"z_std_floor": -0.01}, "z_std_floor"),
     ({"filter_rel": -0.1}, "filter_rel"),
     ({"credit": "step"}, "credit"),
     ({"eff_collision_penalty": -1.0}, "eff_collision_penalty"),

@@ -68,3 +68,25 @@ def test_softmax_z_exploration_is_scale_free_and_matches_its_training_probabilit
     assert want[0, 3] > 0.5  # near-greedy at τ = 0.5 with four candidates
     p = selection_probability(torch.from_numpy(s).float(), torch.tensor([3]), 0.5, standardized=True)
     assert float(p) == pytest.approx(want[0, 3], rel=1e-3)
+
+
+def test_std_floor_is_the_same_in_exploration_and_in_the_ratio():
+    """Collection's behaviour probability and the update's fresh probability agree with a
+    floor too (ratio 1 before any step), and the floor bounds the gradient of an undecided
+    decision: d log π / d s scales as 1/(τσ), σ replaced by the floor."""
+    from rad2cli.rl.losses import selection_probability
+    from rad2cli.sim.selection import Selector
+
+    s = np.array([[0.500, 0.502, 0.501, 0.499], [0.1, 0.9, 0.4, 0.6]])
+    chosen = torch.tensor([1, 3])
+    for floor in (0.0, 0.05):
+        behaviour = Selector("softmax-z", 0.25, std_floor=floor).probabilities(s)[[0, 1], [1, 3]]
+        fresh = selection_probability(torch.from_numpy(s), chosen, 0.25, standardized=True, std_floor=floor)
+        np.testing.assert_allclose(fresh.numpy(), behaviour, rtol=1e-9)
+    grads = {}
+    for floor in (0.0, 0.05):
+        x = torch.from_numpy(s[:1]).requires_grad_(True)  # the runner-up chosen: σ ≈ 0.0011
+        torch.log(selection_probability(x, torch.tensor([0]), 0.25, standardized=True, std_floor=floor)).backward()
+        grads[floor] = float(x.grad.abs().max())
+    # with the floor |d log π / d s| ≤ 2 / (τ · floor) = 160; without it, 1/σ-sized
+    assert grads[0.05] < 2 / (0.25 * 0.05) < 10 * 160 < grads[0.0]

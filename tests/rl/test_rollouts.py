@@ -13,6 +13,7 @@ import torch
 from rad2cli.rl.rollouts import merge_results, shard_envs
 from rad2cli.sim.decisions import DecisionLog
 from rad2cli.sim.env import RolloutResult
+from rad2cli.sim.selection import Selector
 
 
 def test_shards_hold_whole_groups_in_order_of_first_appearance():
@@ -95,7 +96,7 @@ def _collect(b, per, backend=None):
 
     kw = (dict(remote=(backend, str(b["ds"].path), b["spec"])) if backend is not None
           else dict(local=(build_planner(b["spec"]), RasterProvider(b["env"].bev))))
-    return collect_batch(b["scene"], b["scene_idx"], b["rollout_idx"], "softmax-z", 0.25, b["env"], 3, per, **kw)
+    return collect_batch(b["scene"], b["scene_idx"], b["rollout_idx"], Selector("softmax-z", 0.25), b["env"], 3, per, **kw)
 
 
 def _assert_same(a: RolloutResult, b: RolloutResult):
@@ -113,7 +114,6 @@ def _assert_same(a: RolloutResult, b: RolloutResult):
 def test_one_task_is_one_in_process_call(batch):
     from rad2cli.sim.bev import RasterProvider
     from rad2cli.sim.rollout import run_closed_loop
-    from rad2cli.sim.selection import Selector
     from rad2cli.engine.closed_loop import build_planner
 
     ref, _ = run_closed_loop(batch["scene"], build_planner(batch["spec"]), batch["env"], scene_idx=batch["scene_idx"],

@@ -328,13 +328,15 @@ def test_runs_record_their_device(curated):
     assert info["config"]["device"] == "cpu"
 
 
-@pytest.mark.parametrize("agents,encoder", [("log", "own"), ("idm", "own"), ("log", "shared")])
-def test_a_fresh_batch_re_observes_to_selection_ratio_one(curated, monkeypatch, agents, encoder):
+@pytest.mark.parametrize("agents,encoder,floor", [("log", "own", 0.0), ("idm", "own", 0.0), ("log", "shared", 0.0),
+                                                  ("log", "own", 0.05)])
+def test_a_fresh_batch_re_observes_to_selection_ratio_one(curated, monkeypatch, agents, encoder, floor):
     """Before D's first step on a batch, every decision's re-created observation gives the
     probability it was drawn with: the ratio is 1 (up to the rounding of another batch
     composition). With reactive agents this needs the agent inputs the decisions recorded
     (tests/sim/test_rollout.py shows the logged agents' differ once agents react). A
-    shared-encoder D's update recomputes G's tokens, which must give the planner's scores."""
+    shared-encoder D's update recomputes G's tokens, which must give the planner's scores.
+    With ``z_std_floor`` the exploration and the ratio use the same floored spread."""
     from rad2cli.rl.config import RLConfig
     from rad2cli.rl.train import train_rl
     from rad2cli.tracking.runs import read_metrics
@@ -343,12 +345,15 @@ def test_a_fresh_batch_re_observes_to_selection_ratio_one(curated, monkeypatch, 
     monkeypatch.setenv("RAD2_HOME", str(home))
     cfg = RLConfig(group_size=2, candidates=4, sample_steps=1, clips_per_batch=2, val_clips=1, eval_every=1,
                    disc_steps=1, disc_minibatch=4096, baselines=False, filter=False, batches=1, disc_init="head",
-                   rule_mix=0.0, agents=agents, explore="softmax", temperature=1.0, disc_encoder=encoder)
+                   rule_mix=0.0, agents=agents, disc_encoder=encoder,
+                   **(dict(explore="softmax-z", temperature=0.25, z_std_floor=floor) if floor else
+                      dict(explore="softmax", temperature=1.0)))
     run_id, _, _ = train_rl(curated["curated"], curated["pretrain"], cfg)
     m = read_metrics(home / "runs" / run_id).set_index("name").value
     assert m["rollout/decisions"] > 4
     assert m["disc/ratio_max_dev"] < 1e-4 and m["disc/clip_fraction"] == 0
     assert m["disc/age0/ratio_mean"] == pytest.approx(1.0, abs=1e-5)
+    assert 0 < m["disc/score_spread"] < 0.5  # scores in [0, 1]
 
 
 @pytest.mark.slow  # two tiny RL runs, 14 s

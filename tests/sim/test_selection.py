@@ -59,3 +59,18 @@ def test_standardize_numpy_and_torch_agree():
     np.testing.assert_allclose(z[0], (s[0] - 3.0) / (np.sqrt(3.5) + 1e-6))
     assert np.all(z[1] == 0)  # equal scores: all 0, no division by zero
     np.testing.assert_allclose(standardize(torch.tensor(s)).numpy(), z, rtol=1e-12)  # population std in both
+
+
+def test_std_floor_keeps_near_equal_scores_near_uniform():
+    s = np.array([[0.50, 0.51], [0.2, 0.8]])  # spreads (population std) 0.005 and 0.3
+    z = standardize(s, std_floor=0.05)
+    np.testing.assert_allclose(z[0], [-0.1, 0.1], rtol=1e-4)  # ∓0.005 / 0.05, not ∓1
+    np.testing.assert_allclose(z[1], [-1.0, 1.0], rtol=1e-4)  # spread above the floor: unchanged
+    assert np.array_equal(standardize(s, std_floor=0.0), standardize(s))
+    np.testing.assert_allclose(standardize(torch.tensor(s), std_floor=0.05).numpy(), z, rtol=1e-12)
+    p = Selector("softmax-z", 0.25, std_floor=0.05).probabilities(s)
+    np.testing.assert_allclose(p[0], [1 / (1 + np.exp(0.8)), 1 / (1 + np.exp(-0.8))], rtol=1e-4)  # z/τ = ∓0.4
+    np.testing.assert_allclose(Selector("softmax-z", 0.25).probabilities(s)[0], [1 / (1 + np.exp(8)), 1 / (1 + np.exp(-8))],
+                               rtol=3e-3)  # z/τ = ∓4 without the floor (eps in the std: 2e-4 of z)
+    with pytest.raises(ValueError, match="std_floor"):
+        Selector("softmax-z", 0.25, std_floor=-1.0)
