@@ -19,7 +19,7 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
 - the reward and update options: ``eff_penalty`` (a collision on an efficiency clip costs
   1 of r_eff), ``filter_rel`` (groups filtered at 0.1 × their objective's reward std) and
   ``pg_age`` (the TC-GRPO term on decisions at most 1 batch old) and ``z_floor`` (the
-  scores' spread taken as at least 0.05 in exploration and the ratio), each against
+  scores' spread taken as at least 0.02 in exploration and the ratio), each against
   ``defaults``.
 
 The efficiency clips get their own paired collisions (``paired_efficiency_collisions``):
@@ -61,7 +61,7 @@ VARIANTS = {
     "eff_penalty": ["eff_collision_penalty=1"],
     "filter_rel": ["filter_rel=0.1"],
     "pg_age": ["pg_max_age=1"],
-    "z_floor": ["z_std_floor=0.05"],
+    "z_floor": ["z_std_floor=0.02"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
