@@ -22,7 +22,9 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
   scores' spread taken as at least 0.02 in exploration and the ratio), each against
   ``defaults``.
 
-The efficiency clips get their own paired collisions (``paired_efficiency_collisions``):
+Each variant's off-road rate on both eval subsets is reported beside its CR: neither the
+reward nor the rule labels see the drivable area, so a lower CR can come from leaving
+the road. The efficiency clips get their own paired collisions (``paired_efficiency_collisions``):
 under ``rad2 curate --objective category`` many of them collide.
 
 Only the first variant's runs evaluate the baselines; the others reuse them (the same
@@ -129,9 +131,14 @@ def summarise(runs: list[str]) -> tuple[dict, pd.DataFrame]:
         last = h.loc["rad2 (last)"]
         roll = pd.read_parquet(res / "rollouts.parquet")
         eff = roll[(roll.planner == "rad2 (last)") & (roll.group == "efficiency")]
+        saf = roll[(roll.planner == "rad2 (last)") & (roll.group == "safety")]
         rows.append({"safety CR": last["safety CR"], "safety Safety@1": last["safety Safety@1"],
                      "efficiency EP@1.0": last["efficiency EP@1.0"],
                      "efficiency CR": float(eff.collided.mean()) if len(eff) else float("nan"),
+                     # neither the reward nor the rule labels see the drivable area: a D can
+                     # buy a lower CR by leaving the road where G offers such candidates
+                     "safety off-road": float(saf.off_road.mean()) if len(saf) else float("nan"),
+                     "efficiency off-road": float(eff.off_road.mean()) if len(eff) else float("nan"),
                      "val P (last)": float(curves["val/composite"].iloc[-1])})
         m = read_metrics(info["path"])
         d = {k: float(m[m.name == k].value.mean()) for k in DIAGNOSTICS if (m.name == k).any()}
@@ -153,6 +160,12 @@ def baseline_safety_cr(base: pd.DataFrame) -> dict:
     r = base[(base.group == "safety") & ~base.planner.str.startswith("rad2")]
     per_seed = r.groupby(["planner", "seed"]).collided.mean().groupby("planner")
     return {k: mean_std(v) for k, v in per_seed}
+
+
+def baseline_off_road(base: pd.DataFrame) -> dict:
+    """Off-road rate on safety/eval of each baseline, mean ± std over the seeds."""
+    r = base[(base.group == "safety") & ~base.planner.str.startswith("rad2")]
+    return {k: mean_std(v) for k, v in r.groupby(["planner", "seed"]).off_road.mean().groupby("planner")}
 
 
 def paired(rolls: dict[str, pd.DataFrame], pairs, base: pd.DataFrame, group: str = "safety") -> dict:
@@ -194,6 +207,7 @@ def main() -> None:
     out["paired_safety_collisions"] = pairs
     out["paired_efficiency_collisions"] = paired(rolls, PAIRS, base, "efficiency")
     out["baselines_safety_cr"] = baseline_safety_cr(base)
+    out["baselines_safety_off_road"] = baseline_off_road(base)
     out["seconds"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(out, indent=1))
 
