@@ -8,6 +8,8 @@ Per pretraining seed and variant, on the held-out clips of the run's split:
   first_ade        ADE of candidate 0
   closed_loop_cr   closed-loop collision rate in BEV-Warp, one candidate drawn at random per
                    decision (``rad2 eval``'s imitation baseline, log-replay agents)
+  closed_loop_off_road  the share of those rollouts that leave the drivable area (a lower
+                   CR can come from candidates that leave the road)
 and over seeds the mean and std of each, and each variant's ratio to the first variant.
 
 A variant is ``SAMPLER[/ANCHOR_DRAW]:K`` (``ddim:10``, ``ddim:2``, ``truncated:2``,
@@ -83,21 +85,23 @@ def score(run_id: str, variants: list[tuple[str, int]], args, seed: int) -> dict
             continue
         row = open_loop_ades(gen, clips, args.open_loop_every, args.candidates, k, sampler, seed, draw)
         if draw is not None and draw != gen.cfg.anchor_draw:  # rad2 eval samples with the model's own draw
-            out[f"{sampler}/{draw}:{k}"] = {**row, "closed_loop_cr": None, "closed_loop_ep_mean": None}
+            out[f"{sampler}/{draw}:{k}"] = {**row, "closed_loop_cr": None, "closed_loop_ep_mean": None,
+                                             "closed_loop_off_road": None}
             continue
         t0 = time.perf_counter()
         cfg = EvalConfig(candidates=args.candidates, sample_steps=k, sampler=sampler, baselines=(), record=0,
                          open_loop_every=10_000)  # one open-loop sample per clip: the closed loop is what we want here
         _, _, cl = evaluate(run_id, cfg=cfg, seed=seed)
         r = cl[(cl.planner == "generator") & (cl.clips == "all")].iloc[0]
-        row.update(closed_loop_cr=float(r["CR"]), closed_loop_ep_mean=float(r["EP-Mean"]), clips=len(val),
+        row.update(closed_loop_cr=float(r["CR"]), closed_loop_ep_mean=float(r["EP-Mean"]),
+                   closed_loop_off_road=float(r["OR"]), clips=len(val),
                    closed_loop_s=round(time.perf_counter() - t0, 1))
         out[f"{sampler}/{draw}:{k}" if draw else f"{sampler}:{k}"] = row
     return out
 
 
 def summarise(per_seed: dict[int, dict], variants: list[str]) -> dict:
-    keys = ("best_of_M_ade", "mean_ade", "first_ade", "closed_loop_cr", "closed_loop_ep_mean")
+    keys = ("best_of_M_ade", "mean_ade", "first_ade", "closed_loop_cr", "closed_loop_ep_mean", "closed_loop_off_road")
     out = {}
     for v in variants:
         rows = [per_seed[s][v] for s in per_seed if v in per_seed[s]]
