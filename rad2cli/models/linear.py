@@ -1,17 +1,18 @@
 """Linear layers and two-layer MLPs on oneDNN's CPU matmul.
 
 Why: torch's CPU ``addmm`` calls MKL's sgemm, which on the AMD EPYC (Zen 5, AVX-512)
-machines of this kind runs a 1024³ product at 77 of the 200 GFLOP/s one core can do
+machines of this kind runs a 1024³ product at 184 of the 449 GFLOP/s two cores can do
 (``cpu_peak.py``), where oneDNN, which dispatches on the instruction set rather than the
-vendor, runs it at 170. On the skinny products of a decision batch (rows × 128 → 128 or
-256) oneDNN is 2 to 2.5× faster on one thread, and it adds the bias and the GELU inside
-the matmul, a memory pass saved each (``benchmarks/generator_throughput.py --linear``).
+vendor, runs it at 408; the skinny products of a decision batch (2048 × 128 × 256) alike.
+oneDNN also adds the bias and the GELU inside the matmul, a memory pass saved each. A
+decision batch of the paper's setting runs 1.39× faster (``benchmarks/generator_throughput.py
+--linear aten onednn``; docs/performance.md).
 
 Where: float32 CPU tensors. Without autograd (``torch.no_grad``, ``torch.inference_mode``:
 planning in rollouts, ``rad2 eval``, ``curate``, RL collection) the op runs as is, with the
 GELU of an :class:`MLP` fused in; with autograd (pretraining, RL updates) a
 :class:`torch.autograd.Function` runs the forward and both backward products on it too
-(1.3× per generator training step on one thread).
+(1.22× per training step of G or of D).
 
 Results: the same products summed in oneDNN's order, so outputs and gradients can differ
 from ``F.linear``'s by float32 rounding (none on the shapes ``tests/models/test_linear.py`` checks; 1e-4 on
@@ -28,9 +29,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from rad2cli.errors import Rad2InputError
+
 LINEAR_BACKENDS = ("onednn", "aten")
-"""``onednn``: inference on oneDNN where it applies (the default where torch has it);
-``aten``: always ``F.linear``."""
+"""``onednn``: oneDNN's op where it applies (the default where torch has it); ``aten``:
+always ``F.linear``."""
 
 
 def _onednn_op():
@@ -45,7 +48,8 @@ def _onednn_op():
 _OP = _onednn_op()
 _backend = os.environ.get("RAD2_LINEAR", "onednn")
 if _backend not in LINEAR_BACKENDS:
-    raise ValueError(f"RAD2_LINEAR={_backend!r} must be one of {', '.join(LINEAR_BACKENDS)}")
+    raise Rad2InputError(f"RAD2_LINEAR={_backend!r} must be one of {', '.join(LINEAR_BACKENDS)}",
+                         field="RAD2_LINEAR")
 
 
 def onednn_op():

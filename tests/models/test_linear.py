@@ -131,3 +131,19 @@ def test_bad_backend_name():
     with pytest.raises(ValueError, match="linear backend 'mkl' must be one of onednn, aten"):
         with linear_backend("mkl"):
             pass
+
+
+def test_a_bad_rad2_linear_is_one_line_naming_it(monkeypatch):
+    import importlib
+
+    from rad2cli.errors import Rad2InputError
+
+    monkeypatch.setenv("RAD2_LINEAR", "mkl")
+    try:
+        with pytest.raises(Rad2InputError) as e:
+            importlib.reload(linear)
+        assert str(e.value) == "RAD2_LINEAR='mkl' must be one of onednn, aten (field RAD2_LINEAR)"
+    finally:
+        monkeypatch.delenv("RAD2_LINEAR")
+        importlib.reload(linear)
+    assert active_backend() == ("onednn" if linear._OP is not None else "aten")
