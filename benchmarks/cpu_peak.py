@@ -70,9 +70,14 @@ def fma_gflop_per_s(threads: int, lanes: int, repeats: int = 5, flops_per_thread
     return 2 * threads * lanes * rounds / statistics.median(times) / 1e9
 
 
+def fma_by_lanes(threads: int = 2, repeats: int = 5) -> dict[int, float]:
+    """GFLOP/s of the loop with each accumulator count of :data:`LANES`."""
+    return {lanes: fma_gflop_per_s(threads, lanes, repeats) for lanes in LANES}
+
+
 def fma_peak_gflop_per_s(threads: int = 2, repeats: int = 5) -> float:
     """This CPU's float32 FMA peak on ``threads`` threads: the fastest of :data:`LANES`."""
-    return max(fma_gflop_per_s(threads, lanes, repeats) for lanes in LANES)
+    return max(fma_by_lanes(threads, repeats).values())
 
 
 def main() -> None:
@@ -80,7 +85,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
-    by_lanes = {lanes: fma_gflop_per_s(args.threads, lanes, args.repeats) for lanes in LANES}
+    by_lanes = fma_by_lanes(args.threads, args.repeats)
     one = fma_peak_gflop_per_s(1, args.repeats)
     print(json.dumps({"cpus": os.cpu_count(), "threads": args.threads,
                       "fma_peak_gflop_per_s": round(max(by_lanes.values()), 1),

@@ -61,7 +61,7 @@ from rad2cli.ablate.compute import random_observation  # noqa: E402
 from rad2cli.models.discriminator import Discriminator  # noqa: E402
 from rad2cli.models.encoders import ModelConfig  # noqa: E402
 from rad2cli.models.generator import Generator  # noqa: E402
-from rad2cli.models.linear import LINEAR_BACKENDS, active_backend, linear_backend, onednn_op  # noqa: E402
+from rad2cli.models.linear import LINEAR_BACKENDS, active_backend, linear, linear_backend, onednn_op  # noqa: E402
 from rad2cli.sim.types import BEVConfig, Observation, ObsConfig, PlanConfig  # noqa: E402
 
 TARGET_DECISIONS_PER_S = 400
@@ -241,10 +241,11 @@ def main() -> None:
         for name, (a, b, c) in (("1024x1024x1024", (1024, 1024, 1024)), ("2048x128x256", (2048, 128, 256))):
             x, w = torch.randn(a, b, device=dev), torch.randn(b, c, device=dev)
             mm[name] = round(2 * a * b * c / timed(lambda: x @ w, max(args.repeats, 20), dev) / 1e9, 1)
-            if dev == "cpu" and onednn_op() is not None:  # the product rad2cli.models.linear runs inference on
+            if dev == "cpu" and onednn_op() is not None:  # the product rad2cli.models.linear runs on
                 wt = w.t().contiguous()
-                mm[name + "_onednn"] = round(2 * a * b * c / timed(lambda: onednn_op()(x, wt, None, "none", [], ""),
-                                                                   max(args.repeats, 20), dev) / 1e9, 1)
+                with linear_backend("onednn"):
+                    mm[name + "_onednn"] = round(2 * a * b * c / timed(lambda: linear(x, wt), max(args.repeats, 20), dev)
+                                                 / 1e9, 1)
 
     gen.train()
     opt = torch.optim.AdamW(gen.parameters(), lr=1e-4)

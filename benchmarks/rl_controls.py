@@ -154,18 +154,13 @@ def summarise(runs: list[str]) -> tuple[dict, pd.DataFrame]:
     return out, pd.concat(rolls, ignore_index=True)
 
 
-def baseline_safety_cr(base: pd.DataFrame) -> dict:
-    """Safety CR on safety/eval of each baseline in ``base`` (the runs that evaluated them),
-    mean ± std over the seeds: the rate the variants' "safety CR" is comparable with."""
+def baseline_safety_rate(base: pd.DataFrame, column: str = "collided") -> dict:
+    """The rate of ``column`` (``collided``: safety CR; ``off_road``) on safety/eval of each
+    baseline in ``base`` (the runs that evaluated them), mean ± std over the seeds: the
+    rates the variants' "safety CR" and "safety off-road" are comparable with."""
     r = base[(base.group == "safety") & ~base.planner.str.startswith("rad2")]
-    per_seed = r.groupby(["planner", "seed"]).collided.mean().groupby("planner")
+    per_seed = r.groupby(["planner", "seed"])[column].mean().groupby("planner")
     return {k: mean_std(v) for k, v in per_seed}
-
-
-def baseline_off_road(base: pd.DataFrame) -> dict:
-    """Off-road rate on safety/eval of each baseline, mean ± std over the seeds."""
-    r = base[(base.group == "safety") & ~base.planner.str.startswith("rad2")]
-    return {k: mean_std(v) for k, v in r.groupby(["planner", "seed"]).off_road.mean().groupby("planner")}
 
 
 def paired(rolls: dict[str, pd.DataFrame], pairs, base: pd.DataFrame, group: str = "safety") -> dict:
@@ -206,8 +201,8 @@ def main() -> None:
     pairs = paired(rolls, PAIRS, base)
     out["paired_safety_collisions"] = pairs
     out["paired_efficiency_collisions"] = paired(rolls, PAIRS, base, "efficiency")
-    out["baselines_safety_cr"] = baseline_safety_cr(base)
-    out["baselines_safety_off_road"] = baseline_off_road(base)
+    out["baselines_safety_cr"] = baseline_safety_rate(base)
+    out["baselines_safety_off_road"] = baseline_safety_rate(base, "off_road")
     out["seconds"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(out, indent=1))
 

@@ -54,6 +54,8 @@ by the current peak and by the 64-lane figure (``cpu_peak.py`` explains the diff
 
 
 def main() -> None:
+    from rad2cli.models.linear import LINEAR_BACKENDS, active_backend, linear_backend
+
     ap = argparse.ArgumentParser()
     ap.add_argument("--dataset", required=True)
     ap.add_argument("--generator", required=True)
@@ -64,14 +66,13 @@ def main() -> None:
     ap.add_argument("-K", type=int, default=None, help="denoising steps (default: the generator's sampler's)")
     ap.add_argument("--disc-encoder", choices=["own", "shared"], default="own",
                     help="D's scene encoder (RLConfig.disc_encoder): shared reads G's scene tokens")
-    ap.add_argument("--linear", choices=["onednn", "aten"], default=None,
+    ap.add_argument("--linear", choices=LINEAR_BACKENDS, default=None,
                     help="linear backend (rad2cli.models.linear; default: the active one)")
     ap.add_argument("--clips-per-task", type=int, default=8)
     ap.add_argument("--setups", nargs="+", default=["local"])
     ap.add_argument("--warmup", type=int, default=1)
     ap.add_argument("--device", default="cpu", help="where the networks run: cpu or cuda[:N]")
     a = ap.parse_args()
-    from rad2cli.models.linear import active_backend, linear_backend
 
     with linear_backend(a.linear or active_backend()):
         results = [run_setup(a, s) for s in a.setups]
@@ -122,7 +123,7 @@ def run_setup(a, setup: str) -> dict:
     return {"setup": setup, "run": run_id, "device": a.device, "B": a.clips_per_batch * a.group_size, "M": a.M,
             "K": bound["K"], "disc_encoder": a.disc_encoder, "linear": active_backend(), "h_reuse": cfg.h_reuse,
             "collect_env_steps_per_s_scaled_to_slow_machine": scaled, "clips_per_task": a.clips_per_task,
-            "collect_env_steps_per_s": stat("rollout/env_steps_per_s"), "collect_s": stat("time/collect_s"),
+            "collect_env_steps_per_s": collect_rate, "collect_s": stat("time/collect_s"),
             "disc_update_s": stat("time/disc_update_s"), "gen_update_s": stat("time/gen_update_s"),
             "decisions_per_batch": stat("rollout/decisions"), "policy_bound": bound,
             "load_average": os.getloadavg()}
@@ -140,13 +141,13 @@ def policy_bound(run_path, M: int, K: int, decisions: float, env_steps: float, c
     from rad2cli.models.checkpoint import load_model
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from cpu_peak import LANES, fma_gflop_per_s, fma_peak_gflop_per_s
+    from cpu_peak import LANES, fma_by_lanes
     from generator_throughput import decide_fn, model_flops, random_obs, timed
 
     ck = Path(run_path) / "checkpoints"
     gen = load_model(ck / "generator_last.safetensors", device).eval()
     disc = load_model(ck / "discriminator_last.safetensors", device).eval()
-    K = K or (gen.cfg.trunc_sample_steps if gen.cfg.sampler == "truncated" else gen.cfg.sample_steps)
+    K = gen.check_sampling_args(M, K)  # None: the sampler's own steps
     obs = random_obs(batch, gen.obs_cfg, gen.bev_cfg, "cpu")  # on the CPU, as the simulator hands them over
     decide = decide_fn(gen, disc, obs, M, K, torch.Generator().manual_seed(0))
 
@@ -164,8 +165,8 @@ def policy_bound(run_path, M: int, K: int, decisions: float, env_steps: float, c
 
         x, w = torch.randn(1024, 1024), torch.randn(1024, 1024)
         matmul = 2 * 1024**3 / timed(lambda: linear(x, w), 20, "cpu")  # on the active linear backend
-    peak = fma_peak_gflop_per_s(torch.get_num_threads()) * 1e9
-    peak_64 = fma_gflop_per_s(torch.get_num_threads(), LANES[0])
+    by_lanes = fma_by_lanes(torch.get_num_threads())
+    peak, peak_64 = max(by_lanes.values()) * 1e9, by_lanes[LANES[0]]
     floor_s = decisions * flop_per_decision / matmul
     return {**out, "matmul_gflop_per_s": round(matmul / 1e9, 1),
             "achieved_over_matmul": round(flop_per_decision * batch / t_batch / matmul, 3),

@@ -59,7 +59,7 @@ def onednn_op():
 
 
 def active_backend() -> str:
-    """The backend inference uses now: "onednn" only where torch has the op."""
+    """The backend in force now: "onednn" only where torch has the op."""
     return "onednn" if _backend == "onednn" and _OP is not None else "aten"
 
 
@@ -77,8 +77,8 @@ def linear_backend(name: str):
 
 
 def _usable(x: torch.Tensor, weight: torch.Tensor) -> bool:
-    """oneDNN applies: the backend chosen, the op present, float32 on the CPU."""
-    return (_backend == "onednn" and _OP is not None and x.device.type == "cpu" and x.dtype == torch.float32
+    """oneDNN applies: it is the backend in force, and float32 on the CPU."""
+    return (active_backend() == "onednn" and x.device.type == "cpu" and x.dtype == torch.float32
             and weight.dtype == torch.float32)
 
 

@@ -138,6 +138,7 @@ class RLConfig:
     """Learning rate of λ."""
     entropy_beta_max: float = 0.5
     """Upper bound of β = exp(λ) (λ stops rising at ln of this)."""
+
     @property
     def selector(self):
         """The exploring selection rule of collection (rad2cli.sim.selection.Selector)."""

@@ -48,11 +48,11 @@ def disc_terms(disc, obs, data: dict, rows: np.ndarray, cfg, lam: float, batch: 
     from rad2cli.rl.losses import clipped_objective, selection_probability
 
     c = cfg
-    logit_all = None
+    logit_all = s_all = None
     if c.ratio == "selection" or c.rule_mix > 0:
         logit_all = disc.logits(obs, torch.from_numpy(data["candidates"][rows]))
-    if c.ratio == "selection":  # all M candidates: the chosen one's probability among its rivals
         s_all = torch.sigmoid(logit_all)
+    if c.ratio == "selection":  # all M candidates: the chosen one's probability among its rivals
         new = selection_probability(s_all, torch.from_numpy(data["chosen"][rows]), c.temperature,
                                     standardized=c.explore == "softmax-z", std_floor=c.z_std_floor)
         old, s_ent = data["old_prob"][rows], s_all
@@ -61,8 +61,7 @@ def disc_terms(disc, obs, data: dict, rows: np.ndarray, cfg, lam: float, batch: 
         old = data["old_score"][rows]
     with torch.no_grad():
         h_bar = float(bernoulli_entropy(s_ent).mean())
-        spread = (float(torch.sigmoid(logit_all).std(1, unbiased=False).median()) if logit_all is not None
-                  else float("nan"))
+        spread = float(s_all.std(1, unbiased=False).median()) if s_all is not None else float("nan")
     beta = entropy_coefficient(lam, h_bar, c.entropy_target) if c.entropy else 0.0
     weight = data["weight"][rows]
     if c.pg_max_age is not None:
