@@ -20,11 +20,14 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
   1 of r_eff), ``filter_rel`` (groups filtered at 0.1 × their objective's reward std) and
   ``pg_age`` (the TC-GRPO term on decisions at most 1 batch old) and ``z_floor`` (the
   scores' spread taken as at least 0.02 in exploration and the ratio), each against
-  ``defaults``.
+  ``defaults``;
+- the drivable area: ``off_road`` (``off_road=fail``: leaving the road counts as a
+  collision in r_coll, vetoes a candidate in the rule labels and fails Safety@1 in the
+  validation score) against ``defaults``.
 
-Each variant's off-road rate on both eval subsets is reported beside its CR: neither the
-reward nor the rule labels see the drivable area, so a lower CR can come from leaving
-the road. The efficiency clips get their own paired collisions (``paired_efficiency_collisions``):
+Each variant's off-road rate on both eval subsets is reported beside its CR: at the
+defaults neither the reward nor the rule labels see the drivable area, so a lower CR can
+come from leaving the road. The efficiency clips get their own paired collisions (``paired_efficiency_collisions``):
 under ``rad2 curate --objective category`` many of them collide.
 
 Only the first variant's runs evaluate the baselines; the others reuse them (the same
@@ -64,16 +67,17 @@ VARIANTS = {
     "filter_rel": ["filter_rel=0.1"],
     "pg_age": ["pg_max_age=1"],
     "z_floor": ["z_std_floor=0.02"],
+    "off_road": ["off_road=fail"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
 PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "defaults"),
          ("cv_anchor", "defaults"), ("dual_clip", "defaults"), ("interval", "defaults"), ("to_go", "defaults"),
          ("to_go_pure", "pure"), ("shared_encoder", "defaults"), ("eff_penalty", "defaults"), ("filter_rel", "defaults"),
-         ("pg_age", "defaults"), ("z_floor", "defaults"))
+         ("pg_age", "defaults"), ("z_floor", "defaults"), ("off_road", "defaults"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev",
-               "disc/score_spread")
+               "disc/score_spread", "disc/grad_cos_halves/pg", "disc/grad_cos_halves/anchor")
 
 
 def finished_run(dataset: str, generator: str, cfg, seed: int) -> str | None:
@@ -135,11 +139,16 @@ def summarise(runs: list[str]) -> tuple[dict, pd.DataFrame]:
         rows.append({"safety CR": last["safety CR"], "safety Safety@1": last["safety Safety@1"],
                      "efficiency EP@1.0": last["efficiency EP@1.0"],
                      "efficiency CR": float(eff.collided.mean()) if len(eff) else float("nan"),
-                     # neither the reward nor the rule labels see the drivable area: a D can
-                     # buy a lower CR by leaving the road where G offers such candidates
+                     # at the defaults neither the reward nor the rule labels see the drivable area:
+                     # a D can buy a lower CR by leaving the road where G offers such candidates
                      "safety off-road": float(saf.off_road.mean()) if len(saf) else float("nan"),
                      "efficiency off-road": float(eff.off_road.mean()) if len(eff) else float("nan"),
-                     "val P (last)": float(curves["val/composite"].iloc[-1])})
+                     "safety collided or off-road": float((saf.collided | saf.off_road).mean()) if len(saf)
+                     else float("nan"),
+                     "val P (last)": float(curves["val/composite"].iloc[-1]),
+                     # off-road counted as unsafe whatever the run's off_road (runs before it: NaN)
+                     "val P on road (last)": float(curves["val/composite_on_road"].iloc[-1])
+                     if "val/composite_on_road" in curves else float("nan")})
         m = read_metrics(info["path"])
         d = {k: float(m[m.name == k].value.mean()) for k in DIAGNOSTICS if (m.name == k).any()}
         for k in sorted(set(m.name[m.name.str.match(r"disc/age\d+/clip_fraction")])):

@@ -54,8 +54,10 @@ def score_groups(res, groups: Groups, is_safety: np.ndarray, cfg):
     from rad2cli.rl.advantages import group_advantages
     from rad2cli.sim.rewards import RewardConfig, mix_by_objective, rollout_rewards
 
-    rw = rollout_rewards(res, RewardConfig())
-    rw["total"] = mix_by_objective(rw, is_safety, cfg.reward_mix, res.collided, cfg.eff_collision_penalty)
+    fails = cfg.off_road == "fail"
+    rw = rollout_rewards(res, RewardConfig(off_road_fails=fails))
+    failed = res.collided | res.off_road if fails else res.collided
+    rw["total"] = mix_by_objective(rw, is_safety, cfg.reward_mix, failed, cfg.eff_collision_penalty)
     ga = group_advantages(rw["total"], groups.group, filter_thresholds(rw["total"], is_safety, cfg))
     keep = ga.keep if cfg.filter else np.ones(len(groups.group), bool)
     return rw, ga, keep
@@ -96,7 +98,7 @@ def decision_advantages(res, rw: dict, ga, groups: Groups, is_safety: np.ndarray
     from rad2cli.sim.rewards import RewardConfig, step_margins
 
     w = np.full(len(groups.group), RewardConfig().w_coll) if cfg.reward_mix == "sum" else np.asarray(is_safety, float)
-    r = step_rewards(cfg.credit, step_margins(res), res.t_max_s, cfg.h_reuse, rw["total"], rw["r_coll"], w)
+    r = step_rewards(cfg.credit, step_margins(res, cfg.off_road == "fail"), res.t_max_s, cfg.h_reuse, rw["total"], rw["r_coll"], w)
     return step_advantages(r, groups.group, log.env, log.step)
 
 

@@ -22,6 +22,7 @@ DISC_INITS = ("head", "random", "scorer")
 RATIOS = ("selection", "score")
 RULE_LABELS = ("log", "cv")
 CREDITS = ("rollout", "interval", "to_go")
+OFF_ROAD = ("ignore", "fail")
 
 
 @dataclass(frozen=True)
@@ -107,7 +108,14 @@ class RLConfig:
     (progress is only measured at the end)."""
     eff_collision_penalty: float = 0.0
     """With ``reward_mix`` "objective": subtracted from r_eff of an efficiency-clip rollout
-    that collided (0: a collision there goes unpenalised, as before)."""
+    that collided (0: a collision there goes unpenalised, as before; with ``off_road``
+    "fail", leaving the drivable area counts as colliding)."""
+    off_road: str = "ignore"
+    """Whether leaving the drivable area is a safety failure: "fail" counts an off-road step
+    as a collision step in r_coll (T_t = 0), vetoes off-road candidates in the rule labels
+    (the anchor's and the supervised scorer's, as the PDM planner does) and counts an
+    off-road clip as unsafe in the validation score 2·Safety@1 + EP@1.0 that selects the
+    checkpoint; "ignore": none of these see the road (the paper's reward and metrics)."""
     disc_lr: float = 1e-4
     """AdamW learning rate of the discriminator (1e-4 with the anchor; 3e-5 without it)."""
     rule_mix: float = 10.0
@@ -250,6 +258,8 @@ class RLConfig:
             bad("filter_rel must be at least 0 (or none)", "filter_rel")
         if self.credit not in CREDITS:
             bad(f"credit must be one of {', '.join(CREDITS)}", "credit")
+        if self.off_road not in OFF_ROAD:
+            bad(f"off_road must be one of {', '.join(OFF_ROAD)}", "off_road")
         if not self.eff_collision_penalty >= 0:
             bad("eff_collision_penalty must be at least 0", "eff_collision_penalty")
         if not self.rule_mix >= 0:

@@ -5,7 +5,8 @@
 over a minibatch of buffer decisions, all M candidates of each scored (the selection ratio
 needs the rivals, the anchor labels all of them). :func:`disc_terms` builds the terms;
 :func:`term_grad_norms` measures each one's gradient norm before the shared clip (the
-diagnostic that shows which term steers D); :class:`AgeStats` gathers the ratio and clip
+diagnostic that shows which term steers D) and how far the term's direction is shared by
+the minibatch's decisions (signal) rather than each one's own (noise); :class:`AgeStats` gathers the ratio and clip
 fraction by buffer age (most of a minibatch is 1 to ``buffer_batches − 1`` batches old).
 """
 
@@ -39,6 +40,9 @@ class DiscTerms(NamedTuple):
     """Median over the step's decisions of the spread (population std) of D's M scores:
     the σ the softmax-z ratio divides by (``RLConfig.z_std_floor``); NaN when the M
     candidates were not scored."""
+    anchor_rows: torch.Tensor | None = None
+    """(D,) each decision's anchor BCE over its M candidates (their mean is ``anchor``);
+    None when ``rule_mix`` is 0."""
 
 
 def disc_terms(disc, obs, data: dict, rows: np.ndarray, cfg, lam: float, batch: int) -> DiscTerms:
@@ -74,18 +78,25 @@ def disc_terms(disc, obs, data: dict, rows: np.ndarray, cfg, lam: float, batch: 
         loss = out.loss  # −(J + β H̄) in one expression: the defaults' steps are those of earlier versions
     else:
         loss = ent if beta > 0 else torch.zeros(())
-    anchor = torch.zeros(())
+    anchor, anchor_rows = torch.zeros(()), None
     if c.rule_mix > 0:
-        anchor = torch.nn.functional.binary_cross_entropy_with_logits(
-            logit_all, torch.from_numpy(data["rule_label"][rows]))
+        label = torch.from_numpy(data["rule_label"][rows])
+        anchor = torch.nn.functional.binary_cross_entropy_with_logits(logit_all, label)
+        # per decision for the diagnostic only: the step's own mean stays one reduction (bit for bit as before)
+        anchor_rows = torch.nn.functional.binary_cross_entropy_with_logits(logit_all, label, reduction="none").mean(1)
         loss = loss + c.rule_mix * anchor
-    return DiscTerms(loss, out, ent, anchor, h_bar, beta, spread)
+    return DiscTerms(loss, out, ent, anchor, h_bar, beta, spread, anchor_rows)
 
 
 def term_grad_norms(terms: DiscTerms, params: list, cfg) -> dict[str, float]:
     """L2 norm of each term's gradient over ``params`` (the graph is kept for the step's own
     backward pass): ``disc/grad_norm/pg`` (the TC-GRPO term, measured also when it is off),
-    ``…/entropy`` and ``…/anchor`` (weighted by ``rule_mix``)."""
+    ``…/entropy`` and ``…/anchor`` (weighted by ``rule_mix``); and
+    ``disc/grad_cos_halves/pg`` and ``…/anchor``: the cosine between the term's gradients
+    on the minibatch's even-numbered and odd-numbered decisions. Two halves of a sample
+    agree (cosine near 1) where the term's expected gradient dominates its per-decision
+    noise and are orthogonal (near 0) where noise dominates: with g = ḡ + noise of variance
+    σ² per decision, E[cos] ≈ |ḡ|² / (|ḡ|² + 2σ²/D) for D decisions."""
     parts = {"pg": terms.pg.pg_loss, "entropy": terms.entropy}  # the bonus reads 0 while it is inactive
     if cfg.rule_mix > 0:
         parts["anchor"] = cfg.rule_mix * terms.anchor
@@ -96,7 +107,25 @@ def term_grad_norms(terms: DiscTerms, params: list, cfg) -> dict[str, float]:
             continue
         g = torch.autograd.grad(t, params, retain_graph=True, allow_unused=True)
         out[f"disc/grad_norm/{name}"] = float(torch.sqrt(sum((x.detach() ** 2).sum() for x in g if x is not None)))
+    for name, per in (("pg", terms.pg.pg_rows), ("anchor", terms.anchor_rows)):
+        cos = _halves_cosine(per, params)
+        if not np.isnan(cos):  # a term that is off (or a one-decision minibatch) has no halves
+            out[f"disc/grad_cos_halves/{name}"] = cos
     return out
+
+
+def _halves_cosine(per_row, params: list) -> float:
+    """Cosine between the gradients of the sums of ``per_row`` (D,) over its even and its
+    odd entries (NaN where there are fewer than 2 rows or either gradient is 0)."""
+    if per_row is None or not per_row.requires_grad or len(per_row) < 2:
+        return float("nan")
+    flat = []
+    for half in (per_row[0::2].sum(), per_row[1::2].sum()):
+        g = torch.autograd.grad(half, params, retain_graph=True, allow_unused=True)
+        flat.append(torch.cat([(x if x is not None else torch.zeros_like(p)).detach().flatten().double()
+                               for x, p in zip(g, params)]))
+    na, nb = flat[0].norm(), flat[1].norm()
+    return float(flat[0] @ flat[1] / (na * nb)) if float(na) > 0 and float(nb) > 0 else float("nan")
 
 
 class AgeStats:

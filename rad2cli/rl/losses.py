@@ -54,6 +54,8 @@ class ClippedLoss(NamedTuple):
     """Mean of (ρ − 1) − ln ρ ≥ 0 (the k3 estimator)."""
     entropy: float
     """Weighted mean Bernoulli entropy H̄ of the new scores."""
+    pg_rows: torch.Tensor | None = None
+    """(D,) each decision's share of ``pg_loss`` (−w L_d / Σ w; they sum to it; differentiable)."""
 
 
 def clipped_objective(new_scores: torch.Tensor, old_scores: torch.Tensor, advantages: torch.Tensor,
@@ -74,7 +76,8 @@ def clipped_objective(new_scores: torch.Tensor, old_scores: torch.Tensor, advant
     ent = bernoulli_entropy(new_scores if entropy_scores is None else entropy_scores)
     if ent.ndim > 1:
         ent = ent.flatten(1).mean(1)
-    obj = (w * surr).sum()
+    rows = -(w * surr)
+    obj = -rows.sum()
     bonus = (w * ent).sum()
     loss = -(obj + beta * bonus)
     with torch.no_grad():
@@ -89,7 +92,7 @@ def clipped_objective(new_scores: torch.Tensor, old_scores: torch.Tensor, advant
         over = ((a < 0) & (r > 1 + clip_eps)).to(r.dtype)
         share = float((g * over).sum() / g.sum()) if float(g.sum()) > 0 else 0.0
     return ClippedLoss(loss, -obj, bonus, r, share, float(obj.detach()), float((w * r).sum()),
-                       float((w * clipped).sum()), float((w * kl).sum()), float((w * ent.detach()).sum()))
+                       float((w * clipped).sum()), float((w * kl).sum()), float((w * ent.detach()).sum()), rows)
 
 
 def selection_probability(scores: torch.Tensor, chosen: torch.Tensor, temperature: float,

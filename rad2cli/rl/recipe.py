@@ -22,7 +22,7 @@ import torch
 from rad2cli.events import emit
 from rad2cli.rl.config import RLConfig
 from rad2cli.rl.scorer import find_scorer
-from rad2cli.rl.tables import composite, policy_table
+from rad2cli.rl.tables import policy_table, selection_score
 
 
 class RLRecipe:
@@ -139,7 +139,8 @@ class RLRecipe:
         """Rule labels (D, M) of decisions ``data`` from the source ``RLConfig.labels``."""
         from rad2cli.rl.scorer import decision_labels
 
-        return decision_labels(self.scenes[scene_key], data, self.gen.plan_cfg, self.env_cfg.obs, self.cfg.labels)
+        return decision_labels(self.scenes[scene_key], data, self.gen.plan_cfg, self.env_cfg.obs, self.cfg.labels,
+                               self.cfg.off_road)
 
     def remote_collection(self):
         """(backend, dataset path, planner spec) for this batch's tasks on Ray: the weights
@@ -209,7 +210,7 @@ class RLRecipe:
         self.disc.eval()
         m = {k: float(np.mean([lg[k] for lg in logs])) for k in logs[0]}
         if grads:
-            m.update({k: float(np.mean([g[k] for g in grads])) for k in grads[0]})
+            m.update({k: float(np.mean([g[k] for g in grads if k in g])) for k in dict.fromkeys(k for g in grads for k in g)})
         m.update(ages.metrics())
         m["time/disc_update_s"] = time.perf_counter() - t0
         return m
@@ -286,13 +287,16 @@ class RLRecipe:
 
     def periodic_eval(self) -> dict[str, float]:
         t0 = time.perf_counter()
-        mv, _, _ = self.evaluate_policy("val", self.gen, self.disc, "rad2")
-        score = composite(mv, "rad2")
+        mv, rv, _ = self.evaluate_policy("val", self.gen, self.disc, "rad2")
+        score = selection_score(rv, "rad2", self.cfg.off_road)
         me, _, _ = self.evaluate_policy("eval", self.gen, self.disc, "rad2")
-        m = {"val/composite": score}
+        # the selecting score as the config reads the road, and always with off-road as unsafe, so runs that differ in
+        # ``off_road`` compare on one scale
+        m = {"val/composite": score, "val/composite_on_road": selection_score(rv, "rad2", "fail")}
         for prefix, table, parts, keys in (
-                ("val", mv, ("safety", "efficiency"), ("CR", "Safety@1", "EP-Mean", "EP@1.0")),
-                ("eval", me, ("all", "safety", "efficiency"), ("CR", "AF-CR", "Safety@1", "EP-Mean", "EP@1.0", "reward"))):
+                ("val", mv, ("safety", "efficiency"), ("CR", "Safety@1", "EP-Mean", "EP@1.0", "OR")),
+                ("eval", me, ("all", "safety", "efficiency"),
+                 ("CR", "AF-CR", "Safety@1", "EP-Mean", "EP@1.0", "OR", "reward"))):
             for part in parts:
                 r = table[(table.planner == "rad2") & (table.clips == part)]
                 if len(r):

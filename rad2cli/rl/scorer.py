@@ -12,7 +12,10 @@ decision extrapolated at constant velocity ("cv"):
   agent box at any waypoint time;
 - ttc_ok: nor does the box pushed 1 s further along its own heading at its speed;
 - progress: travel over the horizon / the expert's logged travel over it, capped at 1
-  (1 when the expert stands still).
+  (1 when the expert stands still);
+- with ``off_road`` "fail" (``RLConfig.off_road``) a candidate that leaves the drivable
+  area at any waypoint scores 0 as well, as the PDM planner vetoes it (unless the ego is
+  off the road already: then no candidate is vetoed for it).
 
 Same architecture and initialisation as the RL discriminator, same train clips, so a gap
 between the two is what closed-loop RL adds.
@@ -66,10 +69,11 @@ def cv_agent_boxes(agents, agent_mask, pose, plan) -> tuple[np.ndarray, np.ndarr
     return box, np.broadcast_to(valid[:, :, None], (D, Na, Tp)).copy()
 
 
-def rule_scores(scene, scene_idx, step, pose, candidates, plan, agent_boxes=None) -> np.ndarray:
+def rule_scores(scene, scene_idx, step, pose, candidates, plan, agent_boxes=None, off_road: str = "ignore") -> np.ndarray:
     """Scores (D, M) in [0, 1] of candidates (D, M, Tp, 2) (ego frame at ``pose`` (D, 3)).
     ``agent_boxes``: (boxes (D, N, Tp, 5), valid (D, N, Tp)) the rule checks against
-    (default :func:`logged_agent_boxes`, the logged futures)."""
+    (default :func:`logged_agent_boxes`, the logged futures); ``off_road`` "fail": a
+    candidate leaving the drivable area scores 0."""
     cand = np.asarray(candidates, np.float64)
     D, M, Tp, _ = cand.shape
     s = np.asarray(scene_idx, np.int64)
@@ -92,18 +96,21 @@ def rule_scores(scene, scene_idx, step, pose, candidates, plan, agent_boxes=None
     exp_traj, exp_mask = logged_future(scene, s, t, pose, plan)
     exp_travel = horizon_travel(exp_traj.numpy(), exp_mask.numpy())
     prog = np.where(exp_travel[:, None] > 0.5, np.minimum(travel / np.maximum(exp_travel[:, None], 1e-6), 1.0), 1.0)
-    return (~hit) * (0.6 * prog + 0.4 * (~risk))
+    score = (~hit) * (0.6 * prog + 0.4 * (~risk))
+    if off_road == "fail":
+        score = score * scene.paths_on_drivable(s, np.asarray(pose)[:, :2], world)
+    return score
 
 
-def decision_labels(scene, data, plan, obs_cfg, source: str = "log") -> np.ndarray:
+def decision_labels(scene, data, plan, obs_cfg, source: str = "log", off_road: str = "ignore") -> np.ndarray:
     """Rule labels (D, M) of decisions ``data`` (a mapping with scene_idx, step, pose,
     candidates and, from reactive rollouts, agent_feats / agent_mask): against the logged
     futures (``source`` "log") or the agents each decision observed, at constant velocity
     ("cv"; where the decisions did not record their agent inputs, the logged agents at
-    the decision are observed as the planner saw them)."""
+    the decision are observed as the planner saw them); ``off_road``: see :func:`rule_scores`."""
     args = (scene, data["scene_idx"], data["step"], data["pose"], data["candidates"], plan)
     if source == "log":
-        return rule_scores(*args)
+        return rule_scores(*args, off_road=off_road)
     if data.get("agent_feats") is not None:
         feats, mask = data["agent_feats"], data["agent_mask"]
     else:
@@ -111,7 +118,7 @@ def decision_labels(scene, data, plan, obs_cfg, source: str = "log") -> np.ndarr
 
         feats, _, mask = agent_features(scene, np.asarray(data["scene_idx"], np.int64), np.asarray(data["step"], np.int64),
                                         np.asarray(data["pose"], np.float64), obs_cfg)
-    return rule_scores(*args, agent_boxes=cv_agent_boxes(feats, mask, data["pose"], plan))
+    return rule_scores(*args, agent_boxes=cv_agent_boxes(feats, mask, data["pose"], plan), off_road=off_road)
 
 
 def train_scorer(disc, observe, log, labels: np.ndarray, steps: int, lr: float, rng: np.random.Generator,
@@ -141,7 +148,8 @@ def train_scorer(disc, observe, log, labels: np.ndarray, steps: int, lr: float, 
 SCORER_FIELDS = ("h_reuse", "candidates", "sample_steps", "agents", "disc_pairwise", "scorer_clips", "scorer_steps",
                  "scorer_lr", "scorer_batch")
 """RLConfig fields the supervised scorer depends on (its rollouts and training; the label
-source ``RLConfig.labels`` enters the key where it is not the logged futures)."""
+source ``RLConfig.labels`` enters the key where it is not the logged futures, and
+``RLConfig.off_road`` where it is not "ignore")."""
 
 
 def scorer_key(generator_ckpt, dataset_ref: str, train_ids: list[str], cfg, seed: int) -> str:
@@ -164,6 +172,8 @@ def scorer_key(generator_ckpt, dataset_ref: str, train_ids: list[str], cfg, seed
         spec["labels"] = cfg.labels
     if cfg.disc_encoder != "own":  # likewise
         spec["disc_encoder"] = cfg.disc_encoder
+    if cfg.off_road != "ignore":  # likewise: the labels veto off-road candidates
+        spec["off_road"] = cfg.off_road
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 

@@ -16,6 +16,18 @@ def composite(metrics: pd.DataFrame, planner: str) -> float:
     return float(2 * row["Safety@1"] + row["EP@1.0"])
 
 
+def selection_score(rollouts: pd.DataFrame, planner: str, off_road: str = "ignore") -> float:
+    """:func:`composite` of ``planner`` from its rollouts table (``rollout_table``); with
+    ``off_road`` "fail" a clip that left the drivable area counts as not safe (its min TTC
+    read as 0), so a policy cannot buy Safety@1 by leaving the road."""
+    from rad2cli.sim.results import metrics_table
+
+    r = rollouts[rollouts.planner == planner]
+    if off_road == "fail":
+        r = r.assign(min_ttc=np.where(r.off_road.to_numpy(bool), 0.0, r.min_ttc.to_numpy(np.float64)))
+    return composite(metrics_table(r), planner)
+
+
 def headline(metrics: pd.DataFrame) -> pd.DataFrame:
     """Paper Tab. 1 layout: one row per method; safety metrics on the safety subset,
     efficiency metrics on the efficiency subset."""

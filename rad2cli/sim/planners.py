@@ -299,8 +299,7 @@ def _scores(c: PDMConfig, sc, s_idx, ego, agents, xy, yaw, dist, speed, acc, dt:
     sbox[..., 1] += 0.5 * ext * np.sin(yaw)
     sbox[..., 3] += ext
     ttc_ok = ~(boxes_overlap(sbox[:, :, None], fbox[:, None]) & relevant[:, None, :, None]).any((2, 3))
-    on = sc.on_drivable(np.repeat(s_idx, M * H), xy.reshape(-1, 2)).reshape(P, M, H)
-    drivable = on.all(2) | ~sc.on_drivable(s_idx, ego[:, :2])[:, None]  # already off-road: don't veto all
+    drivable = sc.paths_on_drivable(s_idx, ego[:, :2], xy)
     progress = dist[..., -1]
     best = progress.max(1, keepdims=True)
     prog = np.where(best > 0.5, progress / np.maximum(best, 1e-6), 1.0)

@@ -11,6 +11,9 @@
   waiting expert is penalised (r_eff 0.1 at ρ = 2) but on the same scale as a sluggish
   one, never below r_coll's range.
 - Total: ``w_coll · r_coll + w_eff · r_eff``.
+- Off the road (not in the paper, whose simulator has no drivable area to leave): with
+  ``RewardConfig.off_road_fails`` a step off the drivable area counts like a collision
+  step (T_t = 0), so r_coll cannot be raised by swerving off the road around a conflict.
 
 T_max is the simulator's (``EnvConfig.t_max_s``, carried by the rollout result): one
 value for the TTC the simulator measures and the reward built from it.
@@ -37,6 +40,9 @@ class RewardConfig:
     """Weight of r_coll in the total."""
     w_eff: float = 1.0
     """Weight of r_eff in the total."""
+    off_road_fails: bool = False
+    """A step off the drivable area counts as T_t = 0 in r_coll, like a collision step
+    (False: the paper's reward, which sees only TTC)."""
 
     def __post_init__(self):
         if not 0 < self.rho_low <= self.rho_high < self.rho_cap:
@@ -104,12 +110,15 @@ def mix_by_objective(rewards: dict[str, np.ndarray], safety: np.ndarray, mix: st
     return np.where(safety, rewards["r_coll"], eff)
 
 
-def step_margins(result) -> np.ndarray:
+def step_margins(result, off_road_fails: bool = False) -> np.ndarray:
     """(B, T) the capped TTC r_coll is the minimum of (s, in [0, T_max]): NaN and the
     steps outside ``result.step_mask`` read as T_max, so ``step_margins(r).min(1) − T_max``
-    is :func:`rollout_rewards`' r_coll."""
+    is :func:`rollout_rewards`' r_coll; with ``off_road_fails`` the steps off the drivable
+    area (``result.step_off_road``) read as 0."""
     ttc = np.nan_to_num(result.ttc, nan=result.t_max_s)
-    return _margin_ttc(ttc, result.step_mask, result.t_max_s, None)
+    if off_road_fails and result.step_off_road is None:
+        raise ValueError("off_road_fails needs the per-step off-road record (step_off_road)")
+    return _margin_ttc(ttc, result.step_mask, result.t_max_s, result.step_off_road if off_road_fails else None)
 
 
 def rollout_rewards(result, cfg: RewardConfig = RewardConfig()) -> dict[str, np.ndarray]:
@@ -124,7 +133,7 @@ def rollout_rewards(result, cfg: RewardConfig = RewardConfig()) -> dict[str, np.
     from rad2cli.sim.metrics import progress_ratio
 
     rho = progress_ratio(result.progress, result.expert_progress)
-    rc, crit = _worst(step_margins(result), result.t_max_s)
+    rc, crit = _worst(step_margins(result, cfg.off_road_fails), result.t_max_s)
     out = combine(rc, r_eff(rho, cfg.rho_low, cfg.rho_high, cfg.rho_cap), cfg)
     out["rho"] = rho
     out["critical_step"] = crit

@@ -152,6 +152,15 @@ class SceneBatch:
         out[inside] = (bits[bit >> 3] >> (7 - (bit & 7))) & 1 > 0
         return out
 
+    def paths_on_drivable(self, scene_idx: np.ndarray, ego_xy: np.ndarray, paths: np.ndarray) -> np.ndarray:
+        """(P, M) whether each of M world paths (P, M, H, 2) of scenes ``scene_idx`` (P,)
+        stays on the drivable area at every point; all True where the ego (at ``ego_xy``
+        (P, 2)) is already off it, so a veto never rules out every candidate at once."""
+        s = np.asarray(scene_idx, np.int64)
+        P, M, H, _ = paths.shape
+        on = self.on_drivable(np.repeat(s, M * H), np.asarray(paths).reshape(-1, 2)).reshape(P, M, H)
+        return on.all(2) | ~self.on_drivable(s, ego_xy)[:, None]
+
 
 def _pieces(xs: np.ndarray, ys: np.ndarray, piece_m: float, points: int) -> list[np.ndarray]:
     pts = np.stack([xs, ys], -1).astype(np.float64)

@@ -50,6 +50,28 @@ def test_efficiency_collisions_can_be_penalised():
     np.testing.assert_allclose(mix_by_objective(rw, safety, "objective", hit, 1.5), [-2.0, -0.7, 1.0])
 
 
+def test_with_off_road_fail_leaving_the_road_fails_both_objectives_rewards():
+    """Two clips × two rollouts, TTC never under T_max = 3 s, ρ = 1 (r_eff 0.95); rollout 1
+    (safety) and rollout 3 (efficiency) leave the road. Ignoring the road every reward is
+    its objective's best; with ``off_road`` "fail" rollout 1's r_coll is −3 and rollout 3
+    pays the efficiency collision penalty (1): 0.95 − 1."""
+    from types import SimpleNamespace
+
+    from rad2cli.rl.collect import Groups, score_groups
+    from rad2cli.rl.config import RLConfig
+
+    off = np.array([[False, False, False], [False, True, False], [False, False, False], [False, False, True]])
+    res = SimpleNamespace(ttc=np.full((4, 3), 5.0), t_max_s=3.0, step_mask=np.array([[False, True, True]] * 4),
+                          step_off_road=off, off_road=off.any(1), collided=np.zeros(4, bool),
+                          progress=np.full(4, 10.0), expert_progress=np.full(4, 10.0))
+    groups = Groups(np.array([0, 1]), np.array([0, 0, 1, 1]), np.arange(4), np.array([0, 0, 1, 1]))
+    safety = np.array([True, True, False, False])
+    for road, want in (("ignore", [0.0, 0.0, 0.95, 0.95]), ("fail", [0.0, -3.0, 0.95, -0.05])):
+        rw, ga, keep = score_groups(res, groups, safety, RLConfig(off_road=road, eff_collision_penalty=1.0))
+        np.testing.assert_allclose(rw["total"], want, atol=1e-12)
+        assert keep.tolist() == ([False] * 4 if road == "ignore" else [True] * 4)  # no spread: filtered
+
+
 def test_cv_agent_boxes_extrapolate_the_observed_agents_at_constant_velocity():
     plan = PlanConfig()
     Tp, dt = plan.num_waypoints, plan.waypoint_dt_s

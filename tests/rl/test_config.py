@@ -62,6 +62,7 @@ def test_minutes_alone_is_a_budget():
     ({"filter_rel": -0.1}, "filter_rel"),
     ({"credit": "step"}, "credit"),
     ({"eff_collision_penalty": -1.0}, "eff_collision_penalty"),
+    ({"off_road": "penalise"}, "off_road"),
     ({"rule_mix": -1.0}, "rule_mix"),
     ({"rule_labels": "gt"}, "rule_labels"),
     ({"rule_labels": "log", "agents": "idm"}, "rule_labels"),

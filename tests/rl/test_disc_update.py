@@ -42,7 +42,7 @@ def test_the_loss_parts_add_up_to_the_loss():
 
 def test_term_gradient_norms_are_each_terms_own():
     w = torch.nn.Parameter(torch.tensor([3.0, 4.0]))
-    pg = type("PG", (), {"pg_loss": (w * torch.tensor([1.0, 0.0])).sum()})()  # gradient (1, 0)
+    pg = type("PG", (), {"pg_loss": (w * torch.tensor([1.0, 0.0])).sum(), "pg_rows": None})()  # gradient (1, 0)
     anchor = (w ** 2).sum() / 2  # gradient w = (3, 4), norm 5
     ent = -0.1 * w.sum()  # gradient (−0.1, −0.1)
     terms = DiscTerms(pg.pg_loss + ent + 2.0 * anchor, pg, ent, anchor, 0.5, 0.1)
@@ -55,6 +55,25 @@ def test_term_gradient_norms_are_each_terms_own():
     assert off["disc/grad_norm/entropy"] == 0.0 and set(off) == set(got)  # the same keys every step
     terms.loss.backward()  # the graph is still there for the step itself
     torch.testing.assert_close(w.grad, torch.tensor([1.0 - 0.1 + 6.0, -0.1 + 8.0]))
+
+
+def test_the_halves_cosine_compares_the_even_and_odd_decisions_gradients():
+    """PG rows with gradients (1, 0), (0, 1), (1, 0), (1, 1): the even half sums to (2, 0),
+    the odd to (1, 2), cosine 2 / (2·√5); anchor rows with gradients (1, 1) and (2, 2)
+    point the same way: 1. The per-row parts of a real step add up to its terms."""
+    w = torch.nn.Parameter(torch.tensor([3.0, 4.0]))
+    rows = torch.stack([w @ torch.tensor(v) for v in ([1.0, 0.0], [0.0, 1.0], [1.0, 0.0], [1.0, 1.0])])
+    pg = type("PG", (), {"pg_loss": rows.sum(), "pg_rows": rows})()
+    anchor_rows = torch.stack([w @ torch.tensor([1.0, 1.0]), w @ torch.tensor([2.0, 2.0])])
+    terms = DiscTerms(rows.sum(), pg, torch.zeros(()), anchor_rows.mean(), 0.5, 0.0, anchor_rows=anchor_rows)
+    got = term_grad_norms(terms, [w], type("C", (), {"rule_mix": 1.0})())
+    assert got["disc/grad_cos_halves/pg"] == pytest.approx(1 / math.sqrt(5))
+    assert got["disc/grad_cos_halves/anchor"] == pytest.approx(1.0)
+    out = clipped_objective(torch.tensor([0.6, 0.3, 0.5]), torch.tensor([0.5, 0.5, 0.5]), torch.tensor([1.0, -1.0, 2.0]),
+                            torch.tensor([1.0, 1.0, 2.0]))
+    torch.testing.assert_close(out.pg_rows.sum(), out.pg_loss)
+    # −w L / Σw: L = (1.2, min(0.6·−1, 0.8·−1), 1.0·2) = (1.2, −0.8, 2.0), w / Σw = (¼, ¼, ½)
+    torch.testing.assert_close(out.pg_rows, torch.tensor([-0.3, 0.2, -1.0]))
 
 
 def test_age_stats_split_ratio_and_clip_fraction_by_buffer_age():

@@ -8,7 +8,7 @@ import math
 import pandas as pd
 import pytest
 
-from rad2cli.rl.tables import HEADLINE_EFFICIENCY, HEADLINE_SAFETY, composite, headline
+from rad2cli.rl.tables import HEADLINE_EFFICIENCY, HEADLINE_SAFETY, composite, headline, selection_score
 
 
 def _metrics() -> pd.DataFrame:
@@ -26,6 +26,24 @@ def test_composite_is_two_safety_at_1_plus_ep_at_1_over_all_clips():
     # G + D on "all": Safety@1 = 0.1 + 0.2, EP@1.0 = 0.1 + 0.5
     assert composite(m, "G + D") == pytest.approx(2 * 0.3 + 0.6)
     assert composite(m, "pdm") == pytest.approx(2 * 0.4 + 0.7)
+
+
+def test_the_selection_score_can_count_leaving_the_road_as_unsafe():
+    """Four clips: min TTC 2 s on road, 2 s off road, 0.5 s, and never in conflict but off
+    road; ρ 1, 1, 0.5, 1.2. Ignoring the road Safety@1 = 3/4 and EP@1.0 = 3/4: P = 2.25, the
+    metrics table's composite; with off-road unsafe Safety@1 = 1/4: P = 1.25."""
+    import numpy as np
+
+    from rad2cli.sim.results import metrics_table
+
+    roll = pd.DataFrame({"planner": "rad2", "group": ["safety", "safety", "efficiency", "efficiency"],
+                         "min_ttc": [2.0, 2.0, 0.5, np.inf], "collided": False, "at_fault": False,
+                         "off_road": [False, True, False, True], "rho": [1.0, 1.0, 0.5, 1.2], "reward": 0.0})
+    other = roll.assign(planner="il", off_road=False)
+    both = pd.concat([roll, other], ignore_index=True)
+    assert selection_score(both, "rad2") == pytest.approx(2.25) == composite(metrics_table(roll), "rad2")
+    assert selection_score(both, "rad2", "fail") == pytest.approx(1.25)
+    assert selection_score(both, "il", "fail") == pytest.approx(2.25)
 
 
 def test_headline_takes_each_metric_from_its_own_subset():

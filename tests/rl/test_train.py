@@ -255,7 +255,8 @@ def test_the_scorer_key_names_what_the_scorer_depends_on(tmp_path):
                scorer_key(ck, "d@v1", ["a", "b"], cfg, 1), scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, h_reuse=4), 0),
                scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, scorer_steps=10), 0),
                scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, disc_init="head"), 0),  # fitted from the head-initialised D
-               scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, disc_encoder="shared"), 0)]
+               scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, disc_encoder="shared"), 0),
+               scorer_key(ck, "d@v1", ["a", "b"], replace(cfg, off_road="fail"), 0)]  # its labels veto off-road
     ck.write_bytes(b"other weights")
     changed.append(scorer_key(ck, "d@v1", ["a", "b"], cfg, 0))
     assert key not in changed and len(set(changed)) == len(changed)

@@ -59,3 +59,24 @@ def test_mix_by_objective_ranks_safety_clips_by_r_coll_and_efficiency_clips_by_r
     np.testing.assert_allclose(mix_by_objective(rw, np.array([True, False, True]), "objective"), [-1.0, 0.2, -2.0])
     with pytest.raises(ValueError, match="mix"):
         mix_by_objective(rw, np.ones(3, bool), "max")
+
+
+def test_an_off_road_step_can_count_as_a_collision_step_in_r_coll():
+    """TTC never under T_max (3 s) but the ego is off the road at step 2: r_coll is 0 for
+    the paper's reward and −T_max with ``off_road_fails``, attained at step 2; off the road
+    at step 0 only (the logged start, outside the step mask) costs nothing."""
+    from types import SimpleNamespace
+
+    from rad2cli.sim.rewards import RewardConfig, rollout_rewards, step_margins
+
+    off = np.array([[False, False, True, False], [True, False, False, False]])
+    res = SimpleNamespace(ttc=np.full((2, 4), 5.0), t_max_s=3.0, step_mask=np.array([[False, True, True, True]] * 2),
+                          step_off_road=off, progress=np.full(2, 10.0), expert_progress=np.full(2, 10.0))
+    np.testing.assert_allclose(step_margins(res), 3.0)
+    np.testing.assert_allclose(step_margins(res, True), [[3.0, 3.0, 0.0, 3.0], [3.0] * 4])
+    paper = rollout_rewards(res)
+    fails = rollout_rewards(res, RewardConfig(off_road_fails=True))
+    np.testing.assert_allclose(paper["r_coll"], [0.0, 0.0])
+    np.testing.assert_allclose(fails["r_coll"], [-3.0, 0.0])
+    assert fails["critical_step"].tolist() == [2, -1]
+    np.testing.assert_allclose(fails["r_eff"], paper["r_eff"])

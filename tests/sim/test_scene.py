@@ -27,6 +27,16 @@ def test_on_drivable_across_clips(scene):
     assert not scene.on_drivable(np.array([0]), np.array([[1e5, 1e5]]))[0]  # far outside the raster
 
 
+def test_a_path_is_drivable_when_every_point_is_unless_the_ego_is_off_the_road_already(scene):
+    """Clip a's road spans y in [-1.75, 5.25]: a path along y = 0 stays on it, one drifting
+    to y = −4 leaves it at its last points; from an ego at y = 8 (off the road) neither is
+    vetoed, so a veto never rules out every candidate."""
+    x = np.linspace(12.0, 40.0, 8)
+    paths = np.stack([np.stack([x, np.zeros(8)], -1), np.stack([x, np.linspace(0.0, -4.0, 8)], -1)])[None]
+    assert scene.paths_on_drivable(np.array([0]), np.array([[10.0, 0.0]]), paths).tolist() == [[True, False]]
+    assert scene.paths_on_drivable(np.array([0]), np.array([[10.0, 8.0]]), paths).tolist() == [[True, True]]
+
+
 def test_route_projection_and_points(scene):
     arc, lat = scene.route_projection(np.array([0, 1]), np.array([[12.0, 1.5], [30.0, 98.0]]))
     np.testing.assert_allclose(arc, [12.0, 30.0], atol=1e-9)
