@@ -66,7 +66,11 @@ class DecisionLog:
 
     @staticmethod
     def cat(logs: list["DecisionLog"]) -> "DecisionLog":
+        """The decisions of ``logs`` in order. An empty log (a rollout part that took no
+        decision) is left out: its fields have no shape to join and record no candidates,
+        which would drop the candidates of all the others."""
         logs = [lg for lg in logs if lg is not None]
+        logs = [lg for lg in logs if len(lg)] or logs[:1]
         out = {}
         for f in fields(DecisionLog):
             parts = [getattr(lg, f.name) for lg in logs]

@@ -69,6 +69,13 @@ def test_recorder_keeps_keys_in_the_order_taken():
     for f in fields(DecisionLog):
         a, b = getattr(both, f.name), getattr(log, f.name)
         assert (a is None and b is None) or np.array_equal(a, b), f.name
+    # a part that took no decision (an empty recorder's log) joins without losing the candidates
+    empty = DecisionRecorder(np.array([0])).log()
+    assert len(empty) == 0 and empty.candidates is None
+    joined = DecisionLog.cat([empty, log, empty])
+    np.testing.assert_array_equal(joined.candidates, log.candidates)
+    np.testing.assert_array_equal(joined.scores, log.scores)
+    assert len(DecisionLog.cat([empty, empty])) == 0
 
 
 def test_recorder_options_and_errors():
