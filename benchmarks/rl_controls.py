@@ -82,7 +82,8 @@ DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "
 
 def finished_run(dataset: str, generator: str, cfg, seed: int) -> str | None:
     """The newest finished rl run of exactly these settings (``--reuse``), or None. A key
-    an older run's config lacks counts as the field's default (it predates the field)."""
+    an older run's config lacks counts as the field's default (it predates the field); a
+    run that evaluated the baselines also serves one that need not (the same training)."""
     from dataclasses import asdict
 
     from rad2cli.rl.config import RLConfig
@@ -97,7 +98,8 @@ def finished_run(dataset: str, generator: str, cfg, seed: int) -> str | None:
     for info in list_runs(command="rl", status="finished"):
         c = info.get("config") or {}
         if (info.get("seed") == seed and c.get("dataset") == ref and c.get("generator_run") == gen
-                and all(c.get(k, default[k]) == v for k, v in want.items())):
+                and all(c.get(k, default[k]) == v for k, v in want.items() if k != "baselines")
+                and (c.get("baselines", default["baselines"]) or not want["baselines"])):
             found = info["id"]
     return found
 
