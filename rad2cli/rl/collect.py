@@ -98,7 +98,8 @@ def decision_advantages(res, rw: dict, ga, groups: Groups, is_safety: np.ndarray
     from rad2cli.sim.rewards import RewardConfig, step_margins
 
     w = np.full(len(groups.group), RewardConfig().w_coll) if cfg.reward_mix == "sum" else np.asarray(is_safety, float)
-    r = step_rewards(cfg.credit, step_margins(res, cfg.off_road == "fail"), res.t_max_s, cfg.h_reuse, rw["total"], rw["r_coll"], w)
+    margins = step_margins(res, cfg.off_road == "fail")
+    r = step_rewards(cfg.credit, margins, res.t_max_s, cfg.h_reuse, rw["total"], rw["r_coll"], w)
     return step_advantages(r, groups.group, log.env, log.step)
 
 

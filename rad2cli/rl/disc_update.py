@@ -6,8 +6,9 @@ over a minibatch of buffer decisions, all M candidates of each scored (the selec
 needs the rivals, the anchor labels all of them). :func:`disc_terms` builds the terms;
 :func:`term_grad_norms` measures each one's gradient norm before the shared clip (the
 diagnostic that shows which term steers D) and how far the term's direction is shared by
-the minibatch's decisions (signal) rather than each one's own (noise); :class:`AgeStats` gathers the ratio and clip
-fraction by buffer age (most of a minibatch is 1 to ``buffer_batches − 1`` batches old).
+the minibatch's decisions (signal) rather than each one's own (noise); :class:`AgeStats`
+gathers the ratio and clip fraction by buffer age (most of a minibatch is 1 to
+``buffer_batches − 1`` batches old).
 """
 
 from __future__ import annotations

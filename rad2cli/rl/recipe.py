@@ -210,7 +210,8 @@ class RLRecipe:
         self.disc.eval()
         m = {k: float(np.mean([lg[k] for lg in logs])) for k in logs[0]}
         if grads:
-            m.update({k: float(np.mean([g[k] for g in grads if k in g])) for k in dict.fromkeys(k for g in grads for k in g)})
+            keys = dict.fromkeys(k for g in grads for k in g)  # a term's halves cosine may be missing on a step
+            m.update({k: float(np.mean([g[k] for g in grads if k in g])) for k in keys})
         m.update(ages.metrics())
         m["time/disc_update_s"] = time.perf_counter() - t0
         return m

@@ -69,7 +69,8 @@ def cv_agent_boxes(agents, agent_mask, pose, plan) -> tuple[np.ndarray, np.ndarr
     return box, np.broadcast_to(valid[:, :, None], (D, Na, Tp)).copy()
 
 
-def rule_scores(scene, scene_idx, step, pose, candidates, plan, agent_boxes=None, off_road: str = "ignore") -> np.ndarray:
+def rule_scores(scene, scene_idx, step, pose, candidates, plan, agent_boxes=None,
+                off_road: str = "ignore") -> np.ndarray:
     """Scores (D, M) in [0, 1] of candidates (D, M, Tp, 2) (ego frame at ``pose`` (D, 3)).
     ``agent_boxes``: (boxes (D, N, Tp, 5), valid (D, N, Tp)) the rule checks against
     (default :func:`logged_agent_boxes`, the logged futures); ``off_road`` "fail": a

@@ -69,8 +69,8 @@ def test_the_halves_cosine_compares_the_even_and_odd_decisions_gradients():
     got = term_grad_norms(terms, [w], type("C", (), {"rule_mix": 1.0})())
     assert got["disc/grad_cos_halves/pg"] == pytest.approx(1 / math.sqrt(5))
     assert got["disc/grad_cos_halves/anchor"] == pytest.approx(1.0)
-    out = clipped_objective(torch.tensor([0.6, 0.3, 0.5]), torch.tensor([0.5, 0.5, 0.5]), torch.tensor([1.0, -1.0, 2.0]),
-                            torch.tensor([1.0, 1.0, 2.0]))
+    out = clipped_objective(torch.tensor([0.6, 0.3, 0.5]), torch.tensor([0.5, 0.5, 0.5]),
+                            torch.tensor([1.0, -1.0, 2.0]), torch.tensor([1.0, 1.0, 2.0]))
     torch.testing.assert_close(out.pg_rows.sum(), out.pg_loss)
     # −w L / Σw: L = (1.2, min(0.6·−1, 0.8·−1), 1.0·2) = (1.2, −0.8, 2.0), w / Σw = (¼, ¼, ½)
     torch.testing.assert_close(out.pg_rows, torch.tensor([-0.3, 0.2, -1.0]))
