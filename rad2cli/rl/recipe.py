@@ -22,7 +22,7 @@ import torch
 from rad2cli.events import emit
 from rad2cli.rl.config import RLConfig
 from rad2cli.rl.scorer import find_scorer
-from rad2cli.rl.tables import policy_table, selection_score
+from rad2cli.rl.tables import composite, policy_table, selection_score
 
 
 class RLRecipe:
@@ -289,11 +289,12 @@ class RLRecipe:
     def periodic_eval(self) -> dict[str, float]:
         t0 = time.perf_counter()
         mv, rv, _ = self.evaluate_policy("val", self.gen, self.disc, "rad2")
-        score = selection_score(rv, "rad2", self.cfg.off_road)
-        me, _, _ = self.evaluate_policy("eval", self.gen, self.disc, "rad2")
         # the selecting score as the config reads the road, and always with off-road as unsafe, so runs that differ in
         # ``off_road`` compare on one scale
-        m = {"val/composite": score, "val/composite_on_road": selection_score(rv, "rad2", "fail")}
+        on_road = selection_score(rv, "rad2", "fail")
+        score = on_road if self.cfg.off_road == "fail" else composite(mv, "rad2")
+        me, _, _ = self.evaluate_policy("eval", self.gen, self.disc, "rad2")
+        m = {"val/composite": score, "val/composite_on_road": on_road}
         for prefix, table, parts, keys in (
                 ("val", mv, ("safety", "efficiency"), ("CR", "Safety@1", "EP-Mean", "EP@1.0", "OR")),
                 ("eval", me, ("all", "safety", "efficiency"),
