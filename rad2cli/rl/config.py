@@ -21,7 +21,7 @@ from rad2cli.sim.defaults import AGENTS, H_REUSE
 DISC_INITS = ("head", "random", "scorer")
 RATIOS = ("selection", "score")
 RULE_LABELS = ("log", "cv")
-CREDITS = ("rollout", "interval", "to_go")
+CREDITS = ("rollout", "interval", "to_go", "oracle")
 OFF_ROAD = ("ignore", "fail")
 
 
@@ -105,7 +105,9 @@ class RLConfig:
     decision's own latched interval (steps t+1 .. t+h_reuse), standardised against the
     group's other rollouts over the same steps; "to_go", the r_coll bottleneck from the
     decision on (steps after t), likewise. Efficiency clips keep their rollout's r_eff
-    (progress is only measured at the end)."""
+    (progress is only measured at the end). "oracle", a privileged diagnostic control,
+    not a method: the rule teacher's z-score of the chosen candidate among the decision's
+    M (``rad2cli.rl.credit.chosen_label_z``), whatever the rollout did."""
     eff_collision_penalty: float = 0.0
     """With ``reward_mix`` "objective": subtracted from r_eff of an efficiency-clip rollout
     that collided (0: a collision there goes unpenalised, as before; with ``off_road``

@@ -63,3 +63,29 @@ def step_advantages(rewards: np.ndarray, group: np.ndarray, env: np.ndarray, ste
     _, g = np.unique(np.asarray(group), return_inverse=True)
     cells = (g[:, None] * T + np.arange(T)[None]).ravel()
     return group_advantages(rewards.ravel(), cells).advantages.reshape(B, T)[env, step]
+
+
+def chosen_label_z(labels: np.ndarray, chosen: np.ndarray) -> np.ndarray:
+    """(D,) the z-score of each decision's chosen candidate (``chosen`` (D,)) among its M
+    candidates' rule labels (D, M): (label − mean) / std over the M; 0 where they agree."""
+    lab = np.asarray(labels, np.float64)
+    if not len(lab):
+        return np.zeros(0)
+    sd = lab.std(1)
+    pick = lab[np.arange(len(lab)), np.asarray(chosen, np.int64)]
+    return np.where(sd > 1e-12, (pick - lab.mean(1)) / np.maximum(sd, 1e-12), 0.0)
+
+
+def label_signal_metrics(advantage: np.ndarray, label_z: np.ndarray, objective: np.ndarray) -> dict[str, float]:
+    """``adv/label_corr`` (and ``…/safety``, ``…/efficiency``): Pearson's correlation over
+    decisions between their ``advantage`` (D,) and the rule teacher's verdict on their
+    choice ``label_z`` (D,) (:func:`chosen_label_z`), by ``objective`` (D,) 0 safety / 1
+    efficiency (left out where either side is constant); ``adv/chosen_label_z``: the
+    verdict's mean, how much better than a random candidate the behaviour policy chooses."""
+    a, z, obj = np.asarray(advantage, np.float64), np.asarray(label_z, np.float64), np.asarray(objective)
+    out = {"adv/chosen_label_z": float(z.mean())} if len(z) else {}
+    for key, part in (("adv/label_corr", np.ones(len(a), bool)), ("adv/label_corr/safety", obj == 0),
+                      ("adv/label_corr/efficiency", obj == 1)):
+        if part.sum() >= 2 and a[part].std() > 0 and z[part].std() > 0:
+            out[key] = float(np.corrcoef(a[part], z[part])[0, 1])
+    return out

@@ -102,6 +102,7 @@ class RLRecipe:
     def collect(self) -> dict[str, float]:
         """Roll out this batch's groups, score them, push the kept decisions to the buffer."""
         from rad2cli.rl.collect import collect_metrics, decision_advantages, decision_batch, draw_groups, score_groups
+        from rad2cli.rl.credit import chosen_label_z, label_signal_metrics
         from rad2cli.rl.rollouts import collect_batch
 
         c = self.cfg
@@ -116,14 +117,21 @@ class RLRecipe:
         rw, ga, keep_env = score_groups(res, groups, is_safety, c)
         adv = decision_advantages(res, rw, ga, groups, is_safety, c)
         batch = decision_batch(res, adv, keep_env, groups, self.train_obj, self.batch, c.h_reuse)
-        self.add_targets(batch)
+        t1 = time.perf_counter()
+        labels = self.rule_labels("train", batch) if len(batch["step"]) else np.zeros((0, c.candidates))
+        verdict = chosen_label_z(labels, batch["chosen"])
+        signal = label_signal_metrics(batch["advantage"], verdict, batch["objective"])
+        if c.credit == "oracle":
+            batch["advantage"] = verdict
+        self.add_targets(batch, labels)
         if len(batch["step"]):
             self.buffer.push(batch)
-        return collect_metrics(res, rw, ga, keep_env, groups, self.train_obj, seconds, batch["advantage"])
+        m = collect_metrics(res, rw, ga, keep_env, groups, self.train_obj, seconds, batch["advantage"])
+        return {**m, **signal, "time/targets_s": time.perf_counter() - t1}
 
-    def add_targets(self, batch: dict) -> None:
+    def add_targets(self, batch: dict, labels: np.ndarray) -> None:
         """OGO's pace signal (the logged expert's travel over the horizon) and, with the
-        anchor on, the rule labels of the kept decisions."""
+        anchor on, the rule labels (D, M) of the kept decisions."""
         from rad2cli.rl.collect import chosen_plans
         from rad2cli.rl.ogo import pace_lag
         from rad2cli.sim.observation import logged_future
@@ -133,7 +141,7 @@ class RLRecipe:
         batch["lag"], batch["expert_travel"] = pace_lag(chosen_plans(batch, np.arange(len(sk))), exp_fut.numpy(),
                                                         exp_mask.numpy())
         if self.cfg.rule_mix > 0:
-            batch["rule_label"] = self.rule_labels("train", batch).astype(np.float32)
+            batch["rule_label"] = labels.astype(np.float32)
 
     def rule_labels(self, scene_key: str, data) -> np.ndarray:
         """Rule labels (D, M) of decisions ``data`` from the source ``RLConfig.labels``."""

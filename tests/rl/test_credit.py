@@ -7,7 +7,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from rad2cli.rl.credit import interval_margins, step_advantages, step_rewards, to_go_margins
+from rad2cli.rl.credit import (chosen_label_z, interval_margins, label_signal_metrics, step_advantages, step_rewards,
+                               to_go_margins)
 
 # Two rollouts of one clip, T = 6 steps, T_max = 3: rollout 0 comes within 1 s at step 2
 # and is clear afterwards; rollout 1 is clear until 0.5 s at step 5.
@@ -79,3 +80,27 @@ def test_an_unknown_credit_is_refused():
 
     with pytest.raises(Rad2InputError, match="credit"):
         RLConfig(credit="window")
+
+
+def test_chosen_label_z_rates_the_choice_among_its_candidates():
+    labels = np.array([[1.0, 0.0, 0.5, 0.5],     # mean 0.5, std sqrt(1/8)
+                       [0.3, 0.3, 0.3, 0.3]])    # all agree: no verdict
+    got = chosen_label_z(labels, np.array([0, 2]))
+    np.testing.assert_allclose(got, [0.5 / np.sqrt(1 / 8), 0.0])
+    assert chosen_label_z(np.zeros((0, 4)), np.zeros(0, np.int64)).shape == (0,)
+
+
+def test_label_signal_metrics_correlate_advantages_with_the_verdict_by_objective():
+    adv = np.array([1.0, -1.0, 2.0, 0.0, 0.5, 0.5])
+    z = np.array([2.0, -2.0, 1.0, 3.0, 1.0, -1.0])
+    obj = np.array([0, 0, 1, 1, 1, 1])
+    got = label_signal_metrics(adv, z, obj)
+    assert got["adv/label_corr/safety"] == pytest.approx(1.0)   # two points on a rising line
+    # efficiency: a = (2, 0, .5, .5), z = (1, 3, 1, -1): centred (1.25, -.75, -.25, -.25), (0, 2, 0, -2);
+    # covariance sum -1.5 + 0.5 = -1, squares 2.25 and 8
+    assert got["adv/label_corr/efficiency"] == pytest.approx(-1 / np.sqrt(2.25 * 8))
+    assert got["adv/label_corr"] == pytest.approx(np.corrcoef(adv, z)[0, 1])
+    assert got["adv/chosen_label_z"] == pytest.approx(4 / 6)
+    # a constant side has no correlation: left out, not NaN
+    assert "adv/label_corr/safety" not in label_signal_metrics(np.zeros(6), z, obj)
+
