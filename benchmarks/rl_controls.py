@@ -69,6 +69,8 @@ VARIANTS = {
     "z_floor": ["z_std_floor=0.02"],
     "off_road": ["off_road=fail"],
     "oracle_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=oracle"],
+    "oracle_pure_lr1e-4": ["rule_mix=0", "disc_lr=1e-4", "credit=oracle"],
+    "oracle_pure_lr3e-4": ["rule_mix=0", "disc_lr=3e-4", "credit=oracle"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
@@ -76,7 +78,7 @@ PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "de
          ("cv_anchor", "defaults"), ("dual_clip", "defaults"), ("interval", "defaults"), ("to_go", "defaults"),
          ("to_go_pure", "pure"), ("shared_encoder", "defaults"), ("eff_penalty", "defaults"), ("filter_rel", "defaults"),
          ("pg_age", "defaults"), ("z_floor", "defaults"), ("off_road", "defaults"),
-         ("oracle_pure", "pure"))
+         ("oracle_pure", "pure"), ("oracle_pure_lr1e-4", "oracle_pure"), ("oracle_pure_lr3e-4", "oracle_pure"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev",
                "disc/score_spread", "disc/grad_cos_halves/pg", "disc/grad_cos_halves/anchor",

@@ -65,25 +65,30 @@ def step_advantages(rewards: np.ndarray, group: np.ndarray, env: np.ndarray, ste
     return group_advantages(rewards.ravel(), cells).advantages.reshape(B, T)[env, step]
 
 
-def chosen_label_z(labels: np.ndarray, chosen: np.ndarray) -> np.ndarray:
+def chosen_label_z(labels: np.ndarray, chosen: np.ndarray | None) -> np.ndarray:
     """(D,) the z-score of each decision's chosen candidate (``chosen`` (D,)) among its M
-    candidates' rule labels (D, M): (label − mean) / std over the M; 0 where they agree."""
+    candidates' rule labels (D, M): (label − mean) / std over the M; 0 where they agree.
+    ``chosen`` None: the teacher's own pick (the best label), the most a choice can score."""
     lab = np.asarray(labels, np.float64)
     if not len(lab):
         return np.zeros(0)
     sd = lab.std(1)
-    pick = lab[np.arange(len(lab)), np.asarray(chosen, np.int64)]
+    pick = lab.max(1) if chosen is None else lab[np.arange(len(lab)), np.asarray(chosen, np.int64)]
     return np.where(sd > 1e-12, (pick - lab.mean(1)) / np.maximum(sd, 1e-12), 0.0)
 
 
-def label_signal_metrics(advantage: np.ndarray, label_z: np.ndarray, objective: np.ndarray) -> dict[str, float]:
+def label_signal_metrics(advantage: np.ndarray, label_z: np.ndarray, objective: np.ndarray,
+                         best_z: np.ndarray | None = None) -> dict[str, float]:
     """``adv/label_corr`` (and ``…/safety``, ``…/efficiency``): Pearson's correlation over
     decisions between their ``advantage`` (D,) and the rule teacher's verdict on their
     choice ``label_z`` (D,) (:func:`chosen_label_z`), by ``objective`` (D,) 0 safety / 1
     efficiency (left out where either side is constant); ``adv/chosen_label_z``: the
-    verdict's mean, how much better than a random candidate the behaviour policy chooses."""
+    verdict's mean, how much better than a random candidate the behaviour policy chooses,
+    and ``adv/best_label_z`` the mean of ``best_z`` (D,), the teacher's own picks."""
     a, z, obj = np.asarray(advantage, np.float64), np.asarray(label_z, np.float64), np.asarray(objective)
     out = {"adv/chosen_label_z": float(z.mean())} if len(z) else {}
+    if best_z is not None and len(best_z):
+        out["adv/best_label_z"] = float(np.mean(best_z))
     for key, part in (("adv/label_corr", np.ones(len(a), bool)), ("adv/label_corr/safety", obj == 0),
                       ("adv/label_corr/efficiency", obj == 1)):
         if part.sum() >= 2 and a[part].std() > 0 and z[part].std() > 0:

@@ -120,7 +120,7 @@ class RLRecipe:
         t1 = time.perf_counter()
         labels = self.rule_labels("train", batch) if len(batch["step"]) else np.zeros((0, c.candidates))
         verdict = chosen_label_z(labels, batch["chosen"])
-        signal = label_signal_metrics(batch["advantage"], verdict, batch["objective"])
+        signal = label_signal_metrics(batch["advantage"], verdict, batch["objective"], chosen_label_z(labels, None))
         if c.credit == "oracle":
             batch["advantage"] = verdict
         self.add_targets(batch, labels)

@@ -87,6 +87,7 @@ def test_chosen_label_z_rates_the_choice_among_its_candidates():
                        [0.3, 0.3, 0.3, 0.3]])    # all agree: no verdict
     got = chosen_label_z(labels, np.array([0, 2]))
     np.testing.assert_allclose(got, [0.5 / np.sqrt(1 / 8), 0.0])
+    np.testing.assert_allclose(chosen_label_z(labels, None), [0.5 / np.sqrt(1 / 8), 0.0])  # the best label
     assert chosen_label_z(np.zeros((0, 4)), np.zeros(0, np.int64)).shape == (0,)
 
 
@@ -94,13 +95,13 @@ def test_label_signal_metrics_correlate_advantages_with_the_verdict_by_objective
     adv = np.array([1.0, -1.0, 2.0, 0.0, 0.5, 0.5])
     z = np.array([2.0, -2.0, 1.0, 3.0, 1.0, -1.0])
     obj = np.array([0, 0, 1, 1, 1, 1])
-    got = label_signal_metrics(adv, z, obj)
+    got = label_signal_metrics(adv, z, obj, best_z=np.full(6, 2.5))
     assert got["adv/label_corr/safety"] == pytest.approx(1.0)   # two points on a rising line
     # efficiency: a = (2, 0, .5, .5), z = (1, 3, 1, -1): centred (1.25, -.75, -.25, -.25), (0, 2, 0, -2);
     # covariance sum -1.5 + 0.5 = -1, squares 2.25 and 8
     assert got["adv/label_corr/efficiency"] == pytest.approx(-1 / np.sqrt(2.25 * 8))
     assert got["adv/label_corr"] == pytest.approx(np.corrcoef(adv, z)[0, 1])
-    assert got["adv/chosen_label_z"] == pytest.approx(4 / 6)
+    assert got["adv/chosen_label_z"] == pytest.approx(4 / 6) and got["adv/best_label_z"] == 2.5
     # a constant side has no correlation: left out, not NaN
     assert "adv/label_corr/safety" not in label_signal_metrics(np.zeros(6), z, obj)
 

@@ -571,4 +571,4 @@ def test_oracle_credit_buffers_the_teachers_verdict_and_every_run_logs_the_signa
     np.testing.assert_allclose(b["advantage"], chosen_label_z(b["rule_label"], b["chosen"]), atol=1e-4)  # labels buffered in float32
     assert np.abs(np.asarray(b["advantage"])).max() > 0
     m = read_metrics(home / "runs" / run_id).set_index("name").value
-    assert "adv/chosen_label_z" in m and "time/targets_s" in m
+    assert m["adv/chosen_label_z"] <= m["adv/best_label_z"] and "time/targets_s" in m
