@@ -21,6 +21,10 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
   ``pg_age`` (the TC-GRPO term on decisions at most 1 batch old) and ``z_floor`` (the
   scores' spread taken as at least 0.02 in exploration and the ratio), each against
   ``defaults``;
+- the signal TC-GRPO can use: ``oracle_pure`` (``credit=oracle``: each decision's
+  advantage is the rule teacher's verdict on its choice, a privileged control) against
+  ``pure``, at larger steps (``oracle_pure_lr1e-4``, ``…3e-4``), and ``oracle`` (with the
+  anchor) against ``defaults`` and ``anchor_alone``;
 - the drivable area: ``off_road`` (``off_road=fail``: leaving the road counts as a
   collision in r_coll, vetoes a candidate in the rule labels and fails Safety@1 in the
   validation score) against ``defaults``.
@@ -69,6 +73,7 @@ VARIANTS = {
     "z_floor": ["z_std_floor=0.02"],
     "off_road": ["off_road=fail"],
     "oracle_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=oracle"],
+    "oracle": ["credit=oracle"],
     "oracle_pure_lr1e-4": ["rule_mix=0", "disc_lr=1e-4", "credit=oracle"],
     "oracle_pure_lr3e-4": ["rule_mix=0", "disc_lr=3e-4", "credit=oracle"],
 }
@@ -78,7 +83,8 @@ PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "de
          ("cv_anchor", "defaults"), ("dual_clip", "defaults"), ("interval", "defaults"), ("to_go", "defaults"),
          ("to_go_pure", "pure"), ("shared_encoder", "defaults"), ("eff_penalty", "defaults"), ("filter_rel", "defaults"),
          ("pg_age", "defaults"), ("z_floor", "defaults"), ("off_road", "defaults"),
-         ("oracle_pure", "pure"), ("oracle_pure_lr1e-4", "oracle_pure"), ("oracle_pure_lr3e-4", "oracle_pure"))
+         ("oracle_pure", "pure"), ("oracle_pure_lr1e-4", "oracle_pure"), ("oracle_pure_lr3e-4", "oracle_pure"),
+         ("oracle", "defaults"), ("oracle", "anchor_alone"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev",
                "disc/score_spread", "disc/grad_cos_halves/pg", "disc/grad_cos_halves/anchor",
