@@ -21,7 +21,7 @@ from rad2cli.sim.defaults import AGENTS, H_REUSE
 DISC_INITS = ("head", "random", "scorer")
 RATIOS = ("selection", "score")
 RULE_LABELS = ("log", "cv")
-CREDITS = ("rollout", "interval", "to_go", "oracle")
+CREDITS = ("rollout", "interval", "to_go", "oracle", "oracle_gap")
 OFF_ROAD = ("ignore", "fail")
 
 
@@ -107,7 +107,8 @@ class RLConfig:
     decision on (steps after t), likewise. Efficiency clips keep their rollout's r_eff
     (progress is only measured at the end). "oracle", a privileged diagnostic control,
     not a method: the rule teacher's z-score of the chosen candidate among the decision's
-    M (``rad2cli.rl.credit.chosen_label_z``), whatever the rollout did."""
+    M (``rad2cli.rl.credit.chosen_label_z``), whatever the rollout did; "oracle_gap", its
+    label less the M's mean, unstandardised (a hit outweighs pace differences)."""
     eff_collision_penalty: float = 0.0
     """With ``reward_mix`` "objective": subtracted from r_eff of an efficiency-clip rollout
     that collided (0: a collision there goes unpenalised, as before; with ``off_road``

@@ -65,15 +65,20 @@ def step_advantages(rewards: np.ndarray, group: np.ndarray, env: np.ndarray, ste
     return group_advantages(rewards.ravel(), cells).advantages.reshape(B, T)[env, step]
 
 
-def chosen_label_z(labels: np.ndarray, chosen: np.ndarray | None) -> np.ndarray:
+def chosen_label_z(labels: np.ndarray, chosen: np.ndarray | None, standardise: bool = True) -> np.ndarray:
     """(D,) the z-score of each decision's chosen candidate (``chosen`` (D,)) among its M
     candidates' rule labels (D, M): (label − mean) / std over the M; 0 where they agree.
-    ``chosen`` None: the teacher's own pick (the best label), the most a choice can score."""
+    ``chosen`` None: the teacher's own pick (the best label), the most a choice can score.
+    ``standardise`` False: the gap label − mean in label units, so a candidate that hits
+    (label 0) weighs more than pace differences of hundredths (most decisions have no
+    hitting candidate, and there the z-score blows those up to full scale)."""
     lab = np.asarray(labels, np.float64)
     if not len(lab):
         return np.zeros(0)
     sd = lab.std(1)
     pick = lab.max(1) if chosen is None else lab[np.arange(len(lab)), np.asarray(chosen, np.int64)]
+    if not standardise:
+        return pick - lab.mean(1)
     return np.where(sd > 1e-12, (pick - lab.mean(1)) / np.maximum(sd, 1e-12), 0.0)
 
 

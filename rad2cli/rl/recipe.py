@@ -123,6 +123,8 @@ class RLRecipe:
         signal = label_signal_metrics(batch["advantage"], verdict, batch["objective"], chosen_label_z(labels, None))
         if c.credit == "oracle":
             batch["advantage"] = verdict
+        elif c.credit == "oracle_gap":
+            batch["advantage"] = chosen_label_z(labels, batch["chosen"], standardise=False)
         self.add_targets(batch, labels)
         if len(batch["step"]):
             self.buffer.push(batch)

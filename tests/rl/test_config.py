@@ -21,7 +21,8 @@ def test_frozen_with_the_documented_defaults():
         (4, 32, 0.25, 0.2, 40, None)
     assert (cfg.ratio, cfg.credit, cfg.disc_init, cfg.ogo) == ("selection", "rollout", "scorer", False)
     assert (DISC_INITS, RATIOS, RULE_LABELS, CREDITS) == (("head", "random", "scorer"), ("selection", "score"),
-                                                         ("log", "cv"), ("rollout", "interval", "to_go", "oracle"))
+                                                         ("log", "cv"),
+                                                         ("rollout", "interval", "to_go", "oracle", "oracle_gap"))
 
 
 def test_every_field_has_a_docstring():

@@ -88,6 +88,7 @@ def test_chosen_label_z_rates_the_choice_among_its_candidates():
     got = chosen_label_z(labels, np.array([0, 2]))
     np.testing.assert_allclose(got, [0.5 / np.sqrt(1 / 8), 0.0])
     np.testing.assert_allclose(chosen_label_z(labels, None), [0.5 / np.sqrt(1 / 8), 0.0])  # the best label
+    np.testing.assert_allclose(chosen_label_z(labels, np.array([1, 0]), standardise=False), [-0.5, 0.0])
     assert chosen_label_z(np.zeros((0, 4)), np.zeros(0, np.int64)).shape == (0,)
 
 

@@ -548,10 +548,12 @@ def test_a_shared_encoder_run_scores_with_its_generator_and_evaluates(curated, m
     assert res.exit_code == 2 and "disc_encoder" in res.stderr
 
 
-def test_oracle_credit_buffers_the_teachers_verdict_and_every_run_logs_the_signal(curated, monkeypatch):
+@pytest.mark.parametrize("credit", ["oracle", "oracle_gap"])
+def test_oracle_credit_buffers_the_teachers_verdict_and_every_run_logs_the_signal(curated, monkeypatch, credit):
     """``credit=oracle``: the buffered advantage of each decision is the z-score of its
     chosen candidate's rule label among its M (the labels the anchor buffers beside it);
-    every run logs how its advantages correlate with that verdict."""
+    ``oracle_gap`` the label less the M's mean; every run logs how its advantages
+    correlate with that verdict."""
     from rad2cli.models.checkpoint import read_training_state
     from rad2cli.rl.config import RLConfig
     from rad2cli.rl.credit import chosen_label_z
@@ -563,12 +565,13 @@ def test_oracle_credit_buffers_the_teachers_verdict_and_every_run_logs_the_signa
     monkeypatch.setenv("RAD2_HOME", str(home))
     cfg = RLConfig(group_size=2, candidates=4, sample_steps=1, clips_per_batch=2, val_clips=1, eval_every=1,
                    disc_steps=1, baselines=False, filter=False, batches=1, disc_init="head", rule_mix=1.0,
-                   credit="oracle")
+                   credit=credit)
     run_id, _, _ = train_rl(curated["curated"], curated["pretrain"], cfg)
     st = read_training_state(home / "runs" / run_id / "checkpoints" / "training_state.pt", RLRecipe.STATE_KEYS)
     (b,) = st["buffer"]
     assert len(b["advantage"]) > 4
-    np.testing.assert_allclose(b["advantage"], chosen_label_z(b["rule_label"], b["chosen"]), atol=1e-4)  # labels buffered in float32
+    want = chosen_label_z(b["rule_label"], b["chosen"], standardise=credit == "oracle")
+    np.testing.assert_allclose(b["advantage"], want, atol=1e-4)  # labels buffered in float32
     assert np.abs(np.asarray(b["advantage"])).max() > 0
     m = read_metrics(home / "runs" / run_id).set_index("name").value
     assert m["adv/chosen_label_z"] <= m["adv/best_label_z"] and "time/targets_s" in m
