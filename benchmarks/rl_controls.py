@@ -24,8 +24,8 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
 - the signal TC-GRPO can use: ``oracle_pure`` (``credit=oracle``: each decision's
   advantage is the rule teacher's verdict on its choice, a privileged control) against
   ``pure``, at larger steps (``oracle_pure_lr1e-4``, ``…3e-4``), in label units
-  (``oracle_gap_pure``, ``credit=oracle_gap``), and ``oracle`` (with the anchor) against
-  ``defaults`` and ``anchor_alone``;
+  (``oracle_gap_pure``, ``credit=oracle_gap``), and ``oracle`` and ``oracle_gap`` (with the
+  anchor) against ``defaults`` and ``anchor_alone``;
 - the drivable area: ``off_road`` (``off_road=fail``: leaving the road counts as a
   collision in r_coll, vetoes a candidate in the rule labels and fails Safety@1 in the
   validation score) against ``defaults``.
@@ -75,6 +75,7 @@ VARIANTS = {
     "off_road": ["off_road=fail"],
     "oracle_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=oracle"],
     "oracle": ["credit=oracle"],
+    "oracle_gap": ["credit=oracle_gap"],
     "oracle_gap_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=oracle_gap"],
     "oracle_pure_lr1e-4": ["rule_mix=0", "disc_lr=1e-4", "credit=oracle"],
     "oracle_pure_lr3e-4": ["rule_mix=0", "disc_lr=3e-4", "credit=oracle"],
@@ -87,7 +88,7 @@ PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "de
          ("pg_age", "defaults"), ("z_floor", "defaults"), ("off_road", "defaults"),
          ("oracle_pure", "pure"), ("oracle_pure_lr1e-4", "oracle_pure"), ("oracle_pure_lr3e-4", "oracle_pure"),
          ("oracle", "defaults"), ("oracle", "anchor_alone"), ("oracle_gap_pure", "oracle_pure"),
-         ("oracle_gap_pure", "pure"))
+         ("oracle_gap_pure", "pure"), ("oracle_gap", "defaults"), ("oracle_gap", "anchor_alone"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev",
                "disc/score_spread", "disc/grad_cos_halves/pg", "disc/grad_cos_halves/anchor",
