@@ -91,8 +91,8 @@ def decision_advantages(res, rw: dict, ga, groups: Groups, is_safety: np.ndarray
     """(D,) the advantage of each decision of ``res.decision_log``: its rollout's
     (``cfg.credit`` "rollout"), or from its latched interval ("interval") or the rest of
     its rollout ("to_go"), against the group at the same step (:mod:`rad2cli.rl.credit`);
-    "oracle", "oracle_gap": its rollout's here (the recipe replaces it with the teacher's verdict on the
-    kept decisions, after it has read how the two agree)."""
+    "oracle", "oracle_gap": its rollout's here (the recipe replaces it with the teacher's
+    verdict on the kept decisions, after it has read how the two agree)."""
     log = res.decision_log
     if cfg.credit in ("rollout", "oracle", "oracle_gap"):
         return ga.advantages[log.env]

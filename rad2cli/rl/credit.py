@@ -99,3 +99,11 @@ def label_signal_metrics(advantage: np.ndarray, label_z: np.ndarray, objective: 
         if part.sum() >= 2 and a[part].std() > 0 and z[part].std() > 0:
             out[key] = float(np.corrcoef(a[part], z[part])[0, 1])
     return out
+
+
+def oracle_advantages(credit: str, labels: np.ndarray, chosen: np.ndarray) -> np.ndarray:
+    """(D,) the advantages of ``credit`` "oracle" (the verdict's z-score) or "oracle_gap"
+    (label units) from the decisions' rule labels (D, M) and choices (D,)."""
+    if credit not in ("oracle", "oracle_gap"):
+        raise ValueError(f"credit must be oracle or oracle_gap, not {credit!r}")
+    return chosen_label_z(labels, chosen, standardise=credit == "oracle")

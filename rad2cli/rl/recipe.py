@@ -102,7 +102,7 @@ class RLRecipe:
     def collect(self) -> dict[str, float]:
         """Roll out this batch's groups, score them, push the kept decisions to the buffer."""
         from rad2cli.rl.collect import collect_metrics, decision_advantages, decision_batch, draw_groups, score_groups
-        from rad2cli.rl.credit import chosen_label_z, label_signal_metrics
+        from rad2cli.rl.credit import chosen_label_z, label_signal_metrics, oracle_advantages
         from rad2cli.rl.rollouts import collect_batch
 
         c = self.cfg
@@ -119,12 +119,10 @@ class RLRecipe:
         batch = decision_batch(res, adv, keep_env, groups, self.train_obj, self.batch, c.h_reuse)
         t1 = time.perf_counter()
         labels = self.rule_labels("train", batch) if len(batch["step"]) else np.zeros((0, c.candidates))
-        verdict = chosen_label_z(labels, batch["chosen"])
-        signal = label_signal_metrics(batch["advantage"], verdict, batch["objective"], chosen_label_z(labels, None))
-        if c.credit == "oracle":
-            batch["advantage"] = verdict
-        elif c.credit == "oracle_gap":
-            batch["advantage"] = chosen_label_z(labels, batch["chosen"], standardise=False)
+        signal = label_signal_metrics(batch["advantage"], chosen_label_z(labels, batch["chosen"]), batch["objective"],
+                                      chosen_label_z(labels, None))
+        if c.credit.startswith("oracle"):  # privileged controls: the teacher's verdict replaces the rollout's
+            batch["advantage"] = oracle_advantages(c.credit, labels, batch["chosen"])
         self.add_targets(batch, labels)
         if len(batch["step"]):
             self.buffer.push(batch)

@@ -7,8 +7,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from rad2cli.rl.credit import (chosen_label_z, interval_margins, label_signal_metrics, step_advantages, step_rewards,
-                               to_go_margins)
+from rad2cli.rl.credit import (chosen_label_z, interval_margins, label_signal_metrics, oracle_advantages,
+                               step_advantages, step_rewards, to_go_margins)
 
 # Two rollouts of one clip, T = 6 steps, T_max = 3: rollout 0 comes within 1 s at step 2
 # and is clear afterwards; rollout 1 is clear until 0.5 s at step 5.
@@ -89,6 +89,10 @@ def test_chosen_label_z_rates_the_choice_among_its_candidates():
     np.testing.assert_allclose(got, [0.5 / np.sqrt(1 / 8), 0.0])
     np.testing.assert_allclose(chosen_label_z(labels, None), [0.5 / np.sqrt(1 / 8), 0.0])  # the best label
     np.testing.assert_allclose(chosen_label_z(labels, np.array([1, 0]), standardise=False), [-0.5, 0.0])
+    np.testing.assert_allclose(oracle_advantages("oracle_gap", labels, np.array([0, 2])), [0.5, 0.0])
+    np.testing.assert_allclose(oracle_advantages("oracle", labels, np.array([0, 2])), got)
+    with pytest.raises(ValueError, match="credit"):
+        oracle_advantages("rollout", labels, np.array([0, 2]))
     assert chosen_label_z(np.zeros((0, 4)), np.zeros(0, np.int64)).shape == (0,)
 
 
