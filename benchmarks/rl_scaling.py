@@ -70,7 +70,8 @@ def run_curve(run_id: str) -> pd.DataFrame:
 
 
 def scorer_level(run_id: str) -> float | None:
-    """Eval-subset P of the supervised scorer D starts from (the run's baselines), if evaluated."""
+    """Eval-subset P of the supervised scorer D starts from (the run's baselines), if evaluated
+    (``main`` draws the mean over the first variant's seeds)."""
     from rad2cli.tracking.runs import find_run
 
     h = pd.read_parquet(Path(find_run(run_id)["path"]) / "results" / "headline.parquet").set_index("method")
@@ -135,7 +136,8 @@ def main() -> None:
                               reuse=a.reuse, eval_every=a.eval_every)
         summary[v] = summarise([run_curve(r) for r in runs[v]])
         last[v], rolls[v] = summarise_runs(runs[v])
-    scorer = scorer_level(runs[a.variants[0]][0])
+    levels = [x for x in (scorer_level(r) for r in runs[a.variants[0]]) if x is not None]
+    scorer = float(np.mean(levels)) if levels else None  # the mean over seeds, as the curves are
     title = (f"{a.dataset}, {len(a.seeds)} seed(s), {a.batches} batches, " + (" ".join(a.set) or "defaults"))
     plot(summary, scorer, a.png, title)
     out = {"seeds": a.seeds, "batches": a.batches, "eval_every": a.eval_every, "set": a.set, "png": str(a.png),
