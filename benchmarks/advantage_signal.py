@@ -25,22 +25,25 @@ import numpy as np
 
 
 def buffer_signal(batches: list[dict]) -> dict:
-    """By objective: decisions, corr(advantage, verdict) and the mean verdict over the
-    buffered ``batches`` (dicts with advantage, chosen, objective, rule_label)."""
-    from rad2cli.rl.credit import chosen_label_z
+    """By objective: decisions, corr(advantage, verdict) and the mean verdict of the choices
+    and of the teacher's picks over the buffered ``batches`` (dicts with advantage, chosen,
+    objective, rule_label): the run's own metric (:func:`~rad2cli.rl.credit.label_signal_metrics`)
+    on each part of the pooled buffer."""
+    from rad2cli.rl.credit import chosen_label_z, label_signal_metrics
 
     cat = {k: np.concatenate([np.asarray(b[k]) for b in batches]) for k in ("advantage", "chosen", "objective",
                                                                              "rule_label")}
     z = chosen_label_z(cat["rule_label"], cat["chosen"])
     best = chosen_label_z(cat["rule_label"], None)
-    a, obj = cat["advantage"].astype(np.float64), cat["objective"]
+    a, obj = cat["advantage"], cat["objective"]
     out = {}
     for name, part in (("all", np.ones(len(a), bool)), ("safety", obj == 0), ("efficiency", obj == 1)):
-        row = {"decisions": int(part.sum()), "verdict_mean": round(float(z[part].mean()), 4) if part.any() else None,
-               "teacher_verdict_mean": round(float(best[part].mean()), 4) if part.any() else None}
-        if part.sum() >= 2 and a[part].std() > 0 and z[part].std() > 0:
-            row["corr"] = round(float(np.corrcoef(a[part], z[part])[0, 1]), 4)
-        out[name] = row
+        m = label_signal_metrics(a[part], z[part], obj[part], best[part])
+        rnd = lambda k: round(m[k], 4) if k in m else None  # noqa: E731
+        out[name] = {"decisions": int(part.sum()), "verdict_mean": rnd("adv/chosen_label_z"),
+                     "teacher_verdict_mean": rnd("adv/best_label_z")}
+        if "adv/label_corr" in m:
+            out[name]["corr"] = rnd("adv/label_corr")
     return out
 
 

@@ -109,4 +109,3 @@ def test_label_signal_metrics_correlate_advantages_with_the_verdict_by_objective
     assert got["adv/chosen_label_z"] == pytest.approx(4 / 6) and got["adv/best_label_z"] == 2.5
     # a constant side has no correlation: left out, not NaN
     assert "adv/label_corr/safety" not in label_signal_metrics(np.zeros(6), z, obj)
-
