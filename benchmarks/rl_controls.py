@@ -26,6 +26,10 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
   ``pure``, at larger steps (``oracle_pure_lr1e-4``, ``…3e-4``), in label units
   (``oracle_gap_pure``, ``credit=oracle_gap``), and ``oracle`` and ``oracle_gap`` (with the
   anchor) against ``defaults`` and ``anchor_alone``;
+- counterfactual credit from the simulator itself: ``branch_pure`` (``credit=branch``: each
+  decision's advantage is its choice's reward against other candidates' driven from the
+  same state, ``rad2cli.rl.branch``) against ``pure`` and ``oracle_gap_pure``, and
+  ``branch`` (with the anchor) against ``defaults`` and ``anchor_alone``;
 - the drivable area: ``off_road`` (``off_road=fail``: leaving the road counts as a
   collision in r_coll, vetoes a candidate in the rule labels and fails Safety@1 in the
   validation score) against ``defaults``.
@@ -79,6 +83,8 @@ VARIANTS = {
     "oracle_gap_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=oracle_gap"],
     "oracle_pure_lr1e-4": ["rule_mix=0", "disc_lr=1e-4", "credit=oracle"],
     "oracle_pure_lr3e-4": ["rule_mix=0", "disc_lr=3e-4", "credit=oracle"],
+    "branch_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=branch"],
+    "branch": ["credit=branch"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
@@ -88,11 +94,13 @@ PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "de
          ("pg_age", "defaults"), ("z_floor", "defaults"), ("off_road", "defaults"),
          ("oracle_pure", "pure"), ("oracle_pure_lr1e-4", "oracle_pure"), ("oracle_pure_lr3e-4", "oracle_pure"),
          ("oracle", "defaults"), ("oracle", "anchor_alone"), ("oracle_gap_pure", "oracle_pure"),
-         ("oracle_gap_pure", "pure"), ("oracle_gap", "defaults"), ("oracle_gap", "anchor_alone"))
+         ("oracle_gap_pure", "pure"), ("oracle_gap", "defaults"), ("oracle_gap", "anchor_alone"),
+         ("branch_pure", "pure"), ("branch_pure", "oracle_gap_pure"), ("branch", "defaults"), ("branch", "anchor_alone"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev",
                "disc/score_spread", "disc/grad_cos_halves/pg", "disc/grad_cos_halves/anchor",
-               "adv/label_corr", "adv/label_corr/safety", "adv/label_corr/efficiency", "adv/chosen_label_z")
+               "adv/label_corr", "adv/label_corr/safety", "adv/label_corr/efficiency", "adv/chosen_label_z",
+               "branch/env_steps", "branch/informative_share", "time/branch_s")
 
 
 def finished_run(dataset: str, generator: str, cfg, seed: int) -> str | None:

@@ -92,9 +92,10 @@ def decision_advantages(res, rw: dict, ga, groups: Groups, is_safety: np.ndarray
     (``cfg.credit`` "rollout"), or from its latched interval ("interval") or the rest of
     its rollout ("to_go"), against the group at the same step (:mod:`rad2cli.rl.credit`);
     "oracle", "oracle_gap": its rollout's here (the recipe replaces it with the teacher's
-    verdict on the kept decisions, after it has read how the two agree)."""
+    verdict on the kept decisions, after it has read how the two agree); "branch": its
+    rollout's here too (the recipe replaces it with the branches', :mod:`rad2cli.rl.branch`)."""
     log = res.decision_log
-    if cfg.credit in ("rollout", "oracle", "oracle_gap"):
+    if cfg.credit in ("rollout", "branch", "oracle", "oracle_gap"):
         return ga.advantages[log.env]
     from rad2cli.rl.credit import step_advantages, step_rewards
     from rad2cli.sim.rewards import RewardConfig, step_margins

@@ -21,7 +21,7 @@ from rad2cli.sim.defaults import AGENTS, H_REUSE
 DISC_INITS = ("head", "random", "scorer")
 RATIOS = ("selection", "score")
 RULE_LABELS = ("log", "cv")
-CREDITS = ("rollout", "interval", "to_go", "oracle", "oracle_gap")
+CREDITS = ("rollout", "interval", "to_go", "branch", "oracle", "oracle_gap")
 OFF_ROAD = ("ignore", "fail")
 
 
@@ -108,7 +108,20 @@ class RLConfig:
     (progress is only measured at the end). "oracle", a privileged diagnostic control,
     not a method: the rule teacher's z-score of the chosen candidate among the decision's
     M (``rad2cli.rl.credit.chosen_label_z``), whatever the rollout did; "oracle_gap", its
-    label less the M's mean, unstandardised (a hit outweighs pace differences)."""
+    label less the M's mean, unstandardised (a hit outweighs pace differences). "branch":
+    counterfactual branches in the simulator, the chosen candidate's reward over
+    ``branch_steps`` against K − 1 other candidates' from the same state
+    (``rad2cli.rl.branch``; log-replay agents)."""
+    branch_decisions: int = 256
+    """With ``credit`` "branch": decisions of each batch branched (drawn from all of the
+    batch's decisions, clip filtering aside); those whose branches differ are the ones
+    buffered (``rad2cli.rl.branch``)."""
+    branch_group: int = 8
+    """With ``credit`` "branch": candidates K each branched decision is driven with, its
+    chosen one and K − 1 others (2..candidates)."""
+    branch_steps: int = 40
+    """With ``credit`` "branch": simulation steps (0.1 s) each branch holds its candidate,
+    at most the tracker's horizon (40)."""
     eff_collision_penalty: float = 0.0
     """With ``reward_mix`` "objective": subtracted from r_eff of an efficiency-clip rollout
     that collided (0: a collision there goes unpenalised, as before; with ``off_road``
@@ -261,6 +274,19 @@ class RLConfig:
             bad("filter_rel must be at least 0 (or none)", "filter_rel")
         if self.credit not in CREDITS:
             bad(f"credit must be one of {', '.join(CREDITS)}", "credit")
+        if self.credit == "branch":
+            if self.agents != "log":
+                bad("credit=branch replays the logged agents from each decision; with --agents idm their state "
+                    "there is not recorded (use --agents log)", "credit")
+            if not 2 <= self.branch_group <= self.candidates:
+                bad(f"branch_group must be in 2..candidates ({self.candidates})", "branch_group")
+            if self.branch_decisions < 1:
+                bad("branch_decisions must be at least 1", "branch_decisions")
+            from rad2cli.sim.ilqr import ILQRConfig
+
+            H = ILQRConfig().horizon_steps
+            if not 1 <= self.branch_steps <= H:
+                bad(f"branch_steps must be in 1..{H} (the tracker's horizon)", "branch_steps")
         if self.off_road not in OFF_ROAD:
             bad(f"off_road must be one of {', '.join(OFF_ROAD)}", "off_road")
         if not self.eff_collision_penalty >= 0:

@@ -116,7 +116,12 @@ class RLRecipe:
         is_safety = self.train_obj[groups.scene_idx] == 0
         rw, ga, keep_env = score_groups(res, groups, is_safety, c)
         adv = decision_advantages(res, rw, ga, groups, is_safety, c)
-        batch = decision_batch(res, adv, keep_env, groups, self.train_obj, self.batch, c.h_reuse)
+        branched = c.credit == "branch"  # every decision may be branched, whatever its group did
+        batch = decision_batch(res, adv, np.ones_like(keep_env) if branched else keep_env, groups, self.train_obj,
+                               self.batch, c.h_reuse)
+        extra = self.branch(batch) if branched else {}
+        if branched:
+            batch = extra.pop("batch")
         t1 = time.perf_counter()
         labels = self.rule_labels("train", batch) if len(batch["step"]) else np.zeros((0, c.candidates))
         signal = label_signal_metrics(batch["advantage"], chosen_label_z(labels, batch["chosen"]), batch["objective"],
@@ -127,7 +132,34 @@ class RLRecipe:
         if len(batch["step"]):
             self.buffer.push(batch)
         m = collect_metrics(res, rw, ga, keep_env, groups, self.train_obj, seconds, batch["advantage"])
-        return {**m, **signal, "time/targets_s": time.perf_counter() - t1}
+        return {**m, **signal, **extra, "time/targets_s": time.perf_counter() - t1}
+
+    def branch(self, batch: dict) -> dict:
+        """``credit`` "branch": ``branch_decisions`` of the batch's decisions driven on
+        ``branch_group`` candidates each from their own state (:mod:`rad2cli.rl.branch`);
+        {"batch": the informative ones with their branch advantages (each decision one
+        weight), and the ``branch/`` metrics}."""
+        from rad2cli.rl.branch import branch_advantages, branch_rewards, pick_branches
+
+        c = self.cfg
+        t0 = time.perf_counter()
+        rows, cand = pick_branches(self.rng(4), batch["chosen"], c.candidates, c.branch_decisions, c.branch_group)
+        sub = {k: v[rows] for k, v in batch.items()}
+        plans = sub["candidates"][np.arange(len(rows))[:, None], cand]
+        r, steps = branch_rewards(self.train_scene, self.env_cfg, sub["scene_idx"], sub["step"], sub["pose"],
+                                  sub["motion"], plans, sub["objective"] == 0, c.branch_steps, c.reward_mix,
+                                  c.off_road == "fail", c.eff_collision_penalty)
+        adv, informative = branch_advantages(r, sub["objective"])
+        sub["advantage"], sub["weight"] = adv, np.ones(len(rows))
+        out = {k: v[informative] for k, v in sub.items()}
+        m = {"batch": out, "branch/env_steps": float(steps), "branch/decisions": float(len(rows)),
+             "branch/informative_share": float(informative.mean()) if len(rows) else 0.0,
+             "time/branch_s": time.perf_counter() - t0}
+        for o, name in ((0, "safety"), (1, "efficiency")):
+            part = sub["objective"] == o
+            if part.any():
+                m[f"branch/{name}/informative_share"] = float(informative[part].mean())
+        return m
 
     def add_targets(self, batch: dict, labels: np.ndarray) -> None:
         """OGO's pace signal (the logged expert's travel over the horizon) and, with the

@@ -184,7 +184,11 @@ class BEVWarpEnv:
     """
 
     def __init__(self, scene: SceneBatch, scene_idx, cfg: EnvConfig = EnvConfig(),
-                 provider: BEVProvider | None = None, start_step: int | np.ndarray = 0):
+                 provider: BEVProvider | None = None, start_step: int | np.ndarray = 0,
+                 ego_state: np.ndarray | None = None, ego_motion: np.ndarray | None = None):
+        """``ego_state`` (B, 4) x, y, yaw, v and ``ego_motion`` (B, 3) speed, acceleration,
+        yaw rate: start from these instead of the log at ``start_step`` (a branch from a
+        recorded decision, :mod:`rad2cli.rl.branch`)."""
         self.scene = scene
         self.cfg = cfg
         self.provider = provider if provider is not None else RasterProvider(cfg.bev)
@@ -202,9 +206,12 @@ class BEVWarpEnv:
         log = scene.ego_log[self.scene_idx, self.start]
         v0 = scene.ego_speed_log[self.scene_idx, self.start]
         self.state = np.concatenate([log, v0[:, None]], 1)  # (B, 4) x, y, yaw, v
+        if ego_state is not None:
+            self.state = np.array(ego_state, np.float64).reshape(B, 4)
         self.prev_control = np.zeros((B, 2))
         # the logged motion at the start, as pretraining observations see it
-        motion = ego_motion_from_log(scene, self.scene_idx, self.start)
+        motion = ego_motion_from_log(scene, self.scene_idx, self.start) if ego_motion is None else \
+            np.asarray(ego_motion, np.float64).reshape(B, 3)
         self.accel = motion[:, 1].copy()
         self.yaw_rate = motion[:, 2].copy()
         self.controls = np.zeros((B, cfg.tracker.horizon_steps, 2))

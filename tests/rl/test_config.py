@@ -22,7 +22,7 @@ def test_frozen_with_the_documented_defaults():
     assert (cfg.ratio, cfg.credit, cfg.disc_init, cfg.ogo) == ("selection", "rollout", "scorer", False)
     assert (DISC_INITS, RATIOS, RULE_LABELS, CREDITS) == (("head", "random", "scorer"), ("selection", "score"),
                                                          ("log", "cv"),
-                                                         ("rollout", "interval", "to_go", "oracle", "oracle_gap"))
+                                                         ("rollout", "interval", "to_go", "branch", "oracle", "oracle_gap"))
 
 
 def test_every_field_has_a_docstring():
@@ -62,6 +62,11 @@ def test_minutes_alone_is_a_budget():
     ({"z_std_floor": -0.01}, "z_std_floor"),
     ({"filter_rel": -0.1}, "filter_rel"),
     ({"credit": "step"}, "credit"),
+    ({"credit": "branch", "agents": "idm", "rule_labels": "cv"}, "credit"),
+    ({"credit": "branch", "branch_group": 1}, "branch_group"),
+    ({"credit": "branch", "branch_group": 33}, "branch_group"),
+    ({"credit": "branch", "branch_decisions": 0}, "branch_decisions"),
+    ({"credit": "branch", "branch_steps": 41}, "branch_steps"),
     ({"eff_collision_penalty": -1.0}, "eff_collision_penalty"),
     ({"off_road": "penalise"}, "off_road"),
     ({"rule_mix": -1.0}, "rule_mix"),

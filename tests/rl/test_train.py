@@ -575,3 +575,30 @@ def test_oracle_credit_buffers_the_teachers_verdict_and_every_run_logs_the_signa
     assert np.abs(np.asarray(b["advantage"])).max() > 0
     m = read_metrics(home / "runs" / run_id).set_index("name").value
     assert m["adv/chosen_label_z"] <= m["adv/best_label_z"] and "time/targets_s" in m
+
+
+def test_branch_credit_buffers_the_informative_branched_decisions(curated, monkeypatch):
+    """``credit=branch``: at most ``branch_decisions`` decisions a batch are branched, each
+    buffered one carries its branch advantage (not 0: the uninformative are dropped) at
+    weight 1, and the run logs the branches' env-steps; the rollouts' env-steps stay
+    those of the rollouts."""
+    from rad2cli.models.checkpoint import read_training_state
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.recipe import RLRecipe
+    from rad2cli.rl.train import train_rl
+    from rad2cli.tracking.runs import read_metrics
+
+    home = curated["home"]
+    monkeypatch.setenv("RAD2_HOME", str(home))
+    cfg = RLConfig(group_size=2, candidates=4, sample_steps=1, clips_per_batch=2, val_clips=1, eval_every=1,
+                   disc_steps=1, baselines=False, batches=1, disc_init="head", rule_mix=0.0, credit="branch",
+                   branch_decisions=12, branch_group=3, branch_steps=20)
+    run_id, _, _ = train_rl(curated["curated"], curated["pretrain"], cfg)
+    st = read_training_state(home / "runs" / run_id / "checkpoints" / "training_state.pt", RLRecipe.STATE_KEYS)
+    m = read_metrics(home / "runs" / run_id).set_index("name").value
+    assert m["branch/decisions"] == 12
+    assert 12 * 3 <= m["branch/env_steps"] <= 12 * 3 * 20
+    (b,) = st["buffer"]
+    assert 0 < len(b["advantage"]) <= 12
+    assert np.all(np.asarray(b["advantage"]) != 0) and np.all(np.asarray(b["weight"]) == 1)
+    assert len(b["advantage"]) == round(12 * m["branch/informative_share"])

@@ -1,0 +1,97 @@
+"""Counterfactual branches: a decision's advantage from the simulator itself, candidate
+against candidate at the same state (``RLConfig.credit`` "branch").
+
+The paper's TC-GRPO gives a decision its rollout's advantage, one scalar spread over the
+13–25 decisions of a clip; measured against the rule teacher it says almost nothing
+about the choice it credits (docs/rl.md, "Where the signal goes"). A branch asks the
+simulator the question the advantage should answer: from the decision's own state
+(clip, step, pose, motion), what if the ego had committed to another of the M
+candidates? For each branched decision K candidates (the chosen one first, K − 1 others
+drawn at random) are each latched and driven for ``branch_steps`` steps in one batched
+:class:`~rad2cli.sim.env.BEVWarpEnv` (B = D·K environments, no policy call: each branch
+follows its candidate's tracked controls, so the cost is the simulator's alone), with
+the logged agents, and scored by the rollout reward over those steps
+(:func:`~rad2cli.sim.rewards.rollout_rewards`: r_coll of the branch's TTC, r_eff of its
+progress against the expert's over the same steps; mixed by the clip's objective as the
+rollouts are). The decision's advantage is its choice's reward against the K's mean, in
+units of the spread of its objective's branch rewards over the batch
+(:func:`branch_advantages`), so a collision outweighs a pace difference and the
+objectives share one scale. Decisions whose K branches score alike carry no signal and
+are dropped.
+
+What a branch does not see: the later decisions (each branch holds its candidate to the
+end of the window instead of replanning), and the tracker's warm start and last control
+(a branch starts from rest controls, as a rollout does at its first step). It needs
+log-replay agents: a reactive agent's state at the decision is not recorded.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+def pick_branches(rng: np.random.Generator, chosen: np.ndarray, num_candidates: int, n: int,
+                  group: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rows (n',), candidates (n', K)): ``n`` of the D decisions (all of them when D ≤ n),
+    sorted, and for each the K = ``group`` candidate indices it branches on, its ``chosen``
+    (D,) one first and K − 1 others of the M = ``num_candidates`` without repeats."""
+    D = len(chosen)
+    rows = np.sort(rng.choice(D, size=min(n, D), replace=False)) if D else np.zeros(0, np.int64)
+    c = np.asarray(chosen, np.int64)[rows]
+    # the others: a random permutation of the M − 1 indices that are not the chosen one
+    order = np.argsort(rng.random((len(rows), num_candidates - 1)), axis=1)[:, :group - 1]
+    others = order + (order >= c[:, None])
+    return rows, np.concatenate([c[:, None], others], 1)
+
+
+def branch_rewards(scene, env_cfg, scene_idx, step, pose, motion, plans: np.ndarray, is_safety: np.ndarray,
+                   steps: int, reward_mix: str = "objective", off_road_fails: bool = False,
+                   eff_collision_penalty: float = 0.0) -> tuple[np.ndarray, int]:
+    """Rewards (D, K) of branching D decisions (clip ``scene_idx``, ``step``, ``pose``
+    (D, 3), ``motion`` (D, 3) speed, acceleration, yaw rate) on the K candidate ``plans``
+    (D, K, Tp, 2) (ego frame at the decision), each held for ``steps`` simulation steps
+    (at most the tracker's horizon; fewer where the clip ends or the branch collides),
+    ranked as the rollouts are (``reward_mix`` by the decisions' objective ``is_safety``
+    (D,)); and the env-steps the branches took."""
+    from rad2cli.sim.env import BEVWarpEnv
+    from rad2cli.sim.rewards import RewardConfig, mix_by_objective, rollout_rewards
+
+    plans = np.asarray(plans, np.float64)
+    D, K = plans.shape[:2]
+    if D == 0:
+        return np.zeros((0, K)), 0
+
+    def rep(a):  # (D, …) → (D·K, …), the K branches of a decision side by side
+        return np.repeat(np.asarray(a), K, axis=0)
+
+    pose, motion = np.asarray(pose, np.float64), np.asarray(motion, np.float64)
+    state = np.concatenate([pose, motion[:, :1]], 1)
+    cfg = dataclasses.replace(env_cfg, h_reuse=steps, max_steps=steps, replan_ttc_s=None, agents="log")
+    env = BEVWarpEnv(scene, rep(scene_idx), cfg, start_step=rep(step), ego_state=rep(state), ego_motion=rep(motion))
+    env.commit(np.arange(D * K), plans.reshape(D * K, *plans.shape[2:]))
+    while not env.done.all():
+        env.advance()
+    res = env.result()
+    fails = off_road_fails
+    rw = rollout_rewards(res, RewardConfig(off_road_fails=fails))
+    failed = res.collided | res.off_road if fails else res.collided
+    total = mix_by_objective(rw, rep(is_safety), reward_mix, failed, eff_collision_penalty)
+    return total.reshape(D, K), int(res.steps.sum())
+
+
+def branch_advantages(rewards: np.ndarray, objective: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """(advantage (D,), informative (D,)) from branch ``rewards`` (D, K), column 0 the
+    choice: ``(r_0 − mean_k r_k) / s_o``, with s_o the std of all branch rewards of the
+    decision's ``objective`` (D,) in the batch (1 where they are constant); informative:
+    the K rewards differ by more than ``tol``."""
+    r = np.asarray(rewards, np.float64)
+    objective = np.asarray(objective)
+    scale = np.ones(len(r))
+    for o in np.unique(objective):
+        part = objective == o
+        s = float(r[part].std())
+        scale[part] = s if s > tol else 1.0
+    informative = (r.max(1) - r.min(1)) > tol
+    return np.where(informative, (r[:, 0] - r.mean(1)) / scale, 0.0), informative
