@@ -28,8 +28,11 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
   anchor) against ``defaults`` and ``anchor_alone``;
 - counterfactual credit from the simulator itself: ``branch_pure`` (``credit=branch``: each
   decision's advantage is its choice's reward against other candidates' driven from the
-  same state, ``rad2cli.rl.branch``) against ``pure`` and ``oracle_gap_pure``, and
-  ``branch`` (with the anchor) against ``defaults`` and ``anchor_alone``;
+  same state, ``rad2cli.rl.branch``) against ``pure`` and ``oracle_gap_pure``, at a larger
+  step (``branch_pure_lr1e-4``), and
+  ``branch`` (with the anchor) against ``defaults``, ``anchor_alone`` and
+  ``branch_anchor_alone`` (the anchor alone on the decisions the branches keep: the one
+  term TC-GRPO);
 - the drivable area: ``off_road`` (``off_road=fail``: leaving the road counts as a
   collision in r_coll, vetoes a candidate in the rule labels and fails Safety@1 in the
   validation score) against ``defaults``.
@@ -85,6 +88,8 @@ VARIANTS = {
     "oracle_pure_lr3e-4": ["rule_mix=0", "disc_lr=3e-4", "credit=oracle"],
     "branch_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=branch"],
     "branch": ["credit=branch"],
+    "branch_anchor_alone": ["disc_rl=false", "credit=branch"],
+    "branch_pure_lr1e-4": ["rule_mix=0", "disc_lr=1e-4", "credit=branch"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
@@ -95,7 +100,9 @@ PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "de
          ("oracle_pure", "pure"), ("oracle_pure_lr1e-4", "oracle_pure"), ("oracle_pure_lr3e-4", "oracle_pure"),
          ("oracle", "defaults"), ("oracle", "anchor_alone"), ("oracle_gap_pure", "oracle_pure"),
          ("oracle_gap_pure", "pure"), ("oracle_gap", "defaults"), ("oracle_gap", "anchor_alone"),
-         ("branch_pure", "pure"), ("branch_pure", "oracle_gap_pure"), ("branch", "defaults"), ("branch", "anchor_alone"))
+         ("branch_pure", "pure"), ("branch_pure", "oracle_gap_pure"), ("branch", "defaults"), ("branch", "anchor_alone"),
+         ("branch", "branch_anchor_alone"), ("branch_anchor_alone", "anchor_alone"),
+         ("branch_pure_lr1e-4", "branch_pure"), ("branch_pure_lr1e-4", "pure"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev",
                "disc/score_spread", "disc/grad_cos_halves/pg", "disc/grad_cos_halves/anchor",

@@ -47,16 +47,16 @@ def pick_branches(rng: np.random.Generator, chosen: np.ndarray, num_candidates: 
 
 
 def branch_rewards(scene, env_cfg, scene_idx, step, pose, motion, plans: np.ndarray, is_safety: np.ndarray,
-                   steps: int, reward_mix: str = "objective", off_road_fails: bool = False,
-                   eff_collision_penalty: float = 0.0) -> tuple[np.ndarray, int]:
+                   cfg) -> tuple[np.ndarray, int]:
     """Rewards (D, K) of branching D decisions (clip ``scene_idx``, ``step``, ``pose``
     (D, 3), ``motion`` (D, 3) speed, acceleration, yaw rate) on the K candidate ``plans``
-    (D, K, Tp, 2) (ego frame at the decision), each held for ``steps`` simulation steps
-    (at most the tracker's horizon; fewer where the clip ends or the branch collides),
-    ranked as the rollouts are (``reward_mix`` by the decisions' objective ``is_safety``
-    (D,)); and the env-steps the branches took."""
+    (D, K, Tp, 2) (ego frame at the decision), each held for ``cfg.branch_steps``
+    simulation steps (fewer where the clip ends or the branch collides) and ranked as the
+    rollouts are (:func:`~rad2cli.rl.collect.ranking_rewards`, by the decisions'
+    objective ``is_safety`` (D,)); and the env-steps the branches took. ``cfg``: the
+    :class:`~rad2cli.rl.config.RLConfig`."""
+    from rad2cli.rl.collect import ranking_rewards
     from rad2cli.sim.env import BEVWarpEnv
-    from rad2cli.sim.rewards import RewardConfig, mix_by_objective, rollout_rewards
 
     plans = np.asarray(plans, np.float64)
     D, K = plans.shape[:2]
@@ -68,17 +68,14 @@ def branch_rewards(scene, env_cfg, scene_idx, step, pose, motion, plans: np.ndar
 
     pose, motion = np.asarray(pose, np.float64), np.asarray(motion, np.float64)
     state = np.concatenate([pose, motion[:, :1]], 1)
-    cfg = dataclasses.replace(env_cfg, h_reuse=steps, max_steps=steps, replan_ttc_s=None, agents="log")
-    env = BEVWarpEnv(scene, rep(scene_idx), cfg, start_step=rep(step), ego_state=rep(state), ego_motion=rep(motion))
+    steps = cfg.branch_steps
+    held = dataclasses.replace(env_cfg, h_reuse=steps, max_steps=steps, replan_ttc_s=None, agents="log")
+    env = BEVWarpEnv(scene, rep(scene_idx), held, start_step=rep(step), ego_state=rep(state), ego_motion=rep(motion))
     env.commit(np.arange(D * K), plans.reshape(D * K, *plans.shape[2:]))
     while not env.done.all():
         env.advance()
     res = env.result()
-    fails = off_road_fails
-    rw = rollout_rewards(res, RewardConfig(off_road_fails=fails))
-    failed = res.collided | res.off_road if fails else res.collided
-    total = mix_by_objective(rw, rep(is_safety), reward_mix, failed, eff_collision_penalty)
-    return total.reshape(D, K), int(res.steps.sum())
+    return ranking_rewards(res, rep(is_safety), cfg)["total"].reshape(D, K), int(res.steps.sum())
 
 
 def branch_advantages(rewards: np.ndarray, objective: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:

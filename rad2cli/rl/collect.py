@@ -52,15 +52,24 @@ def score_groups(res, groups: Groups, is_safety: np.ndarray, cfg):
     """(rewards dict, :class:`~rad2cli.rl.advantages.GroupAdvantages`, kept environments
     (B,)) of a batch's rollout record; ``is_safety`` (B,) by each environment's clip."""
     from rad2cli.rl.advantages import group_advantages
+
+    rw = ranking_rewards(res, is_safety, cfg)
+    ga = group_advantages(rw["total"], groups.group, filter_thresholds(rw["total"], is_safety, cfg))
+    keep = ga.keep if cfg.filter else np.ones(len(groups.group), bool)
+    return rw, ga, keep
+
+
+def ranking_rewards(res, is_safety: np.ndarray, cfg) -> dict[str, np.ndarray]:
+    """:func:`~rad2cli.sim.rewards.rollout_rewards` of a rollout record (B environments)
+    with ``total`` (B,) the reward they are ranked by: mixed by ``is_safety`` (B,) per
+    ``cfg.reward_mix``, the road counted per ``cfg.off_road`` (rollouts and branches alike)."""
     from rad2cli.sim.rewards import RewardConfig, mix_by_objective, rollout_rewards
 
     fails = cfg.off_road == "fail"
     rw = rollout_rewards(res, RewardConfig(off_road_fails=fails))
     failed = res.collided | res.off_road if fails else res.collided
     rw["total"] = mix_by_objective(rw, is_safety, cfg.reward_mix, failed, cfg.eff_collision_penalty)
-    ga = group_advantages(rw["total"], groups.group, filter_thresholds(rw["total"], is_safety, cfg))
-    keep = ga.keep if cfg.filter else np.ones(len(groups.group), bool)
-    return rw, ga, keep
+    return rw
 
 
 def filter_thresholds(rewards: np.ndarray, is_safety: np.ndarray, cfg) -> float | np.ndarray:

@@ -147,8 +147,7 @@ class RLRecipe:
         sub = {k: v[rows] for k, v in batch.items()}
         plans = sub["candidates"][np.arange(len(rows))[:, None], cand]
         r, steps = branch_rewards(self.train_scene, self.env_cfg, sub["scene_idx"], sub["step"], sub["pose"],
-                                  sub["motion"], plans, sub["objective"] == 0, c.branch_steps, c.reward_mix,
-                                  c.off_road == "fail", c.eff_collision_penalty)
+                                  sub["motion"], plans, sub["objective"] == 0, c)
         adv, informative = branch_advantages(r, sub["objective"])
         sub["advantage"], sub["weight"] = adv, np.ones(len(rows))
         out = {k: v[informative] for k, v in sub.items()}

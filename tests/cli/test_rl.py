@@ -37,6 +37,11 @@ def test_generated_options_and_aliases_reach_the_config(calls):
     cfg, kw = calls[0][2], calls[0][3]
     assert (cfg.candidates, cfg.sample_steps, cfg.group_size, cfg.gamma_safe_s, cfg.clip_eps, kw["seed"]) == \
         (8, 3, 2, 1.5, 0.1, 3)
+    res = runner.invoke(app, ["rl", "--dataset", "cur", "--generator", "pre-1", "--credit", "branch",
+                              "--branch-decisions", "64", "--branch-group", "4", "--branch-steps", "20"])
+    assert res.exit_code == 0, res.output
+    cfg = calls[1][2]
+    assert (cfg.credit, cfg.branch_decisions, cfg.branch_group, cfg.branch_steps) == ("branch", 64, 4, 20)
 
 
 def test_minutes_alone_is_the_budget(calls):
@@ -51,6 +56,7 @@ def test_minutes_alone_is_the_budget(calls):
     (["--dataset", "cur"], "give --dataset and --generator"),
     (["--generator", "pre-1"], "give --dataset and --generator"),
     (["--dataset", "cur", "--generator", "pre-1", "--group-size", "1"], "group_size"),
+    (["--dataset", "cur", "--generator", "pre-1", "--credit", "branch", "--agents", "idm"], "credit=branch"),
 ])
 def test_bad_input_is_one_line_exit_2(calls, args, needle):
     res = runner.invoke(app, ["rl", *args])

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from rad2cli.rl.branch import branch_advantages, branch_rewards, pick_branches
+from rad2cli.rl.config import RLConfig
 from rad2cli.sim.env import EnvConfig
 from rad2cli.sim.planners import make_planner
 from rad2cli.sim.rollout import run_closed_loop
@@ -61,14 +62,15 @@ def test_branches_score_a_crash_below_a_stop(scene):
     pose = scene.ego_log[[1], 10]
     motion = np.array([[10.0, 0.0, 0.0]])
     plans = np.stack([_plans(10.0, 0.0), _plans(10.0, -2.5)])[None]  # (1, 2, Tp, 2)
-    r, steps = branch_rewards(scene, EnvConfig(), [1], step, pose, motion, plans, np.array([True]), 40)
+    cfg = RLConfig(branch_steps=40)
+    r, steps = branch_rewards(scene, EnvConfig(), [1], step, pose, motion, plans, np.array([True]), cfg)
     assert r[0, 0] == -3.0
     assert -0.3 < r[0, 1] <= 0.0
     assert 28 <= steps - 40 <= 34  # the braking branch runs its 40 steps, the crash ends at contact
     adv, informative = branch_advantages(r, np.array([0]))
     assert informative[0] and adv[0] < 0
     # on the free road both branches keep their margin: no signal
-    r, _ = branch_rewards(scene, EnvConfig(), [0], step, scene.ego_log[[0], 10], motion, plans, np.array([True]), 40)
+    r, _ = branch_rewards(scene, EnvConfig(), [0], step, scene.ego_log[[0], 10], motion, plans, np.array([True]), cfg)
     assert r.tolist() == [[0.0, 0.0]]
 
 
@@ -93,6 +95,7 @@ def test_a_branch_from_a_recorded_state_replays_the_rollout(scene):
     sl = slice(h + 1, 2 * h + 1)
     np.testing.assert_allclose(branch.step_state[0, sl], res.step_state[0, sl], atol=1e-6)
     np.testing.assert_allclose(branch.ttc[0, sl], res.ttc[0, sl], atol=1e-6)
-    r, _ = branch_rewards(scene, EnvConfig(), [1], [h], log.pose[[i]], log.motion[[i]], plan, np.array([True]), h)
+    r, _ = branch_rewards(scene, EnvConfig(), [1], [h], log.pose[[i]], log.motion[[i]], plan, np.array([True]),
+                          RLConfig(branch_steps=h))
     want = min(float(np.nanmin(res.ttc[0, sl])), 3.0) - 3.0
     assert r[0, 0] == pytest.approx(want, abs=1e-6)
