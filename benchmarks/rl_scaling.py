@@ -12,7 +12,9 @@ and the same supervised scorer):
 Each run evaluates the validation share and the eval subsets every ``--eval-every``
 batches. The validation share is what model selection reads; the eval subsets are
 reported only. Env-steps are the simulated steps of the collection rollouts
-(``rollout/env_steps``; older runs: env-steps/s × collection seconds). Writes a PNG with
+(``rollout/env_steps``; older runs: env-steps/s × collection seconds), plus the
+branches' under ``credit=branch`` (``branch/env_steps``: simulator steps without a
+policy call, 17× the rollouts' at the defaults). Writes a PNG with
 one panel per share (``--png``) and prints JSON of the curves, the last checkpoint's
 metrics and diagnostics, and its paired safety collisions (``rl_controls.paired``).
 At ``eval-every`` batch 0 every variant is the supervised scorer: its eval-subset level
@@ -45,11 +47,11 @@ LABELS = {"pure": "(a) TC-GRPO alone", "anchor_alone": "(b) anchor alone", "defa
 
 
 def env_steps_per_batch(metrics: pd.DataFrame) -> pd.Series:
-    """Simulated steps of each batch's collection, indexed by batch (1-based)."""
+    """Simulated steps of each batch's collection, indexed by batch (1-based): the
+    rollouts' and, under ``credit=branch``, the branches' (``branch/env_steps``)."""
     by = metrics.pivot_table(index="step", columns="name", values="value", aggfunc="last")
-    if "rollout/env_steps" in by:
-        return by["rollout/env_steps"]
-    return by["rollout/env_steps_per_s"] * by["time/collect_s"]
+    steps = by["rollout/env_steps"] if "rollout/env_steps" in by else by["rollout/env_steps_per_s"] * by["time/collect_s"]
+    return steps + by["branch/env_steps"] if "branch/env_steps" in by else steps
 
 
 def run_curve(run_id: str) -> pd.DataFrame:
