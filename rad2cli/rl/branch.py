@@ -66,11 +66,9 @@ def branch_rewards(scene, env_cfg, scene_idx, step, pose, motion, plans: np.ndar
     def rep(a):  # (D, …) → (D·K, …), the K branches of a decision side by side
         return np.repeat(np.asarray(a), K, axis=0)
 
-    pose, motion = np.asarray(pose, np.float64), np.asarray(motion, np.float64)
-    state = np.concatenate([pose, motion[:, :1]], 1)
     steps = cfg.branch_steps
     held = dataclasses.replace(env_cfg, h_reuse=steps, max_steps=steps, replan_ttc_s=None, agents="log")
-    env = BEVWarpEnv(scene, rep(scene_idx), held, start_step=rep(step), ego_state=rep(state), ego_motion=rep(motion))
+    env = BEVWarpEnv(scene, rep(scene_idx), held, start_step=rep(step), ego_pose=rep(pose), ego_motion=rep(motion))
     env.commit(np.arange(D * K), plans.reshape(D * K, *plans.shape[2:]))
     while not env.done.all():
         env.advance()
@@ -83,12 +81,10 @@ def branch_advantages(rewards: np.ndarray, objective: np.ndarray, tol: float = 1
     choice: ``(r_0 − mean_k r_k) / s_o``, with s_o the std of all branch rewards of the
     decision's ``objective`` (D,) in the batch (1 where they are constant); informative:
     the K rewards differ by more than ``tol``."""
+    from rad2cli.rl.collect import objective_spread
+
     r = np.asarray(rewards, np.float64)
-    objective = np.asarray(objective)
-    scale = np.ones(len(r))
-    for o in np.unique(objective):
-        part = objective == o
-        s = float(r[part].std())
-        scale[part] = s if s > tol else 1.0
+    scale = objective_spread(r, np.asarray(objective) == 0)
+    scale = np.where(scale > tol, scale, 1.0)
     informative = (r.max(1) - r.min(1)) > tol
     return np.where(informative, (r[:, 0] - r.mean(1)) / scale, 0.0), informative

@@ -79,12 +79,19 @@ def filter_thresholds(rewards: np.ndarray, is_safety: np.ndarray, cfg) -> float 
         return 0.0
     if cfg.filter_rel is None:
         return cfg.filter_std
+    return cfg.filter_rel * objective_spread(rewards, is_safety)
+
+
+def objective_spread(rewards: np.ndarray, is_safety: np.ndarray) -> np.ndarray:
+    """(N,) for each row of ``rewards`` (N, …) the std of all rewards of the rows of its
+    objective (``is_safety`` (N,)) in the batch: the reward scale of filtering and of the
+    branch advantages (:func:`rad2cli.rl.branch.branch_advantages`)."""
     is_safety = np.asarray(is_safety, bool)
     scale = np.zeros(len(rewards))
     for part in (is_safety, ~is_safety):
         if part.any():
             scale[part] = np.std(rewards[part])
-    return cfg.filter_rel * scale
+    return scale
 
 
 def interval_min_ttc(ttc: np.ndarray, t_max_s: float, env: np.ndarray, step: np.ndarray, h_reuse: int) -> np.ndarray:

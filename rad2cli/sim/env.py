@@ -185,10 +185,13 @@ class BEVWarpEnv:
 
     def __init__(self, scene: SceneBatch, scene_idx, cfg: EnvConfig = EnvConfig(),
                  provider: BEVProvider | None = None, start_step: int | np.ndarray = 0,
-                 ego_state: np.ndarray | None = None, ego_motion: np.ndarray | None = None):
-        """``ego_state`` (B, 4) x, y, yaw, v and ``ego_motion`` (B, 3) speed, acceleration,
-        yaw rate: start from these instead of the log at ``start_step`` (a branch from a
-        recorded decision, :mod:`rad2cli.rl.branch`)."""
+                 ego_pose: np.ndarray | None = None, ego_motion: np.ndarray | None = None):
+        """``ego_pose`` (B, 3) x, y, yaw and ``ego_motion`` (B, 3) speed, acceleration, yaw
+        rate, as a :class:`~rad2cli.sim.decisions.DecisionLog` records them: start from
+        these instead of the log at ``start_step`` (a branch from a recorded decision,
+        :mod:`rad2cli.rl.branch`); both or neither."""
+        if (ego_pose is None) != (ego_motion is None):
+            raise ValueError("give ego_pose and ego_motion together")
         self.scene = scene
         self.cfg = cfg
         self.provider = provider if provider is not None else RasterProvider(cfg.bev)
@@ -206,8 +209,9 @@ class BEVWarpEnv:
         log = scene.ego_log[self.scene_idx, self.start]
         v0 = scene.ego_speed_log[self.scene_idx, self.start]
         self.state = np.concatenate([log, v0[:, None]], 1)  # (B, 4) x, y, yaw, v
-        if ego_state is not None:
-            self.state = np.array(ego_state, np.float64).reshape(B, 4)
+        if ego_pose is not None:
+            self.state = np.concatenate([np.asarray(ego_pose, np.float64).reshape(B, 3),
+                                         np.asarray(ego_motion, np.float64).reshape(B, 3)[:, :1]], 1)
         self.prev_control = np.zeros((B, 2))
         # the logged motion at the start, as pretraining observations see it
         motion = ego_motion_from_log(scene, self.scene_idx, self.start) if ego_motion is None else \

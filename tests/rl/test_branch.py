@@ -86,8 +86,7 @@ def test_a_branch_from_a_recorded_state_replays_the_rollout(scene):
     from rad2cli.sim.env import BEVWarpEnv
 
     cfg = EnvConfig(h_reuse=h, max_steps=h)
-    env = BEVWarpEnv(scene, [1], cfg, start_step=h, ego_state=np.concatenate([log.pose[i], log.motion[i, :1]])[None],
-                     ego_motion=log.motion[i][None])
+    env = BEVWarpEnv(scene, [1], cfg, start_step=h, ego_pose=log.pose[[i]], ego_motion=log.motion[[i]])
     env.commit([0], plan[0])
     while not env.done.all():
         env.advance()
