@@ -32,7 +32,9 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
   step (``branch_pure_lr1e-4``), and
   ``branch`` (with the anchor) against ``defaults``, ``anchor_alone`` and
   ``branch_anchor_alone`` (the anchor alone on the decisions the branches keep: the one
-  term TC-GRPO);
+  term TC-GRPO); ``branch_group_pure`` and ``branch_group`` train every branched
+  candidate (``branch_objective=group``, the expected gradient over the branched set)
+  against ``branch_pure`` and ``branch``, and ``branch_group`` against ``branch_anchor_alone``;
 - the drivable area: ``off_road`` (``off_road=fail``: leaving the road counts as a
   collision in r_coll, vetoes a candidate in the rule labels and fails Safety@1 in the
   validation score) against ``defaults``.
@@ -90,6 +92,8 @@ VARIANTS = {
     "branch": ["credit=branch"],
     "branch_anchor_alone": ["disc_rl=false", "credit=branch"],
     "branch_pure_lr1e-4": ["rule_mix=0", "disc_lr=1e-4", "credit=branch"],
+    "branch_group_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=branch", "branch_objective=group"],
+    "branch_group": ["credit=branch", "branch_objective=group"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
@@ -102,7 +106,9 @@ PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "de
          ("oracle_gap_pure", "pure"), ("oracle_gap", "defaults"), ("oracle_gap", "anchor_alone"),
          ("branch_pure", "pure"), ("branch_pure", "oracle_gap_pure"), ("branch", "defaults"), ("branch", "anchor_alone"),
          ("branch", "branch_anchor_alone"), ("branch_anchor_alone", "anchor_alone"),
-         ("branch_pure_lr1e-4", "branch_pure"), ("branch_pure_lr1e-4", "pure"))
+         ("branch_pure_lr1e-4", "branch_pure"), ("branch_pure_lr1e-4", "pure"),
+         ("branch_group_pure", "branch_pure"), ("branch_group_pure", "pure"), ("branch_group", "branch"),
+         ("branch_group", "branch_anchor_alone"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev",
                "disc/score_spread", "disc/grad_cos_halves/pg", "disc/grad_cos_halves/anchor",

@@ -19,6 +19,10 @@ units of the spread of its objective's branch rewards over the batch
 objectives share one scale. Decisions whose K branches score alike carry no signal and
 are dropped.
 
+``branch_objective`` "group" trains all K branched candidates instead of the chosen one
+alone (:func:`group_masses`, :func:`group_advantages`): the policy gradient's expectation
+over the branched set, Σ_k π(a_k) A_k, where "chosen" takes one sample of it.
+
 What a branch does not see: the later decisions (each branch holds its candidate to the
 end of the window instead of replanning), and the tracker's warm start and last control
 (a branch starts from rest controls, as a rollout does at its first step). It needs
@@ -81,10 +85,46 @@ def branch_advantages(rewards: np.ndarray, objective: np.ndarray, tol: float = 1
     choice: ``(r_0 − mean_k r_k) / s_o``, with s_o the std of all branch rewards of the
     decision's ``objective`` (D,) in the batch (1 where they are constant); informative:
     the K rewards differ by more than ``tol``."""
+    r, scale, informative = _scaled(rewards, objective, tol)
+    return np.where(informative, (r[:, 0] - r.mean(1)) / scale, 0.0), informative
+
+
+def _scaled(rewards, objective, tol):
+    """(rewards (D, K) float64, s_o (D,), informative (D,)) of :func:`branch_advantages`."""
     from rad2cli.rl.collect import objective_spread
 
     r = np.asarray(rewards, np.float64)
     scale = objective_spread(r, np.asarray(objective) == 0)
-    scale = np.where(scale > tol, scale, 1.0)
-    informative = (r.max(1) - r.min(1)) > tol
-    return np.where(informative, (r[:, 0] - r.mean(1)) / scale, 0.0), informative
+    return r, np.where(scale > tol, scale, 1.0), (r.max(1) - r.min(1)) > tol
+
+
+def group_masses(old_prob: np.ndarray, num_candidates: int) -> np.ndarray:
+    """Weights (D, K), each row summing to 1, of a decision's K branched candidates in the
+    group objective, from their behaviour probabilities ``old_prob`` (D, K) (column 0 the
+    chosen one) among M = ``num_candidates``.
+
+    Σ_a π(a) A(a) over all M is estimated by the chosen term exactly and the others from
+    the K − 1 drawn uniformly from the M − 1 rest: π(a_0) A_0 + (M − 1)/(K − 1) Σ_{k≥1}
+    π(a_k) A_k, unbiased whatever was chosen. The weights are those coefficients times
+    π_old (the clipped term's ratio π/π_old brings each back to π), normalised per
+    decision (their expectation is Σ_a π_old(a) = 1; normalising trades the estimate's
+    exactness for less variance), so every decision carries one unit, as in the chosen
+    objective; with K = M they are π_old itself."""
+    p = np.asarray(old_prob, np.float64)
+    D, K = p.shape
+    c = np.full(K, (num_candidates - 1) / max(K - 1, 1))
+    c[0] = 1.0
+    raw = p * c
+    total = raw.sum(1, keepdims=True)
+    return np.where(total > 0, raw / np.where(total > 0, total, 1.0), 1.0 / K)
+
+
+def group_advantages(rewards: np.ndarray, mass: np.ndarray, objective: np.ndarray,
+                     tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """(advantages (D, K), informative (D,)): each branched candidate's reward against the
+    ``mass``-weighted mean of its decision's K (an estimate of the state's value under
+    the behaviour policy), in the same units as :func:`branch_advantages`; rows whose K
+    rewards are alike are 0 and not informative."""
+    r, scale, informative = _scaled(rewards, objective, tol)
+    base = (np.asarray(mass, np.float64) * r).sum(1, keepdims=True)
+    return np.where(informative[:, None], (r - base) / scale[:, None], 0.0), informative

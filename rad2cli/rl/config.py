@@ -22,6 +22,7 @@ DISC_INITS = ("head", "random", "scorer")
 RATIOS = ("selection", "score")
 RULE_LABELS = ("log", "cv")
 CREDITS = ("rollout", "interval", "to_go", "branch", "oracle", "oracle_gap")
+BRANCH_OBJECTIVES = ("chosen", "group")
 OFF_ROAD = ("ignore", "fail")
 
 
@@ -122,6 +123,13 @@ class RLConfig:
     branch_steps: int = 40
     """With ``credit`` "branch": simulation steps (0.1 s) each branch holds its candidate,
     at most the tracker's horizon (40)."""
+    branch_objective: str = "chosen"
+    """With ``credit`` "branch", which candidates TC-GRPO's clipped term trains: "chosen",
+    the executed one with its advantage against the branches' mean (one sample of the
+    policy gradient, as the paper's term); "group", all K branched candidates at once,
+    each weighted by its behaviour probability (importance-corrected for the uniform draw
+    of the others) against their probability-weighted mean: the expected gradient over
+    the branched set (``rad2cli.rl.branch.group_masses``). Needs ``ratio`` "selection"."""
     eff_collision_penalty: float = 0.0
     """With ``reward_mix`` "objective": subtracted from r_eff of an efficiency-clip rollout
     that collided (0: a collision there goes unpenalised, as before; with ``off_road``
@@ -274,6 +282,8 @@ class RLConfig:
             bad("filter_rel must be at least 0 (or none)", "filter_rel")
         if self.credit not in CREDITS:
             bad(f"credit must be one of {', '.join(CREDITS)}", "credit")
+        if self.branch_objective != "chosen" and self.credit != "branch":
+            bad("branch_objective applies to credit=branch only", "branch_objective")
         if self.credit == "branch":
             if self.agents != "log":
                 bad("credit=branch replays the logged agents from each decision; with --agents idm their state "
@@ -282,6 +292,11 @@ class RLConfig:
                 bad(f"branch_group must be in 2..candidates ({self.candidates})", "branch_group")
             if self.branch_decisions < 1:
                 bad("branch_decisions must be at least 1", "branch_decisions")
+            if self.branch_objective not in BRANCH_OBJECTIVES:
+                bad(f"branch_objective must be one of {', '.join(BRANCH_OBJECTIVES)}", "branch_objective")
+            if self.branch_objective == "group" and self.ratio != "selection":
+                bad("branch_objective=group trains each candidate's selection probability (use ratio=selection)",
+                    "branch_objective")
             from rad2cli.sim.ilqr import ILQRConfig
 
             H = ILQRConfig().horizon_steps

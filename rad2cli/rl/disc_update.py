@@ -53,14 +53,19 @@ def disc_terms(disc, obs, data: dict, rows: np.ndarray, cfg, lam: float, batch: 
     from rad2cli.rl.losses import clipped_objective, selection_probability
 
     c = cfg
-    logit_all = s_all = None
+    logit_all = s_all = mass = None
+    adv = data["advantage"][rows]
     if c.ratio == "selection" or c.rule_mix > 0:
         logit_all = disc.logits(obs, torch.from_numpy(data["candidates"][rows]))
         s_all = torch.sigmoid(logit_all)
+    group = c.credit == "branch" and c.branch_objective == "group"
     if c.ratio == "selection":  # all M candidates: the chosen one's probability among its rivals
-        new = selection_probability(s_all, torch.from_numpy(data["chosen"][rows]), c.temperature,
+        idx = data["branch_idx"][rows] if group else data["chosen"][rows]  # or each branched candidate's
+        new = selection_probability(s_all, torch.from_numpy(idx), c.temperature,
                                     standardized=c.explore == "softmax-z", std_floor=c.z_std_floor)
-        old, s_ent = data["old_prob"][rows], s_all
+        old, s_ent = (data["branch_old_prob"] if group else data["old_prob"])[rows], s_all
+        if group:
+            adv, mass = data["branch_adv"][rows], torch.from_numpy(data["branch_mass"][rows])
     else:
         s_ent = new = disc(obs, torch.from_numpy(chosen_plans(data, rows))[:, None])[:, 0]
         old = data["old_score"][rows]
@@ -71,9 +76,9 @@ def disc_terms(disc, obs, data: dict, rows: np.ndarray, cfg, lam: float, batch: 
     weight = data["weight"][rows]
     if c.pg_max_age is not None:
         weight = weight * (batch - data["batch"][rows] <= c.pg_max_age)
-    out = clipped_objective(new, torch.from_numpy(old).float(), torch.from_numpy(data["advantage"][rows]).float(),
+    out = clipped_objective(new, torch.from_numpy(old).float(), torch.from_numpy(adv).float(),
                             torch.from_numpy(weight).float(), c.clip_eps, beta, entropy_scores=s_ent,
-                            dual_clip=c.dual_clip)
+                            dual_clip=c.dual_clip, mass=mass)
     ent = -beta * out.bonus
     if c.disc_rl:
         loss = out.loss  # −(J + β H̄) in one expression: the defaults' steps are those of earlier versions

@@ -9,6 +9,11 @@ score s_old it had when it was collected, ratio ρ = s_new / s_old and
 so every group counts once and its decisions share its weight (the paper's 1/Σ|K_i|
 normalisation). The loss minimised is −J.
 
+With several candidates per decision (ratios, advantages (D, K) and their ``mass``
+(D, K), rows summing to 1: ``branch_objective`` "group", :func:`rad2cli.rl.branch.group_masses`)
+each decision's term is the mass-weighted sum of its candidates' clipped terms,
+L_d = Σ_k m_dk min(ρ_dk A_dk, clip(ρ_dk, 1 − ε, 1 + ε) A_dk).
+
 Plain ``min`` bounds the step only on one side: for A < 0 a ratio that has run above
 1 + ε keeps pushing with weight ρ|A|, however far (``neg_overshoot_share`` measures that
 share of the gradient). Dual clipping (Ye et al. 2020, ``dual_clip`` = c > 1) bounds the
@@ -41,7 +46,7 @@ class ClippedLoss(NamedTuple):
     bonus: torch.Tensor
     """Scalar Σ w H / Σ w, the entropy the bonus rewards (differentiable)."""
     ratio: torch.Tensor
-    """(D,) the ratios ρ (detached)."""
+    """(D,) the ratios ρ (detached; of column 0, the chosen candidate, with several)."""
     neg_overshoot_share: float
     """Share of the clipped term's gradient weight (w ρ |A| over the decisions whose term
     has a gradient) from decisions with A < 0 and ρ > 1 + ε."""
@@ -49,7 +54,8 @@ class ClippedLoss(NamedTuple):
     """J without the entropy bonus."""
     ratio_mean: float
     clip_fraction: float
-    """Share of decisions whose ratio lies outside [1 − ε, 1 + ε]."""
+    """Share of decisions whose ratio lies outside [1 − ε, 1 + ε] (of candidates, by mass,
+    with several)."""
     approx_kl: float
     """Mean of (ρ − 1) − ln ρ ≥ 0 (the k3 estimator)."""
     entropy: float
@@ -60,13 +66,15 @@ class ClippedLoss(NamedTuple):
 
 def clipped_objective(new_scores: torch.Tensor, old_scores: torch.Tensor, advantages: torch.Tensor,
                       weights: torch.Tensor | None = None, clip_eps: float = 0.2, beta: float = 0.0,
-                      entropy_scores: torch.Tensor | None = None, dual_clip: float | None = None) -> ClippedLoss:
-    """All inputs (D,); scores in (0, 1]. ``new_scores``/``old_scores`` are whatever the
-    ratio is taken of (D's scores, or the selection probabilities of the chosen
-    candidates, see :func:`selection_probability`); the entropy bonus is taken of
-    ``entropy_scores`` (D's sigmoid scores, any shape with D rows; default ``new_scores``);
-    ``dual_clip``: c > 1 bounds the term of A < 0 below by c·A (None: off)."""
-    w = torch.ones_like(new_scores) if weights is None else weights.to(new_scores.dtype)
+                      entropy_scores: torch.Tensor | None = None, dual_clip: float | None = None,
+                      mass: torch.Tensor | None = None) -> ClippedLoss:
+    """Scores, advantages (D,), or (D, K) with ``mass`` (D, K) (see the module); ``weights``
+    (D,); scores in (0, 1]. ``new_scores``/``old_scores`` are whatever the ratio is taken
+    of (D's scores, or the selection probabilities of the chosen candidates, see
+    :func:`selection_probability`); the entropy bonus is taken of ``entropy_scores`` (D's
+    sigmoid scores, any shape with D rows; default ``new_scores``); ``dual_clip``: c > 1
+    bounds the term of A < 0 below by c·A (None: off)."""
+    w = torch.ones(len(new_scores), dtype=new_scores.dtype) if weights is None else weights.to(new_scores.dtype)
     w = w / w.sum().clamp_min(1e-12)
     ratio = new_scores / old_scores.clamp_min(1e-6)
     adv = advantages.to(new_scores.dtype)
@@ -76,7 +84,12 @@ def clipped_objective(new_scores: torch.Tensor, old_scores: torch.Tensor, advant
     ent = bernoulli_entropy(new_scores if entropy_scores is None else entropy_scores)
     if ent.ndim > 1:
         ent = ent.flatten(1).mean(1)
-    rows = -(w * surr)
+    w_stat = w
+    if mass is not None:  # candidates of a decision: their terms summed by mass, the statistics by w·mass
+        w_stat = w[:, None] * mass.to(new_scores.dtype)
+        rows = -(w_stat * surr).sum(1)
+    else:
+        rows = -(w * surr)
     obj = -rows.sum()
     bonus = (w * ent).sum()
     loss = -(obj + beta * bonus)
@@ -88,16 +101,18 @@ def clipped_objective(new_scores: torch.Tensor, old_scores: torch.Tensor, advant
         live = torch.where(a >= 0, r <= 1 + clip_eps, r >= 1 - clip_eps)  # where the unclipped branch is the min
         if dual_clip is not None:
             live &= (a >= 0) | (r <= dual_clip)
-        g = torch.where(live, w * r * a.abs(), torch.zeros_like(r))
+        g = torch.where(live, w_stat * r * a.abs(), torch.zeros_like(r))
         over = ((a < 0) & (r > 1 + clip_eps)).to(r.dtype)
         share = float((g * over).sum() / g.sum()) if float(g.sum()) > 0 else 0.0
-    return ClippedLoss(loss, -obj, bonus, r, share, float(obj.detach()), float((w * r).sum()),
-                       float((w * clipped).sum()), float((w * kl).sum()), float((w * ent.detach()).sum()), rows)
+    return ClippedLoss(loss, -obj, bonus, r if mass is None else r[:, 0], share, float(obj.detach()),
+                       float((w_stat * r).sum()), float((w_stat * clipped).sum()), float((w_stat * kl).sum()),
+                       float((w * ent.detach()).sum()), rows)
 
 
 def selection_probability(scores: torch.Tensor, chosen: torch.Tensor, temperature: float,
                           standardized: bool = False, std_floor: float = 0.0) -> torch.Tensor:
-    """π(τ*|o) (D,) of the chosen candidates under the softmax selection rule
+    """π(τ*|o) (D,) of the chosen candidates (``chosen`` (D,); or (D, K) of K candidates
+    each, giving (D, K)) under the softmax selection rule
     p_m ∝ exp(s_m / τ) over all M scores (D, M) of a decision — the probability the
     exploring rollout drew τ* with. A ratio of these compares a candidate with its rivals,
     so a score shift shared by all M candidates (a state value) cancels out.
@@ -108,4 +123,6 @@ def selection_probability(scores: torch.Tensor, chosen: torch.Tensor, temperatur
 
         scores = standardize(scores, std_floor=std_floor)
     logp = torch.log_softmax(scores / temperature, 1)
+    if chosen.ndim == 2:
+        return logp.gather(1, chosen.long()).exp()
     return logp.gather(1, chosen[:, None].long())[:, 0].exp()

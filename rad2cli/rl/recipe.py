@@ -119,7 +119,7 @@ class RLRecipe:
         branched = c.credit == "branch"  # every decision may be branched, whatever its group did
         batch = decision_batch(res, adv, np.ones_like(keep_env) if branched else keep_env, groups, self.train_obj,
                                self.batch, c.h_reuse)
-        extra = self.branch(batch) if branched else {}
+        extra = self.branch(batch, res.decision_log.scores) if branched else {}
         if branched:
             batch = extra.pop("batch")
         t1 = time.perf_counter()
@@ -134,12 +134,14 @@ class RLRecipe:
         m = collect_metrics(res, rw, ga, keep_env, groups, self.train_obj, seconds, batch["advantage"])
         return {**m, **signal, **extra, "time/targets_s": time.perf_counter() - t1}
 
-    def branch(self, batch: dict) -> dict:
-        """``credit`` "branch": ``branch_decisions`` of the batch's decisions driven on
-        ``branch_group`` candidates each from their own state (:mod:`rad2cli.rl.branch`);
-        {"batch": the informative ones with their branch advantages (each decision one
-        weight), and the ``branch/`` metrics}."""
-        from rad2cli.rl.branch import branch_advantages, branch_rewards, pick_branches
+    def branch(self, batch: dict, scores: np.ndarray) -> dict:
+        """``credit`` "branch": ``branch_decisions`` of the batch's decisions (all of its
+        rollouts' decisions, their behaviour ``scores`` (D, M)) driven on ``branch_group``
+        candidates each from their own state (:mod:`rad2cli.rl.branch`); {"batch": the
+        informative ones with their branch advantages (each decision one weight; with
+        ``branch_objective`` "group" also every branched candidate's index, behaviour
+        probability, mass and advantage (D, K)), and the ``branch/`` metrics}."""
+        from rad2cli.rl.branch import branch_advantages, branch_rewards, group_advantages, group_masses, pick_branches
 
         c = self.cfg
         t0 = time.perf_counter()
@@ -150,6 +152,11 @@ class RLRecipe:
                                   sub["motion"], plans, sub["objective"] == 0, c)
         adv, informative = branch_advantages(r, sub["objective"])
         sub["advantage"], sub["weight"] = adv, np.ones(len(rows))
+        if c.branch_objective == "group":
+            old = c.selector.probabilities(scores[rows])[np.arange(len(rows))[:, None], cand]
+            mass = group_masses(old, c.candidates)
+            sub.update(branch_idx=cand, branch_old_prob=old, branch_mass=mass,
+                       branch_adv=group_advantages(r, mass, sub["objective"])[0])
         out = {k: v[informative] for k, v in sub.items()}
         m = {"batch": out, "branch/env_steps": float(steps), "branch/decisions": float(len(rows)),
              "branch/informative_share": float(informative.mean()) if len(rows) else 0.0,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rad2cli.rl.branch import branch_advantages, branch_rewards, pick_branches
+from rad2cli.rl.branch import branch_advantages, branch_rewards, group_advantages, group_masses, pick_branches
 from rad2cli.rl.config import RLConfig
 from rad2cli.sim.env import EnvConfig
 from rad2cli.sim.planners import make_planner
@@ -51,6 +51,30 @@ def test_branch_advantages_by_hand():
     assert informative.tolist() == [True, False, True]
     adv, _ = branch_advantages(np.array([[1.0, 1.0]]), np.array([1]))  # constant everywhere: scale 1, A = 0
     assert adv.tolist() == [0.0]
+
+
+def test_group_masses_by_hand():
+    """M = 5, K = 3: the chosen keeps its π_old, each of the two uniform draws from the
+    four others stands for (M − 1)/(K − 1) = 2 of them; each row then sums to 1."""
+    old = np.array([[0.5, 0.1, 0.05], [0.2, 0.2, 0.2]])
+    raw = np.array([[0.5, 0.2, 0.1], [0.2, 0.4, 0.4]])
+    np.testing.assert_allclose(group_masses(old, 5), raw / raw.sum(1, keepdims=True))
+    full = np.array([[0.4, 0.3, 0.2, 0.1]])  # K = M: the masses are the behaviour policy itself
+    np.testing.assert_allclose(group_masses(full, 4), full)
+    np.testing.assert_allclose(group_masses(np.zeros((1, 2)), 4), [[0.5, 0.5]])  # no mass: spread evenly
+
+
+def test_group_advantages_by_hand():
+    r = np.array([[-3.0, 0.0, 0.0],  # safety: the choice collides
+                  [0.0, 0.0, 0.0],  # safety: nothing to learn
+                  [0.5, 1.0, 0.0]])  # efficiency
+    mass = np.array([[0.5, 0.25, 0.25], [0.2, 0.4, 0.4], [0.8, 0.1, 0.1]])
+    adv, informative = group_advantages(r, mass, np.array([0, 0, 1]))
+    s_safe, s_eff = r[:2].std(), r[2].std()
+    np.testing.assert_allclose(adv, [[(-3.0 + 1.5) / s_safe, 1.5 / s_safe, 1.5 / s_safe], [0.0, 0.0, 0.0],
+                                     [(0.5 - 0.5) / s_eff, 0.5 / s_eff, -0.5 / s_eff]])
+    assert informative.tolist() == [True, False, True]
+    assert np.allclose((mass * adv).sum(1), 0.0)  # the state's value under the behaviour policy is removed
 
 
 def test_branches_score_a_crash_below_a_stop(scene):

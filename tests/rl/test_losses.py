@@ -52,6 +52,50 @@ def test_selection_probability_is_the_softmax_of_the_chosen_and_ignores_a_shared
     selection_probability(x, torch.tensor([2, 0]), 0.1).sum().backward()
     np.testing.assert_allclose(x.grad.sum(1).numpy(), [0.0, 0.0], atol=1e-6)
     assert x.grad[0, 2] > 0 > x.grad[0, 0]
+    # several candidates per decision: each one's probability
+    both = selection_probability(s, torch.tensor([[2, 0], [1, 1]]), temperature=0.1)
+    np.testing.assert_allclose(both.numpy(), [[e[2] / e.sum(), e[0] / e.sum()], [1 / 3, 1 / 3]], rtol=1e-6)
+
+
+def test_group_objective_is_the_expected_policy_gradient_over_all_candidates():
+    """With every candidate branched (K = M, masses = π_old) and fresh ratios, the clipped
+    term's gradient is that of E_π[A] = Σ_k π_k A_k: ∂J/∂s_j = π_j (A_j − Σ_k π_k A_k) / τ."""
+    from rad2cli.rl.branch import group_masses
+    from rad2cli.rl.losses import selection_probability
+
+    tau = 0.5
+    s = torch.tensor([[0.1, 0.7, 0.3, 0.9]], dtype=torch.float64, requires_grad=True)
+    idx = torch.tensor([[2, 0, 1, 3]])  # the chosen one first, the rest in any order
+    new = selection_probability(s, idx, tau)
+    old = new.detach().clone()
+    adv = torch.tensor([[1.0, -2.0, 0.5, 0.25]], dtype=torch.float64)
+    mass = torch.from_numpy(group_masses(old.numpy(), 4))
+    out = clipped_objective(new, old, adv, clip_eps=0.2, mass=mass)
+    out.loss.backward()
+    p = torch.softmax(s.detach() / tau, 1)[0].numpy()
+    a = np.zeros(4)
+    a[idx[0].numpy()] = adv[0].numpy()
+    expect = p * (a - (p * a).sum()) / tau
+    np.testing.assert_allclose(-s.grad[0].numpy(), expect, rtol=1e-10)
+    assert out.objective == pytest.approx(float((p * a).sum())) and out.clip_fraction == 0.0
+    assert out.ratio.shape == (1,) and float(out.ratio[0]) == pytest.approx(1.0)
+
+
+def test_group_objective_clips_each_candidate_and_sums_by_mass():
+    # decision 0: candidate 0 inside the range (ρ = 1.1, A = 1), candidate 1 above it with A > 0 (clipped at 1.2)
+    # decision 1: one candidate with A < 0 below the range, clipped at 0.8·A; its second has mass 0
+    new = torch.tensor([[0.55, 0.3], [0.25, 0.2]])
+    old = torch.tensor([[0.5, 0.2], [0.5, 0.2]])
+    adv = torch.tensor([[1.0, 2.0], [-1.0, 5.0]])
+    mass = torch.tensor([[0.75, 0.25], [1.0, 0.0]])
+    out = clipped_objective(new, old, adv, torch.tensor([1.0, 3.0]), clip_eps=0.2, mass=mass)
+    l0 = 0.75 * 1.1 * 1.0 + 0.25 * 1.2 * 2.0
+    l1 = 1.0 * 0.8 * -1.0
+    assert out.objective == pytest.approx((1.0 * l0 + 3.0 * l1) / 4.0)
+    # the clip fraction counts candidates by w·mass: 0.25·0.25 (decision 0's second) + 0.75 (decision 1's first)
+    assert out.clip_fraction == pytest.approx(0.25 * 0.25 + 0.75)
+    np.testing.assert_allclose(out.ratio.numpy(), [1.1, 0.5], rtol=1e-6)
+    np.testing.assert_allclose(out.pg_rows.detach().numpy(), [-l0 / 4.0, -3.0 * l1 / 4.0], rtol=1e-6)
 
 
 def test_softmax_z_exploration_is_scale_free_and_matches_its_training_probability():

@@ -602,3 +602,34 @@ def test_branch_credit_buffers_the_informative_branched_decisions(curated, monke
     assert 0 < len(b["advantage"]) <= 12
     assert np.all(np.asarray(b["advantage"]) != 0) and np.all(np.asarray(b["weight"]) == 1)
     assert len(b["advantage"]) == round(12 * m["branch/informative_share"])
+
+
+def test_group_branch_objective_trains_every_branched_candidate(curated, monkeypatch):
+    """``branch_objective=group``: each buffered decision carries its K branched candidates
+    (the chosen one first), their behaviour probabilities (column 0 the one the rollout
+    drew it with), masses summing to 1 and advantages whose mass-weighted mean is 0; on
+    the first step, before any update, every candidate's ratio is 1 (nothing clipped)."""
+    from rad2cli.models.checkpoint import read_training_state
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.recipe import RLRecipe
+    from rad2cli.rl.train import train_rl
+    from rad2cli.tracking.runs import read_metrics
+
+    home = curated["home"]
+    monkeypatch.setenv("RAD2_HOME", str(home))
+    cfg = RLConfig(group_size=2, candidates=4, sample_steps=1, clips_per_batch=2, val_clips=1, eval_every=1,
+                   disc_steps=1, baselines=False, batches=1, disc_init="head", rule_mix=0.0, credit="branch",
+                   branch_decisions=12, branch_group=3, branch_steps=20, branch_objective="group")
+    run_id, _, _ = train_rl(curated["curated"], curated["pretrain"], cfg)
+    st = read_training_state(home / "runs" / run_id / "checkpoints" / "training_state.pt", RLRecipe.STATE_KEYS)
+    m = read_metrics(home / "runs" / run_id).set_index("name").value
+    (b,) = st["buffer"]
+    idx, old, mass, adv = (np.asarray(b[k]) for k in ("branch_idx", "branch_old_prob", "branch_mass", "branch_adv"))
+    assert idx.shape == old.shape == mass.shape == adv.shape == (len(b["chosen"]), 3)
+    np.testing.assert_array_equal(idx[:, 0], b["chosen"])
+    np.testing.assert_allclose(old[:, 0], b["old_prob"], rtol=1e-9)
+    np.testing.assert_allclose(mass.sum(1), 1.0)
+    np.testing.assert_allclose((mass * adv).sum(1), 0.0, atol=1e-9)
+    assert np.abs(adv).max() > 0
+    # float32 rescoring, amplified by softmax-z's 1/τ = 10: far inside the clip range of 0.2
+    assert m["disc/clip_fraction"] == 0.0 and m["disc/ratio_max_dev"] < 1e-3
