@@ -38,10 +38,12 @@ def test_generated_options_and_aliases_reach_the_config(calls):
     assert (cfg.candidates, cfg.sample_steps, cfg.group_size, cfg.gamma_safe_s, cfg.clip_eps, kw["seed"]) == \
         (8, 3, 2, 1.5, 0.1, 3)
     res = runner.invoke(app, ["rl", "--dataset", "cur", "--generator", "pre-1", "--credit", "branch",
-                              "--branch-decisions", "64", "--branch-group", "4", "--branch-steps", "20"])
+                              "--branch-decisions", "64", "--branch-group", "4", "--branch-steps", "20",
+                              "--branch-objective", "group"])
     assert res.exit_code == 0, res.output
     cfg = calls[1][2]
-    assert (cfg.credit, cfg.branch_decisions, cfg.branch_group, cfg.branch_steps) == ("branch", 64, 4, 20)
+    assert (cfg.credit, cfg.branch_decisions, cfg.branch_group, cfg.branch_steps, cfg.branch_objective) == \
+        ("branch", 64, 4, 20, "group")
 
 
 def test_minutes_alone_is_the_budget(calls):
@@ -57,6 +59,7 @@ def test_minutes_alone_is_the_budget(calls):
     (["--generator", "pre-1"], "give --dataset and --generator"),
     (["--dataset", "cur", "--generator", "pre-1", "--group-size", "1"], "group_size"),
     (["--dataset", "cur", "--generator", "pre-1", "--credit", "branch", "--agents", "idm"], "credit=branch"),
+    (["--dataset", "cur", "--generator", "pre-1", "--branch-objective", "group"], "branch_objective"),
 ])
 def test_bad_input_is_one_line_exit_2(calls, args, needle):
     res = runner.invoke(app, ["rl", *args])
