@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 
 import typer
 from typer.testing import CliRunner
@@ -35,10 +34,10 @@ def test_every_command_of_the_pipeline_is_registered_in_order():
 
 
 def test_help_is_instant():
-    t = time.perf_counter()
+    """``--help`` imports none of the heavy libraries (what keeps it instant; a wall-clock
+    bound here would fail on a busy machine, not on a slow import)."""
     out = subprocess.run([sys.executable, "-m", "rad2cli.cli.main", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "ingest" in out.stdout
-    assert time.perf_counter() - t < 3.0  # includes interpreter start; heavy imports stay lazy
     probe = subprocess.run([sys.executable, "-c", "import sys, rad2cli.cli.main; "
                             "print(','.join(m for m in ('torch','pyarrow','cv2','rerun','pandas') if m in sys.modules))"],
                            capture_output=True, text=True)
