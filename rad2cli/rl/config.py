@@ -238,6 +238,30 @@ class RLConfig:
     on the backend or the number of workers; they do, in the last digits, on this (torch's
     batched kernels round differently for other batch sizes)."""
 
+    def _check_branch(self, bad) -> None:
+        """The ``credit`` "branch" settings (``bad(message, field)`` raises)."""
+        if self.branch_objective != "chosen" and self.credit != "branch":
+            bad("branch_objective applies to credit=branch only", "branch_objective")
+        if self.credit != "branch":
+            return
+        if self.agents != "log":
+            bad("credit=branch replays the logged agents from each decision; with --agents idm their state "
+                "there is not recorded (use --agents log)", "credit")
+        if not 2 <= self.branch_group <= self.candidates:
+            bad(f"branch_group must be in 2..candidates ({self.candidates})", "branch_group")
+        if self.branch_decisions < 1:
+            bad("branch_decisions must be at least 1", "branch_decisions")
+        if self.branch_objective not in BRANCH_OBJECTIVES:
+            bad(f"branch_objective must be one of {', '.join(BRANCH_OBJECTIVES)}", "branch_objective")
+        if self.branch_objective == "group" and self.ratio != "selection":
+            bad("branch_objective=group trains each candidate's selection probability (use ratio=selection)",
+                "branch_objective")
+        from rad2cli.sim.ilqr import ILQRConfig
+
+        H = ILQRConfig().horizon_steps
+        if not 1 <= self.branch_steps <= H:
+            bad(f"branch_steps must be in 1..{H} (the tracker's horizon)", "branch_steps")
+
     def __post_init__(self):
         def bad(msg, f):
             raise Rad2InputError(msg, field=f)
@@ -282,26 +306,7 @@ class RLConfig:
             bad("filter_rel must be at least 0 (or none)", "filter_rel")
         if self.credit not in CREDITS:
             bad(f"credit must be one of {', '.join(CREDITS)}", "credit")
-        if self.branch_objective != "chosen" and self.credit != "branch":
-            bad("branch_objective applies to credit=branch only", "branch_objective")
-        if self.credit == "branch":
-            if self.agents != "log":
-                bad("credit=branch replays the logged agents from each decision; with --agents idm their state "
-                    "there is not recorded (use --agents log)", "credit")
-            if not 2 <= self.branch_group <= self.candidates:
-                bad(f"branch_group must be in 2..candidates ({self.candidates})", "branch_group")
-            if self.branch_decisions < 1:
-                bad("branch_decisions must be at least 1", "branch_decisions")
-            if self.branch_objective not in BRANCH_OBJECTIVES:
-                bad(f"branch_objective must be one of {', '.join(BRANCH_OBJECTIVES)}", "branch_objective")
-            if self.branch_objective == "group" and self.ratio != "selection":
-                bad("branch_objective=group trains each candidate's selection probability (use ratio=selection)",
-                    "branch_objective")
-            from rad2cli.sim.ilqr import ILQRConfig
-
-            H = ILQRConfig().horizon_steps
-            if not 1 <= self.branch_steps <= H:
-                bad(f"branch_steps must be in 1..{H} (the tracker's horizon)", "branch_steps")
+        self._check_branch(bad)
         if self.off_road not in OFF_ROAD:
             bad(f"off_road must be one of {', '.join(OFF_ROAD)}", "off_road")
         if not self.eff_collision_penalty >= 0:
