@@ -123,6 +123,5 @@ def selection_probability(scores: torch.Tensor, chosen: torch.Tensor, temperatur
 
         scores = standardize(scores, std_floor=std_floor)
     logp = torch.log_softmax(scores / temperature, 1)
-    if chosen.ndim == 2:
-        return logp.gather(1, chosen.long()).exp()
-    return logp.gather(1, chosen[:, None].long())[:, 0].exp()
+    p = logp.gather(1, chosen.reshape(len(chosen), -1).long()).exp()
+    return p if chosen.ndim == 2 else p[:, 0]
