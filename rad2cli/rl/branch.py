@@ -128,3 +128,15 @@ def group_advantages(rewards: np.ndarray, mass: np.ndarray, objective: np.ndarra
     r, scale, informative = _scaled(rewards, objective, tol)
     base = (np.asarray(mass, np.float64) * r).sum(1, keepdims=True)
     return np.where(informative[:, None], (r - base) / scale[:, None], 0.0), informative
+
+
+def proximal_terms(prox_prob: np.ndarray, adv: np.ndarray, num_candidates: int) -> tuple[np.ndarray, np.ndarray]:
+    """(masses (D, K), advantages (D, K)) of the group objective against a proximal policy
+    (``ratio_ref`` "proximal"): the masses of :func:`group_masses` from ``prox_prob`` (D, K),
+    D's current probabilities of the K branched candidates, and the stored group
+    advantages ``adv`` (D, K) re-centred on them. Re-centring is exact: with advantages
+    (r − Σ m r)/s under any masses m, subtracting their mean under m' gives (r − Σ m' r)/s,
+    the candidates' rewards against the state's value under the proximal policy."""
+    mass = group_masses(prox_prob, num_candidates)
+    a = np.asarray(adv, np.float64)
+    return mass, a - (mass * a).sum(1, keepdims=True)

@@ -23,6 +23,7 @@ RATIOS = ("selection", "score")
 RULE_LABELS = ("log", "cv")
 CREDITS = ("rollout", "interval", "to_go", "branch", "oracle", "oracle_gap")
 BRANCH_OBJECTIVES = ("chosen", "group")
+RATIO_REFS = ("behaviour", "proximal")
 OFF_ROAD = ("ignore", "fail")
 
 
@@ -130,6 +131,16 @@ class RLConfig:
     each weighted by its behaviour probability (importance-corrected for the uniform draw
     of the others) against their probability-weighted mean: the expected gradient over
     the branched set (``rad2cli.rl.branch.group_masses``). Needs ``ratio`` "selection"."""
+    ratio_ref: str = "behaviour"
+    """With ``branch_objective`` "group", the policy the clipped ratio, the masses and the
+    candidates' baseline are taken against: "behaviour", the selection probabilities the
+    rollout drew with (up to ``buffer_batches`` − 1 batches old: the anchor moves D so far
+    between batches that most old decisions sit outside the clip range and give no
+    gradient); "proximal", D's own probabilities at the first step of each update that
+    draws the decision (detached), so the trust region bounds how far one update moves a
+    decision, not how far D has moved since collection (decoupled PPO, Hilton et al.
+    2022). The group estimate needs no importance weight for this: its candidates were
+    drawn uniformly, whatever the behaviour policy (``rad2cli.rl.branch.proximal_terms``)."""
     eff_collision_penalty: float = 0.0
     """With ``reward_mix`` "objective": subtracted from r_eff of an efficiency-clip rollout
     that collided (0: a collision there goes unpenalised, as before; with ``off_road``
@@ -242,6 +253,11 @@ class RLConfig:
         """The ``credit`` "branch" settings (``bad(message, field)`` raises)."""
         if self.branch_objective != "chosen" and self.credit != "branch":
             bad("branch_objective applies to credit=branch only", "branch_objective")
+        if self.ratio_ref not in RATIO_REFS:
+            bad(f"ratio_ref must be one of {', '.join(RATIO_REFS)}", "ratio_ref")
+        if self.ratio_ref == "proximal" and self.branch_objective != "group":
+            bad("ratio_ref=proximal needs branch_objective=group (the chosen candidate alone would need an "
+                "importance weight for the behaviour policy)", "ratio_ref")
         if self.credit != "branch":
             return
         if self.agents != "log":

@@ -46,9 +46,13 @@ class DiscTerms(NamedTuple):
     None when ``rule_mix`` is 0."""
 
 
-def disc_terms(disc, obs, data: dict, rows: np.ndarray, cfg, lam: float, batch: int) -> DiscTerms:
+def disc_terms(disc, obs, data: dict, rows: np.ndarray, cfg, lam: float, batch: int,
+               prox: np.ndarray | None = None) -> DiscTerms:
     """The loss terms of the step on buffer decisions ``rows`` (observations ``obs``);
-    ``lam``: the entropy bonus's λ; ``batch``: the current batch index (buffer ages)."""
+    ``lam``: the entropy bonus's λ; ``batch``: the current batch index (buffer ages);
+    ``prox`` (``ratio_ref`` "proximal"): (N, K) over the whole buffer, NaN for decisions
+    this update has not drawn yet; their probabilities are filled in on first use."""
+    from rad2cli.rl.branch import proximal_terms
     from rad2cli.rl.entropy import bernoulli_entropy, entropy_coefficient
     from rad2cli.rl.losses import clipped_objective, selection_probability
 
@@ -64,7 +68,13 @@ def disc_terms(disc, obs, data: dict, rows: np.ndarray, cfg, lam: float, batch: 
         new = selection_probability(s_all, torch.from_numpy(idx), c.temperature,
                                     standardized=c.explore == "softmax-z", std_floor=c.z_std_floor)
         old, s_ent = (data["branch_old_prob"] if group else data["old_prob"])[rows], s_all
-        if group:
+        if group and prox is not None:  # against D at this update's first draw of each decision
+            fresh = np.isnan(prox[rows, 0])
+            prox[rows[fresh]] = new.detach().double().numpy()[fresh]
+            old = prox[rows]
+            m, adv = proximal_terms(old, data["branch_adv"][rows], s_all.shape[1])
+            mass = torch.from_numpy(m)
+        elif group:
             adv, mass = data["branch_adv"][rows], torch.from_numpy(data["branch_mass"][rows])
     else:
         s_ent = new = disc(obs, torch.from_numpy(chosen_plans(data, rows))[:, None])[:, 0]

@@ -232,10 +232,11 @@ class RLRecipe:
         torch.manual_seed(int(rng.integers(2**31)))
         logs, grads, ages = [], [], AgeStats(c.buffer_batches)
         params = [p for p in self.disc.parameters() if p.requires_grad]
+        prox = np.full(data["branch_idx"].shape, np.nan) if c.ratio_ref == "proximal" else None
         self.disc.train()
         for i in range(c.disc_steps):
             rows = self.buffer.sample(c.disc_minibatch, rng)
-            t = disc_terms(self.disc, self.observe("train", data, rows), data, rows, c, self.lam, self.batch)
+            t = disc_terms(self.disc, self.observe("train", data, rows), data, rows, c, self.lam, self.batch, prox)
             if c.grad_terms_every and i % c.grad_terms_every == 0:
                 grads.append(term_grad_norms(t, params, c))
             self.disc_opt.zero_grad(set_to_none=True)

@@ -39,11 +39,11 @@ def test_generated_options_and_aliases_reach_the_config(calls):
         (8, 3, 2, 1.5, 0.1, 3)
     res = runner.invoke(app, ["rl", "--dataset", "cur", "--generator", "pre-1", "--credit", "branch",
                               "--branch-decisions", "64", "--branch-group", "4", "--branch-steps", "20",
-                              "--branch-objective", "group"])
+                              "--branch-objective", "group", "--ratio-ref", "proximal"])
     assert res.exit_code == 0, res.output
     cfg = calls[1][2]
-    assert (cfg.credit, cfg.branch_decisions, cfg.branch_group, cfg.branch_steps, cfg.branch_objective) == \
-        ("branch", 64, 4, 20, "group")
+    assert (cfg.credit, cfg.branch_decisions, cfg.branch_group, cfg.branch_steps, cfg.branch_objective,
+            cfg.ratio_ref) == ("branch", 64, 4, 20, "group", "proximal")
 
 
 def test_minutes_alone_is_the_budget(calls):
@@ -60,6 +60,7 @@ def test_minutes_alone_is_the_budget(calls):
     (["--dataset", "cur", "--generator", "pre-1", "--group-size", "1"], "group_size"),
     (["--dataset", "cur", "--generator", "pre-1", "--credit", "branch", "--agents", "idm"], "credit=branch"),
     (["--dataset", "cur", "--generator", "pre-1", "--branch-objective", "group"], "branch_objective"),
+    (["--dataset", "cur", "--generator", "pre-1", "--credit", "branch", "--ratio-ref", "proximal"], "ratio_ref"),
 ])
 def test_bad_input_is_one_line_exit_2(calls, args, needle):
     res = runner.invoke(app, ["rl", *args])

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rad2cli.rl.branch import branch_advantages, branch_rewards, group_advantages, group_masses, pick_branches
+from rad2cli.rl.branch import (branch_advantages, branch_rewards, group_advantages, group_masses, pick_branches,
+                               proximal_terms)
 from rad2cli.rl.config import RLConfig
 from rad2cli.sim.env import EnvConfig
 from rad2cli.sim.planners import make_planner
@@ -75,6 +76,21 @@ def test_group_advantages_by_hand():
                                      [(0.5 - 0.5) / s_eff, 0.5 / s_eff, -0.5 / s_eff]])
     assert informative.tolist() == [True, False, True]
     assert np.allclose((mass * adv).sum(1), 0.0)  # the state's value under the behaviour policy is removed
+
+
+def test_proximal_terms_recentre_the_stored_advantages_exactly():
+    """Advantages stored under the behaviour masses, re-centred on a proximal policy's,
+    equal those computed afresh from the rewards under the proximal masses."""
+    r = np.array([[-3.0, 0.0, -1.0], [0.5, 1.0, 0.0], [0.0, 0.0, 0.0]])
+    objective = np.array([0, 1, 0])
+    behaviour = np.array([[0.6, 0.05, 0.1], [0.2, 0.3, 0.1], [0.3, 0.3, 0.3]])
+    prox = np.array([[0.1, 0.4, 0.2], [0.5, 0.05, 0.3], [0.2, 0.1, 0.4]])
+    stored, _ = group_advantages(r, group_masses(behaviour, 5), objective)
+    mass, adv = proximal_terms(prox, stored, 5)
+    np.testing.assert_allclose(mass, group_masses(prox, 5))
+    np.testing.assert_allclose(adv, group_advantages(r, mass, objective)[0], atol=1e-12)
+    np.testing.assert_allclose((mass * adv).sum(1), 0.0, atol=1e-12)
+    assert np.all(adv[2] == 0.0)  # an uninformative decision stays silent
 
 
 def test_branches_score_a_crash_below_a_stop(scene):

@@ -92,3 +92,61 @@ def test_lambda_stops_rising_at_the_bound():
         lam = lambda_step(lam, 0.1, 0.45, 0.5, math.log(0.5))
     assert lam == pytest.approx(math.log(0.5))
     assert lambda_step(-2.0, 0.5, 0.45, 0.5, math.log(0.5)) == -2.0  # above target: unchanged
+
+
+class _LinearDisc(torch.nn.Module):
+    """Logits linear in a candidate's three features: D's interface, hand-checkable."""
+
+    def __init__(self):
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.tensor([0.8, -0.5, 0.3]))
+
+    def logits(self, obs, candidates):
+        return candidates @ self.w
+
+
+def _group_buffer(rng, n=6, m=4):
+    """A group-objective buffer of n decisions, every one of the m candidates branched
+    (K = M), with stale behaviour probabilities and the advantages stored under them."""
+    from rad2cli.rl.branch import group_advantages, group_masses
+
+    idx = np.stack([rng.permutation(m) for _ in range(n)])
+    stale = rng.dirichlet(np.ones(m), n)
+    mass = group_masses(stale, m)
+    adv, _ = group_advantages(rng.normal(size=(n, m)), mass, np.array([0, 1] * (n // 2)))
+    return {"candidates": rng.normal(size=(n, m, 3)).astype(np.float32), "branch_idx": idx, "chosen": idx[:, 0],
+            "branch_old_prob": stale, "old_prob": stale[:, 0], "branch_mass": mass, "branch_adv": adv,
+            "advantage": adv[:, 0], "weight": np.ones(n), "batch": np.zeros(n, np.int64)}
+
+
+def test_proximal_ratio_gives_the_exact_policy_gradient_at_d_whatever_the_behaviour_policy():
+    """``ratio_ref=proximal`` with K = M: on a decision's first draw in an update its ratio
+    is 1 and the step's gradient is that of −mean_d Σ_k π_dk A_dk, D's own expected
+    advantage, however stale the stored behaviour probabilities; a decision drawn again in
+    the same update keeps the probability of its first draw."""
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.disc_update import disc_terms
+    from rad2cli.rl.losses import selection_probability
+
+    cfg = RLConfig(credit="branch", branch_objective="group", ratio_ref="proximal", rule_mix=0.0, entropy=False,
+                   candidates=4, branch_group=4, group_size=2)
+    data = _group_buffer(np.random.default_rng(0))
+    disc = _LinearDisc()
+    prox = np.full(data["branch_idx"].shape, np.nan)
+    first = np.array([0, 1, 2])
+    t = disc_terms(disc, None, data, first, cfg, 0.0, 0, prox)
+    assert torch.all(t.pg.ratio == 1.0) and t.pg.clip_fraction == 0.0 and np.isnan(prox[3:]).all()
+    t.loss.backward()
+    got = disc.w.grad.clone()
+    disc.w.grad = None
+    s = torch.sigmoid(disc.logits(None, torch.from_numpy(data["candidates"][first])))
+    pi = selection_probability(s, torch.from_numpy(data["branch_idx"][first]), cfg.temperature,
+                               standardized=cfg.explore == "softmax-z", std_floor=cfg.z_std_floor)
+    (-(pi * torch.from_numpy(data["branch_adv"][first]).float()).sum(1).mean()).backward()
+    torch.testing.assert_close(got, disc.w.grad)
+    kept = prox[first].copy()
+    with torch.no_grad():
+        disc.w += torch.tensor([1.0, 1.0, -1.0])
+    t2 = disc_terms(disc, None, data, np.arange(6), cfg, 0.0, 0, prox)
+    np.testing.assert_array_equal(prox[first], kept)
+    assert torch.all(t2.pg.ratio[3:] == 1.0) and torch.all((t2.pg.ratio[:3] - 1).abs() > 1e-3)

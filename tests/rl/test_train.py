@@ -633,3 +633,23 @@ def test_group_branch_objective_trains_every_branched_candidate(curated, monkeyp
     assert np.abs(adv).max() > 0
     # float32 rescoring, amplified by softmax-z's 1/τ = 10: far inside the clip range of 0.2
     assert m["disc/clip_fraction"] == 0.0 and m["disc/ratio_max_dev"] < 1e-3
+
+
+def test_proximal_ratio_starts_every_update_inside_the_trust_region(curated, monkeypatch):
+    """``ratio_ref=proximal``: in the second batch's update the decisions of the first (one
+    batch old, collected by D before its first update) start at ratio 1, nothing clipped."""
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.train import train_rl
+    from rad2cli.tracking.runs import read_metrics
+
+    home = curated["home"]
+    monkeypatch.setenv("RAD2_HOME", str(home))
+    cfg = RLConfig(group_size=2, candidates=4, sample_steps=1, clips_per_batch=2, val_clips=1, eval_every=2,
+                   disc_steps=1, disc_minibatch=512, baselines=False, batches=2, disc_init="head", rule_mix=0.0,
+                   credit="branch", branch_decisions=12, branch_group=3, branch_steps=20, branch_objective="group",
+                   ratio_ref="proximal", disc_lr=1e-2)
+    run_id, _, _ = train_rl(curated["curated"], curated["pretrain"], cfg)
+    m = read_metrics(home / "runs" / run_id)
+    last = m[m.step == m.step.max()].set_index("name").value
+    assert last["disc/age1/clip_fraction"] == 0.0 and last["disc/age1/ratio_mean"] == 1.0
+    assert last["disc/clip_fraction"] == 0.0 and last["disc/ratio_max_dev"] == 0.0
