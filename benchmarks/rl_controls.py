@@ -97,6 +97,8 @@ VARIANTS = {
     "branch_group_prox_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=branch", "branch_objective=group",
                                "ratio_ref=proximal"],
     "branch_group_prox": ["credit=branch", "branch_objective=group", "ratio_ref=proximal"],
+    "branch_group_prox_pure_effpen": ["rule_mix=0", "disc_lr=3e-5", "credit=branch", "branch_objective=group",
+                                      "ratio_ref=proximal", "eff_collision_penalty=1"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
@@ -112,7 +114,8 @@ PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "de
          ("branch_pure_lr1e-4", "branch_pure"), ("branch_pure_lr1e-4", "pure"),
          ("branch_group_pure", "branch_pure"), ("branch_group_pure", "pure"), ("branch_group", "branch"),
          ("branch_group", "branch_anchor_alone"), ("branch_group_prox_pure", "branch_group_pure"),
-         ("branch_group_prox", "branch_group"), ("branch_group_prox", "branch_anchor_alone"))
+         ("branch_group_prox", "branch_group"), ("branch_group_prox", "branch_anchor_alone"),
+         ("branch_group_prox_pure_effpen", "branch_group_prox_pure"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev",
                "disc/score_spread", "disc/grad_cos_halves/pg", "disc/grad_cos_halves/anchor",

@@ -21,7 +21,10 @@ are dropped.
 
 ``branch_objective`` "group" trains all K branched candidates instead of the chosen one
 alone (:func:`group_masses`, :func:`group_advantages`): the policy gradient's expectation
-over the branched set, Σ_k π(a_k) A_k, where "chosen" takes one sample of it.
+over the branched set, Σ_k π(a_k) A_k, where "chosen" takes one sample of it. That
+estimate does not depend on the policy that drew the choice, so ``ratio_ref``
+"proximal" may take its ratio, masses and baseline against D as it is at the update
+(:func:`proximal_terms`) instead of the buffered behaviour probabilities.
 
 What a branch does not see: the later decisions (each branch holds its candidate to the
 end of the window instead of replanning), and the tracker's warm start and last control
