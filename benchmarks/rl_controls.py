@@ -35,6 +35,9 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
   term TC-GRPO); ``branch_group_pure`` and ``branch_group`` train every branched
   candidate (``branch_objective=group``, the expected gradient over the branched set)
   against ``branch_pure`` and ``branch``, and ``branch_group`` against ``branch_anchor_alone``;
+  ``branch_group_prox_mix2`` weighs the anchor 2 instead of 10 (TC-GRPO's gradient then
+  leads the anchor's, not the other way round) against ``branch_anchor_alone_mix2``, the
+  same anchor alone;
 - the drivable area: ``off_road`` (``off_road=fail``: leaving the road counts as a
   collision in r_coll, vetoes a candidate in the rule labels and fails Safety@1 in the
   validation score) against ``defaults``.
@@ -99,6 +102,8 @@ VARIANTS = {
     "branch_group_prox": ["credit=branch", "branch_objective=group", "ratio_ref=proximal"],
     "branch_group_prox_pure_effpen": ["rule_mix=0", "disc_lr=3e-5", "credit=branch", "branch_objective=group",
                                       "ratio_ref=proximal", "eff_collision_penalty=1"],
+    "branch_group_prox_mix2": ["credit=branch", "branch_objective=group", "ratio_ref=proximal", "rule_mix=2"],
+    "branch_anchor_alone_mix2": ["disc_rl=false", "credit=branch", "rule_mix=2"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
@@ -115,7 +120,9 @@ PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "de
          ("branch_group_pure", "branch_pure"), ("branch_group_pure", "pure"), ("branch_group", "branch"),
          ("branch_group", "branch_anchor_alone"), ("branch_group_prox_pure", "branch_group_pure"),
          ("branch_group_prox", "branch_group"), ("branch_group_prox", "branch_anchor_alone"),
-         ("branch_group_prox_pure_effpen", "branch_group_prox_pure"))
+         ("branch_group_prox_pure_effpen", "branch_group_prox_pure"),
+         ("branch_group_prox_mix2", "branch_anchor_alone_mix2"), ("branch_group_prox_mix2", "branch_group_prox_pure"),
+         ("branch_anchor_alone_mix2", "branch_anchor_alone"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev",
                "disc/score_spread", "disc/grad_cos_halves/pg", "disc/grad_cos_halves/anchor",
