@@ -48,7 +48,8 @@ def view(
             rrd = _dataset_recording(target, clip, Path(tmp))
         rl_curves = info is not None and info.get("command") == "rl" and not eval_
         if rl_curves and (Path(info["path"]) / EVAL_FILE).is_file():
-            console(stderr=True).print(f"evaluation rollouts: rad2 view {info['id']} --eval", markup=False)
+            # a hint, not an error: on stdout, so that a failing viewer's stderr stays one line
+            console().print(f"evaluation rollouts: rad2 view {info['id']} --eval", markup=False)
         if web:
             console(stderr=True).print(f"web viewer on http://127.0.0.1:{port} (Ctrl-C to stop)")
         code = open_viewer(rrd, web=web, port=port, screenshot=screenshot, at_s=at)

@@ -44,7 +44,8 @@ def shown(stand_in):
 def test_rl_run_shows_panels_per_group_from_the_metrics_table(rl_run, shown):
     res = rad2("view", "rl-1")
     assert res.exit_code == 0, res.output
-    assert "rad2 view rl-1 --eval" in res.stderr  # the rollouts are one flag away
+    assert "rad2 view rl-1 --eval" in res.stdout  # the rollouts are one flag away (a hint: not on stderr)
+    assert "--eval" not in res.stderr
     names = [v["name"] for v in shown["views"]]
     plots = [v for v in shown["views"] if v["class"] == "TimeSeries"]
     groups = {q.removeprefix("+ /train/").split("/")[0] for v in plots for q in v["queries"]}
