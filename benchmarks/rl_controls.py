@@ -68,41 +68,43 @@ import pandas as pd
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from rl_results import paired_collisions  # noqa: E402
 
+PURE = ["rule_mix=0", "disc_lr=3e-5"]
+"""No anchor, at the step size measured for pure TC-GRPO."""
+GROUP = ["credit=branch", "branch_objective=group"]
+PROX = [*GROUP, "ratio_ref=proximal"]
 VARIANTS = {
     "defaults": [],
     "anchor_alone": ["disc_rl=false"],
     "no_entropy": ["entropy=false"],
-    "pure": ["rule_mix=0", "disc_lr=3e-5"],
+    "pure": PURE,
     "cv_anchor": ["rule_labels=cv"],
     "joint": ["ogo=true"],
     "dual_clip": ["dual_clip=3"],
     "interval": ["credit=interval"],
     "to_go": ["credit=to_go"],
-    "to_go_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=to_go"],
+    "to_go_pure": [*PURE, "credit=to_go"],
     "shared_encoder": ["disc_encoder=shared"],
     "eff_penalty": ["eff_collision_penalty=1"],
     "filter_rel": ["filter_rel=0.1"],
     "pg_age": ["pg_max_age=1"],
     "z_floor": ["z_std_floor=0.02"],
     "off_road": ["off_road=fail"],
-    "oracle_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=oracle"],
+    "oracle_pure": [*PURE, "credit=oracle"],
     "oracle": ["credit=oracle"],
     "oracle_gap": ["credit=oracle_gap"],
-    "oracle_gap_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=oracle_gap"],
+    "oracle_gap_pure": [*PURE, "credit=oracle_gap"],
     "oracle_pure_lr1e-4": ["rule_mix=0", "disc_lr=1e-4", "credit=oracle"],
     "oracle_pure_lr3e-4": ["rule_mix=0", "disc_lr=3e-4", "credit=oracle"],
-    "branch_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=branch"],
+    "branch_pure": [*PURE, "credit=branch"],
     "branch": ["credit=branch"],
     "branch_anchor_alone": ["disc_rl=false", "credit=branch"],
     "branch_pure_lr1e-4": ["rule_mix=0", "disc_lr=1e-4", "credit=branch"],
-    "branch_group_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=branch", "branch_objective=group"],
-    "branch_group": ["credit=branch", "branch_objective=group"],
-    "branch_group_prox_pure": ["rule_mix=0", "disc_lr=3e-5", "credit=branch", "branch_objective=group",
-                               "ratio_ref=proximal"],
-    "branch_group_prox": ["credit=branch", "branch_objective=group", "ratio_ref=proximal"],
-    "branch_group_prox_pure_effpen": ["rule_mix=0", "disc_lr=3e-5", "credit=branch", "branch_objective=group",
-                                      "ratio_ref=proximal", "eff_collision_penalty=1"],
-    "branch_group_prox_mix2": ["credit=branch", "branch_objective=group", "ratio_ref=proximal", "rule_mix=2"],
+    "branch_group_pure": [*PURE, *GROUP],
+    "branch_group": GROUP,
+    "branch_group_prox_pure": [*PURE, *PROX],
+    "branch_group_prox": PROX,
+    "branch_group_prox_pure_effpen": [*PURE, *PROX, "eff_collision_penalty=1"],
+    "branch_group_prox_mix2": [*PROX, "rule_mix=2"],
     "branch_anchor_alone_mix2": ["disc_rl=false", "credit=branch", "rule_mix=2"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
