@@ -106,6 +106,9 @@ VARIANTS = {
     "branch_group_prox_pure_effpen": [*PURE, *PROX, "eff_collision_penalty=1"],
     "branch_group_prox_mix2": [*PROX, "rule_mix=2"],
     "branch_anchor_alone_mix2": ["disc_rl=false", "credit=branch", "rule_mix=2"],
+    "cv_branch_group_prox_mix2": [*PROX, "rule_mix=2", "rule_labels=cv"],
+    "cv_branch_anchor_alone_mix2": ["disc_rl=false", "credit=branch", "rule_mix=2", "rule_labels=cv"],
+    "cv_branch_group_prox_pure": [*PURE, *PROX, "rule_labels=cv"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
@@ -124,7 +127,10 @@ PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "de
          ("branch_group_prox", "branch_group"), ("branch_group_prox", "branch_anchor_alone"),
          ("branch_group_prox_pure_effpen", "branch_group_prox_pure"),
          ("branch_group_prox_mix2", "branch_anchor_alone_mix2"), ("branch_group_prox_mix2", "branch_group_prox_pure"),
-         ("branch_anchor_alone_mix2", "branch_anchor_alone"))
+         ("branch_anchor_alone_mix2", "branch_anchor_alone"),
+         ("cv_branch_group_prox_mix2", "cv_branch_anchor_alone_mix2"), ("cv_branch_group_prox_mix2", "cv_anchor"),
+         ("cv_branch_anchor_alone_mix2", "cv_anchor"), ("cv_branch_group_prox_mix2", "branch_group_prox_mix2"),
+         ("cv_branch_group_prox_pure", "branch_group_prox_pure"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev",
                "disc/score_spread", "disc/grad_cos_halves/pg", "disc/grad_cos_halves/anchor",
