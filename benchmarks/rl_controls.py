@@ -13,7 +13,10 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
 - the entropy bonus: ``defaults`` against ``no_entropy``;
 - pure RL: ``pure`` (``rule_mix=0``) against the supervised scorer it starts from;
 - joint: ``joint`` (``ogo=true``) against ``defaults``;
-- a non-privileged anchor: ``cv_anchor`` (``rule_labels=cv``) against ``defaults``;
+- a non-privileged anchor: ``cv_anchor`` (``rule_labels=cv``) against ``defaults``, and
+  the branch-credit recipes on it: ``cv_branch_group_prox_mix2`` against its anchor alone
+  ``cv_branch_anchor_alone_mix2`` and ``cv_branch_group_prox_pure`` (no anchor, from the
+  CV scorer) against that scorer;
 - D reading G's scene tokens: ``shared_encoder`` (``disc_encoder=shared``, its own
   supervised scorer too) against ``defaults``;
 - the reward and update options: ``eff_penalty`` (a collision on an efficiency clip costs
@@ -47,8 +50,12 @@ defaults neither the reward nor the rule labels see the drivable area, so a lowe
 come from leaving the road. The efficiency clips get their own paired collisions (``paired_efficiency_collisions``):
 under ``rad2 curate --objective category`` many of them collide.
 
-Only the first variant's runs evaluate the baselines; the others reuse them (the same
-seed, generator, dataset and scorer settings give the same baseline rollouts).
+Each variant is paired with the baselines of its own supervised scorer: those of the
+finished rl run of the same seed, generator, dataset and scorer (its config's
+``scorer_key``) that evaluated them. Of the variants given, the first of each scorer's
+settings (``rad2cli.rl.scorer.scorer_settings``: ``cv_anchor`` trains its scorer on CV
+labels, ``shared_encoder`` its own) evaluates them; the others reuse them. A variant with
+no such run has no pairs against IL and its scorer, and the JSON says so.
 
     RAD2_HOME=... python benchmarks/rl_controls.py --dataset demo-curated --generator PRETRAIN_RUN \\
         --seeds 0 1 2 --batches 8 --variants defaults anchor_alone no_entropy pure
@@ -162,6 +169,21 @@ def finished_run(dataset: str, generator: str, cfg, seed: int) -> str | None:
     return found
 
 
+def first_of_each_scorer(variants: list[str], batches: int, extra: list[str]) -> list[bool]:
+    """Per variant, whether it is the first in ``variants`` with its supervised scorer's
+    settings (``scorer_settings`` of its RLConfig): that one evaluates the baselines."""
+    from rad2cli.overrides import apply_overrides
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.rl.scorer import scorer_settings
+
+    seen, out = [], []
+    for v in variants:
+        key = scorer_settings(apply_overrides(RLConfig(batches=batches), [*extra, *VARIANTS[v]], option="--set"))
+        out.append(key not in seen)
+        seen.append(key)
+    return out
+
+
 def run_variant(name: str, dataset: str, generator: str, seeds: list[int], batches: int, extra: list[str],
                 baselines: bool, reuse: bool = False, eval_every: int | None = None) -> list[str]:
     from rad2cli.overrides import apply_overrides
@@ -232,11 +254,44 @@ def baseline_safety_rate(base: pd.DataFrame, column: str = "collided") -> dict:
     return {k: mean_std(v) for k, v in per_seed}
 
 
-def paired(rolls: dict[str, pd.DataFrame], pairs, base: pd.DataFrame, group: str = "safety") -> dict:
+def baseline_runs(runs: list[str]) -> list[str | None]:
+    """Per run in ``runs``, the newest finished rl run that evaluated the baselines with the
+    same supervised scorer (the config's ``scorer_key``, which covers the generator, the
+    dataset version, the train clips and the seed): the run itself where it did; None
+    where no run did."""
+    from rad2cli.tracking.runs import find_run, list_runs
+
+    with_baselines = {}
+    for info in list_runs(command="rl", status="finished"):  # oldest first: the newest wins
+        c = info.get("config") or {}
+        if c.get("baselines", True) and c.get("scorer_key"):
+            with_baselines[c["scorer_key"]] = info["id"]
+    out = []
+    for r in runs:
+        c = find_run(r).get("config") or {}
+        out.append(r if c.get("baselines", True) else with_baselines.get(c.get("scorer_key")))
+    return out
+
+
+def baseline_rollouts(runs: list[str]) -> pd.DataFrame:
+    """The baselines' rollouts (every planner but rad2's) of ``baseline_runs(runs)``, with a seed column."""
+    from rad2cli.tracking.runs import find_run
+
+    frames = []
+    for b in baseline_runs(runs):
+        if b is not None:
+            info = find_run(b)
+            roll = pd.read_parquet(Path(info["path"]) / "results" / "rollouts.parquet")
+            frames.append(roll[~roll.planner.str.startswith("rad2")].assign(seed=info["seed"]))
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["planner", "group", "seed"])
+
+
+def paired(rolls: dict[str, pd.DataFrame], pairs, bases: dict[str, pd.DataFrame], group: str = "safety") -> dict:
     """Paired collisions (McNemar) on ``group``'s eval clips of each variant pair in
     ``pairs`` present in ``rolls`` (variant → rollouts of its runs, ``summarise``), and of
-    every variant's last checkpoint against IL and the supervised scorer in ``base`` (the
-    runs that evaluated the baselines)."""
+    every variant's last checkpoint against IL and the supervised scorer in ``bases[variant]``
+    (``baseline_rollouts`` of its runs: its own scorer's); a variant whose runs found no
+    baselines gets no such pair."""
     out = {}
     for x, y in pairs:
         if x in rolls and y in rolls:
@@ -245,8 +300,10 @@ def paired(rolls: dict[str, pd.DataFrame], pairs, base: pd.DataFrame, group: str
             out[f"{x} vs {y}"] = paired_collisions(joint, f"rad2 (last) [{x}]", f"rad2 (last) [{y}]", group)
     for ref in ("IL (random candidate)", "G + supervised scorer"):
         for v, r in rolls.items():
-            out[f"{v} vs {ref}"] = paired_collisions(pd.concat([r[r.planner == "rad2 (last)"], base[base.planner == ref]]),
-                                                    "rad2 (last)", ref, group)
+            base = bases[v]
+            if (base.planner == ref).any():
+                out[f"{v} vs {ref}"] = paired_collisions(
+                    pd.concat([r[r.planner == "rad2 (last)"], base[base.planner == ref]]), "rad2 (last)", ref, group)
     return out
 
 
@@ -262,16 +319,18 @@ def main() -> None:
     ap.add_argument("--reuse", action="store_true", help="take finished rl runs of the same settings and seed")
     a = ap.parse_args()
     t0 = time.perf_counter()
-    out, rolls = {"seeds": a.seeds, "batches": a.batches, "set": a.set, "variants": {}}, {}
-    for i, v in enumerate(a.variants):
-        runs = run_variant(v, a.dataset, a.generator, a.seeds, a.batches, a.set, baselines=i == 0, reuse=a.reuse)
+    out, rolls, bases = {"seeds": a.seeds, "batches": a.batches, "set": a.set, "variants": {}, "baselines": []}, {}, {}
+    for v, owns in zip(a.variants, first_of_each_scorer(a.variants, a.batches, a.set)):
+        runs = run_variant(v, a.dataset, a.generator, a.seeds, a.batches, a.set, baselines=owns, reuse=a.reuse)
         out["variants"][v], rolls[v] = summarise(runs)
-    base = rolls[a.variants[0]]
-    pairs = paired(rolls, PAIRS, base)
-    out["paired_safety_collisions"] = pairs
-    out["paired_efficiency_collisions"] = paired(rolls, PAIRS, base, "efficiency")
-    out["baselines_safety_cr"] = baseline_safety_rate(base)
-    out["baselines_safety_off_road"] = baseline_safety_rate(base, "off_road")
+        bruns, bases[v] = baseline_runs(runs), baseline_rollouts(runs)
+        same = next((g for g in out["baselines"] if g["runs"] == bruns), None)
+        if same is None:
+            out["baselines"].append(same := {"variants": [], "runs": bruns, "safety CR": baseline_safety_rate(bases[v]),
+                                             "safety off-road": baseline_safety_rate(bases[v], "off_road")})
+        same["variants"].append(v)
+    out["paired_safety_collisions"] = paired(rolls, PAIRS, bases)
+    out["paired_efficiency_collisions"] = paired(rolls, PAIRS, bases, "efficiency")
     out["seconds"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(out, indent=1))
 

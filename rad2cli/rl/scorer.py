@@ -153,10 +153,27 @@ source ``RLConfig.labels`` enters the key where it is not the logged futures, an
 ``RLConfig.off_road`` where it is not "ignore")."""
 
 
+def scorer_settings(cfg) -> dict:
+    """The settings of ``cfg`` (an RLConfig) the supervised scorer depends on: the D it is
+    fitted from and the :data:`SCORER_FIELDS`, plus the label source, D's encoder and the
+    off-road rule where they are not their defaults (so keys made before those choices
+    existed stay valid). Two configs with equal settings train the same scorer from the
+    same generator, dataset, train clips and seed."""
+    # the scorer is fitted from the untrained D: the generator's head with --disc-init head, else a seeded random init
+    spec = {"from": "head" if cfg.disc_init == "head" else "random", **{k: getattr(cfg, k) for k in SCORER_FIELDS}}
+    if cfg.labels != "log":
+        spec["labels"] = cfg.labels
+    if cfg.disc_encoder != "own":
+        spec["disc_encoder"] = cfg.disc_encoder
+    if cfg.off_road != "ignore":  # the labels veto off-road candidates
+        spec["off_road"] = cfg.off_road
+    return spec
+
+
 def scorer_key(generator_ckpt, dataset_ref: str, train_ids: list[str], cfg, seed: int) -> str:
     """Hash of everything the supervised scorer depends on: the generator checkpoint (its
     bytes' hash), the dataset version, the train clips in order, the seed, the package
-    version, the D it is fitted from and the :data:`SCORER_FIELDS` of ``cfg``."""
+    version and :func:`scorer_settings` of ``cfg``."""
     import hashlib
 
     from rad2cli import __version__
@@ -165,16 +182,8 @@ def scorer_key(generator_ckpt, dataset_ref: str, train_ids: list[str], cfg, seed
     with open(generator_ckpt, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
-    # the scorer is fitted from the untrained D: the generator's head with --disc-init head, else a seeded random init
     spec = {"generator": h.hexdigest(), "dataset": dataset_ref, "train": list(train_ids), "seed": int(seed),
-            "version": __version__, "from": "head" if cfg.disc_init == "head" else "random",
-            **{k: getattr(cfg, k) for k in SCORER_FIELDS}}
-    if cfg.labels != "log":  # keys of runs made before the label choice existed stay valid
-        spec["labels"] = cfg.labels
-    if cfg.disc_encoder != "own":  # likewise
-        spec["disc_encoder"] = cfg.disc_encoder
-    if cfg.off_road != "ignore":  # likewise: the labels veto off-road candidates
-        spec["off_road"] = cfg.off_road
+            "version": __version__, **scorer_settings(cfg)}
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
