@@ -148,7 +148,9 @@ DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "
 def finished_run(dataset: str, generator: str, cfg, seed: int) -> str | None:
     """The newest finished rl run of exactly these settings (``--reuse``), or None. A key
     an older run's config lacks counts as the field's default (it predates the field); a
-    run that evaluated the baselines also serves one that need not (the same training)."""
+    run that evaluated the baselines also serves one that need not (the same training), and
+    one that did not serves one that must where a finished run of its scorer did
+    (``baseline_runs`` finds them)."""
     from dataclasses import asdict
 
     from rad2cli.rl.config import RLConfig
@@ -159,12 +161,14 @@ def finished_run(dataset: str, generator: str, cfg, seed: int) -> str | None:
     want = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
     default = asdict(RLConfig())
     ref, gen = open_dataset(dataset).ref, find_run(generator)["id"]
-    found = None
-    for info in list_runs(command="rl", status="finished"):
+    found, runs = None, list_runs(command="rl", status="finished")
+    scored = {(i.get("config") or {}).get("scorer_key") for i in runs if (i.get("config") or {}).get("baselines", True)}
+    for info in runs:
         c = info.get("config") or {}
         if (info.get("seed") == seed and c.get("dataset") == ref and c.get("generator_run") == gen
                 and all(c.get(k, default[k]) == v for k, v in want.items() if k != "baselines")
-                and (c.get("baselines", default["baselines"]) or not want["baselines"])):
+                and (c.get("baselines", default["baselines"]) or not want["baselines"]
+                     or c.get("scorer_key") in scored - {None})):
             found = info["id"]
     return found
 

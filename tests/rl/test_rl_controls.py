@@ -69,3 +69,34 @@ def test_the_first_variant_of_each_scorer_evaluates_the_baselines():
     # an override every variant shares does not split them
     assert rl_controls.first_of_each_scorer(["defaults", "cv_anchor"], 16, ["scorer_steps=10"]) == [True, True]
     assert rl_controls.first_of_each_scorer(["defaults", "branch"], 16, ["rule_labels=cv"]) == [True, False]
+
+
+def test_reuse_takes_a_run_without_baselines_where_its_scorers_baselines_exist(rad2_home, monkeypatch):
+    """``--reuse``: a variant that must evaluate the baselines takes a finished run of its
+    settings that did not where another finished run of the same scorer did, and only then."""
+    from dataclasses import asdict, replace
+    from types import SimpleNamespace
+
+    import rad2cli.data.store as store
+    from rad2cli.rl.config import RLConfig
+    from rad2cli.tracking.runs import start_run
+
+    monkeypatch.setattr(store, "open_dataset", lambda name: SimpleNamespace(ref="d@v1"))
+    with start_run("pretrain") as gen:
+        pass
+    branch = RLConfig(batches=16, eval_every=16, credit="branch")
+
+    def rl(cfg, key):
+        with start_run("rl", seed=0, config={**asdict(cfg), "dataset": "d@v1", "generator_run": gen.id,
+                                             "scorer_key": key}) as run:
+            pass
+        return run.id
+
+    trained = rl(replace(branch, baselines=False), "k1")
+    assert rl_controls.finished_run("d", gen.id, replace(branch, baselines=False), 0) == trained
+    assert rl_controls.finished_run("d", gen.id, branch, 0) is None  # no run of scorer k1 has baselines
+    rl(RLConfig(batches=1, eval_every=1), "k2")  # another scorer's baselines do not count
+    assert rl_controls.finished_run("d", gen.id, branch, 0) is None
+    rl(RLConfig(batches=1, eval_every=1), "k1")
+    assert rl_controls.finished_run("d", gen.id, branch, 0) == trained
+    assert rl_controls.finished_run("d", gen.id, replace(branch, credit="rollout"), 0) is None
