@@ -48,7 +48,9 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
 Each variant's off-road rate on both eval subsets is reported beside its CR: at the
 defaults neither the reward nor the rule labels see the drivable area, so a lower CR can
 come from leaving the road. The efficiency clips get their own paired collisions (``paired_efficiency_collisions``):
-under ``rad2 curate --objective category`` many of them collide.
+under ``rad2 curate --objective category`` many of them collide; and paired EP@1.0
+(``paired_efficiency_ep_reached``: the clips whose progress ratio reaches 1.0 under one
+planner and not the other).
 
 Each variant is paired with the baselines of its own supervised scorer: those of the
 finished rl run of the same seed, generator, dataset and scorer (its config's
@@ -287,27 +289,30 @@ def baseline_rollouts(runs: list[str]) -> pd.DataFrame:
             info = find_run(b)
             roll = pd.read_parquet(Path(info["path"]) / "results" / "rollouts.parquet")
             frames.append(roll[~roll.planner.str.startswith("rad2")].assign(seed=info["seed"]))
-    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["planner", "group", "seed"])
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["planner", "group", "seed", "clip_id", "collided", "rho"])
 
 
-def paired(rolls: dict[str, pd.DataFrame], pairs, bases: dict[str, pd.DataFrame], group: str = "safety") -> dict:
+def paired(rolls: dict[str, pd.DataFrame], pairs, bases: dict[str, pd.DataFrame], group: str = "safety",
+           event: str = "collided") -> dict:
     """Paired collisions (McNemar) on ``group``'s eval clips of each variant pair in
     ``pairs`` present in ``rolls`` (variant → rollouts of its runs, ``summarise``), and of
     every variant's last checkpoint against IL and the supervised scorer in ``bases[variant]``
     (``baseline_rollouts`` of its runs: its own scorer's); a variant whose runs found no
-    baselines gets no such pair."""
+    baselines gets no such pair. ``event``: the rollouts' boolean column compared
+    (``ep_reached``: progress ratio ρ ≥ 1.0, what EP@1.0 counts)."""
     out = {}
     for x, y in pairs:
         if x in rolls and y in rolls:
             joint = pd.concat([rolls[x].assign(planner=rolls[x].planner + f" [{x}]"),
                                rolls[y].assign(planner=rolls[y].planner + f" [{y}]")])
-            out[f"{x} vs {y}"] = paired_collisions(joint, f"rad2 (last) [{x}]", f"rad2 (last) [{y}]", group)
+            out[f"{x} vs {y}"] = paired_collisions(joint, f"rad2 (last) [{x}]", f"rad2 (last) [{y}]", group, event)
     for ref in ("IL (random candidate)", "G + supervised scorer"):
         for v, r in rolls.items():
             base = bases[v]
             if (base.planner == ref).any():
                 out[f"{v} vs {ref}"] = paired_collisions(
-                    pd.concat([r[r.planner == "rad2 (last)"], base[base.planner == ref]]), "rad2 (last)", ref, group)
+                    pd.concat([r[r.planner == "rad2 (last)"], base[base.planner == ref]]), "rad2 (last)", ref, group,
+                    event)
     return out
 
 
@@ -335,6 +340,9 @@ def main() -> None:
         same["variants"].append(v)
     out["paired_safety_collisions"] = paired(rolls, PAIRS, bases)
     out["paired_efficiency_collisions"] = paired(rolls, PAIRS, bases, "efficiency")
+    reached = {v: r.assign(ep_reached=r.rho >= 1.0) for v, r in rolls.items()}
+    out["paired_efficiency_ep_reached"] = paired(reached, PAIRS, {v: b.assign(ep_reached=b.rho >= 1.0)
+                                                                  for v, b in bases.items()}, "efficiency", "ep_reached")
     out["seconds"] = round(time.perf_counter() - t0, 1)
     print(json.dumps(out, indent=1))
 

@@ -103,15 +103,16 @@ def main() -> None:
     print(json.dumps(out, indent=1))
 
 
-def paired_collisions(roll: pd.DataFrame, a: str, b: str, group: str = "safety") -> dict:
-    """Collisions of planners ``a`` and ``b`` on the same (seed, clip) rollouts of ``group``:
-    clips where both, only a, only b collide, and McNemar's exact two-sided p-value (the
-    discordant clips as fair coin flips under "no difference")."""
+def paired_collisions(roll: pd.DataFrame, a: str, b: str, group: str = "safety", event: str = "collided") -> dict:
+    """Collisions (or another boolean column ``event`` of ``roll``) of planners ``a`` and
+    ``b`` on the same (seed, clip) rollouts of ``group``: clips where both, only a, only b
+    have it, and McNemar's exact two-sided p-value (the discordant clips as fair coin
+    flips under "no difference")."""
     from math import comb
 
     r = roll[roll.group == group]
-    x = r[r.planner == a].set_index(["seed", "clip_id"]).collided.rename("a")
-    y = r[r.planner == b].set_index(["seed", "clip_id"]).collided.rename("b")
+    x = r[r.planner == a].set_index(["seed", "clip_id"])[event].rename("a")
+    y = r[r.planner == b].set_index(["seed", "clip_id"])[event].rename("b")
     j = pd.concat([x, y], axis=1, join="inner").astype(bool)
     only_a, only_b = int((j.a & ~j.b).sum()), int((~j.a & j.b).sum())
     n, k = only_a + only_b, min(only_a, only_b)

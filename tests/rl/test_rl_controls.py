@@ -23,8 +23,8 @@ def _rl_run(key: str, baselines: bool, seed: int, collided: dict[str, list[int]]
     collide where ``collided[planner]`` says."""
     from rad2cli.tracking.runs import start_run
 
-    rows = [{"planner": p, "group": "safety", "clip_id": f"c{i}", "collided": i in hits, "off_road": False}
-            for p, hits in collided.items() for i in range(4)]
+    rows = [{"planner": p, "group": "safety", "clip_id": f"c{i}", "collided": i in hits, "off_road": False,
+             "rho": 0.5 if i in hits else 1.0} for p, hits in collided.items() for i in range(4)]
     with start_run("rl", config={"scorer_key": key, "baselines": baselines}, seed=seed) as run:
         (run.path / "results").mkdir()
         pd.DataFrame(rows).to_parquet(run.path / "results" / "rollouts.parquet")
@@ -60,6 +60,12 @@ def test_each_variant_is_paired_with_its_own_scorers_baselines(rad2_home):
                                      "mcnemar_exact_p": 1.0}
     assert out["x vs y"]["only rad2 (last) [x]"] == 1 and out["x vs y"]["only rad2 (last) [y]"] == 1
     assert "z vs " + scorer not in out and "z vs IL (random candidate)" not in out
+    # the same pairing on another event: here progress ratio 1.0 is reached exactly where no collision is
+    reached = rl_controls.paired({v: r.assign(ep_reached=r.rho >= 1.0) for v, r in rolls.items()}, [("x", "y")],
+                                 {v: b.assign(ep_reached=b.rho >= 1.0) for v, b in bases.items()}, "safety",
+                                 "ep_reached")
+    assert reached["x vs " + scorer] == {"pairs": 4, "both": 2, "only rad2 (last)": 1, f"only {scorer}": 0,
+                                         "mcnemar_exact_p": 1.0}
 
 
 def test_the_first_variant_of_each_scorer_evaluates_the_baselines():
