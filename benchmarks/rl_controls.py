@@ -16,7 +16,8 @@ safety/eval rollouts with McNemar's exact p (``rl_results.paired_collisions``):
 - a non-privileged anchor: ``cv_anchor`` (``rule_labels=cv``) against ``defaults``, and
   the branch-credit recipes on it: ``cv_branch_group_prox_mix2`` against its anchor alone
   ``cv_branch_anchor_alone_mix2`` and ``cv_branch_group_prox_pure`` (no anchor, from the
-  CV scorer) against that scorer;
+  CV scorer) against that scorer; ``cv_branch_group_prox_mix2_joint`` (OGO on, G trained
+  too) against ``cv_branch_group_prox_mix2``;
 - D reading G's scene tokens: ``shared_encoder`` (``disc_encoder=shared``, its own
   supervised scorer too) against ``defaults``;
 - the reward and update options: ``eff_penalty`` (a collision on an efficiency clip costs
@@ -118,6 +119,7 @@ VARIANTS = {
     "cv_branch_group_prox_mix2": [*PROX, "rule_mix=2", "rule_labels=cv"],
     "cv_branch_anchor_alone_mix2": ["disc_rl=false", "credit=branch", "rule_mix=2", "rule_labels=cv"],
     "cv_branch_group_prox_pure": [*PURE, *PROX, "rule_labels=cv"],
+    "cv_branch_group_prox_mix2_joint": [*PROX, "rule_mix=2", "rule_labels=cv", "ogo=true"],
 }
 """Each variant's overrides of the defaults (``pure`` at the step size measured for it)."""
 
@@ -139,7 +141,9 @@ PAIRS = (("defaults", "anchor_alone"), ("defaults", "no_entropy"), ("joint", "de
          ("branch_anchor_alone_mix2", "branch_anchor_alone"),
          ("cv_branch_group_prox_mix2", "cv_branch_anchor_alone_mix2"), ("cv_branch_group_prox_mix2", "cv_anchor"),
          ("cv_branch_anchor_alone_mix2", "cv_anchor"), ("cv_branch_group_prox_mix2", "branch_group_prox_mix2"),
-         ("cv_branch_group_prox_pure", "branch_group_prox_pure"))
+         ("cv_branch_group_prox_pure", "branch_group_prox_pure"),
+         ("cv_branch_group_prox_pure", "cv_branch_group_prox_mix2"),
+         ("cv_branch_group_prox_mix2_joint", "cv_branch_group_prox_mix2"))
 DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "disc/grad_norm/entropy",
                "disc/clip_fraction", "disc/approx_kl", "disc/neg_overshoot_share", "disc/beta", "disc/ratio_max_dev",
                "disc/score_spread", "disc/grad_cos_halves/pg", "disc/grad_cos_halves/anchor",
