@@ -293,7 +293,9 @@ def baseline_rollouts(runs: list[str]) -> pd.DataFrame:
             info = find_run(b)
             roll = pd.read_parquet(Path(info["path"]) / "results" / "rollouts.parquet")
             frames.append(roll[~roll.planner.str.startswith("rad2")].assign(seed=info["seed"]))
-    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["planner", "group", "seed", "clip_id", "collided", "rho"])
+    if not frames:
+        return pd.DataFrame(columns=["planner", "group", "seed", "clip_id", "collided", "off_road", "rho"])
+    return pd.concat(frames, ignore_index=True)
 
 
 def paired(rolls: dict[str, pd.DataFrame], pairs, bases: dict[str, pd.DataFrame], group: str = "safety",

@@ -50,9 +50,11 @@ def test_each_variant_is_paired_with_its_own_scorers_baselines(rad2_home):
     rolls = {v: pd.read_parquet(Path(rad2_home) / "runs" / r / "results" / "rollouts.parquet").assign(seed=0)
              for v, r in runs.items()}
     bases = {v: rl_controls.baseline_rollouts([r]) for v, r in runs.items()}
-    assert set(bases["x"].planner) == set(scorer_k1) and bases["z"].empty
-    out = rl_controls.paired(rolls, [("x", "y")], bases)
     scorer = "G + supervised scorer"
+    assert set(bases["x"].planner) == set(scorer_k1) and bases["z"].empty
+    assert rl_controls.baseline_safety_rate(bases["x"])[scorer] == {"mean": 0.5, "std": 0.0}
+    assert rl_controls.baseline_safety_rate(bases["z"]) == {}
+    out = rl_controls.paired(rolls, [("x", "y")], bases)
     # x's D collides on c0 only, its scorer (k1) on c0, c1; y's D on c2 only, its scorer (k2) on c2, c3
     assert out["x vs " + scorer] == {"pairs": 4, "both": 1, "only rad2 (last)": 0, f"only {scorer}": 1,
                                      "mcnemar_exact_p": 1.0}
