@@ -151,6 +151,19 @@ DIAGNOSTICS = ("disc/grad_norm", "disc/grad_norm/pg", "disc/grad_norm/anchor", "
                "branch/env_steps", "branch/informative_share", "time/branch_s")
 
 
+def runs_with_baselines() -> dict[str, str]:
+    """Scorer key → the newest finished rl run of that supervised scorer (its config's
+    ``scorer_key``) that evaluated the baselines."""
+    from rad2cli.tracking.runs import list_runs
+
+    found = {}
+    for info in list_runs(command="rl", status="finished"):  # oldest first: the newest wins
+        c = info.get("config") or {}
+        if c.get("baselines", True) and c.get("scorer_key"):
+            found[c["scorer_key"]] = info["id"]
+    return found
+
+
 def finished_run(dataset: str, generator: str, cfg, seed: int) -> str | None:
     """The newest finished rl run of exactly these settings (``--reuse``), or None. A key
     an older run's config lacks counts as the field's default (it predates the field); a
@@ -167,28 +180,35 @@ def finished_run(dataset: str, generator: str, cfg, seed: int) -> str | None:
     want = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()}
     default = asdict(RLConfig())
     ref, gen = open_dataset(dataset).ref, find_run(generator)["id"]
-    found, runs = None, list_runs(command="rl", status="finished")
-    scored = {(i.get("config") or {}).get("scorer_key") for i in runs if (i.get("config") or {}).get("baselines", True)}
-    for info in runs:
+    found, scored = None, runs_with_baselines()
+    for info in list_runs(command="rl", status="finished"):
         c = info.get("config") or {}
         if (info.get("seed") == seed and c.get("dataset") == ref and c.get("generator_run") == gen
                 and all(c.get(k, default[k]) == v for k, v in want.items() if k != "baselines")
                 and (c.get("baselines", default["baselines"]) or not want["baselines"]
-                     or c.get("scorer_key") in scored - {None})):
+                     or c.get("scorer_key") in scored)):
             found = info["id"]
     return found
+
+
+def variant_config(name: str, batches: int, extra: list[str], baselines: bool = True, eval_every: int | None = None):
+    """The RLConfig of variant ``name``: the defaults at ``batches``, then ``extra`` (every
+    variant's ``--set``), then the variant's own overrides."""
+    from rad2cli.overrides import apply_overrides
+    from rad2cli.rl.config import RLConfig
+
+    return apply_overrides(RLConfig(batches=batches, eval_every=eval_every or batches, baselines=baselines),
+                           [*extra, *VARIANTS[name]], option="--set")
 
 
 def first_of_each_scorer(variants: list[str], batches: int, extra: list[str]) -> list[bool]:
     """Per variant, whether it is the first in ``variants`` with its supervised scorer's
     settings (``scorer_settings`` of its RLConfig): that one evaluates the baselines."""
-    from rad2cli.overrides import apply_overrides
-    from rad2cli.rl.config import RLConfig
     from rad2cli.rl.scorer import scorer_settings
 
     seen, out = [], []
     for v in variants:
-        key = scorer_settings(apply_overrides(RLConfig(batches=batches), [*extra, *VARIANTS[v]], option="--set"))
+        key = scorer_settings(variant_config(v, batches, extra))
         out.append(key not in seen)
         seen.append(key)
     return out
@@ -196,12 +216,9 @@ def first_of_each_scorer(variants: list[str], batches: int, extra: list[str]) ->
 
 def run_variant(name: str, dataset: str, generator: str, seeds: list[int], batches: int, extra: list[str],
                 baselines: bool, reuse: bool = False, eval_every: int | None = None) -> list[str]:
-    from rad2cli.overrides import apply_overrides
-    from rad2cli.rl.config import RLConfig
     from rad2cli.rl.train import train_rl
 
-    cfg = apply_overrides(RLConfig(batches=batches, eval_every=eval_every or batches, baselines=baselines),
-                          [*extra, *VARIANTS[name]], option="--set")
+    cfg = variant_config(name, batches, extra, baselines, eval_every)
     runs = []
     for s in seeds:
         old = finished_run(dataset, generator, cfg, s) if reuse else None
@@ -269,26 +286,22 @@ def baseline_runs(runs: list[str]) -> list[str | None]:
     same supervised scorer (the config's ``scorer_key``, which covers the generator, the
     dataset version, the train clips and the seed): the run itself where it did; None
     where no run did."""
-    from rad2cli.tracking.runs import find_run, list_runs
+    from rad2cli.tracking.runs import find_run
 
-    with_baselines = {}
-    for info in list_runs(command="rl", status="finished"):  # oldest first: the newest wins
-        c = info.get("config") or {}
-        if c.get("baselines", True) and c.get("scorer_key"):
-            with_baselines[c["scorer_key"]] = info["id"]
-    out = []
+    with_baselines, out = runs_with_baselines(), []
     for r in runs:
         c = find_run(r).get("config") or {}
         out.append(r if c.get("baselines", True) else with_baselines.get(c.get("scorer_key")))
     return out
 
 
-def baseline_rollouts(runs: list[str]) -> pd.DataFrame:
-    """The baselines' rollouts (every planner but rad2's) of ``baseline_runs(runs)``, with a seed column."""
+def baseline_rollouts(baseline_run_ids: list[str | None]) -> pd.DataFrame:
+    """The baselines' rollouts (every planner but rad2's) of ``baseline_run_ids``
+    (``baseline_runs``; None skipped), with a seed column."""
     from rad2cli.tracking.runs import find_run
 
     frames = []
-    for b in baseline_runs(runs):
+    for b in baseline_run_ids:
         if b is not None:
             info = find_run(b)
             roll = pd.read_parquet(Path(info["path"]) / "results" / "rollouts.parquet")
@@ -338,7 +351,8 @@ def main() -> None:
     for v, owns in zip(a.variants, first_of_each_scorer(a.variants, a.batches, a.set)):
         runs = run_variant(v, a.dataset, a.generator, a.seeds, a.batches, a.set, baselines=owns, reuse=a.reuse)
         out["variants"][v], rolls[v] = summarise(runs)
-        bruns, bases[v] = baseline_runs(runs), baseline_rollouts(runs)
+        bruns = baseline_runs(runs)
+        bases[v] = baseline_rollouts(bruns)
         same = next((g for g in out["baselines"] if g["runs"] == bruns), None)
         if same is None:
             out["baselines"].append(same := {"variants": [], "runs": bruns, "safety CR": baseline_safety_rate(bases[v]),

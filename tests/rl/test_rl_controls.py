@@ -18,16 +18,18 @@ rl_controls = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(rl_controls)
 
 
-def _rl_run(key: str, baselines: bool, seed: int, collided: dict[str, list[int]], fail: bool = False) -> str:
-    """A finished (or failed) rl run of scorer ``key`` whose rollouts on safety clips c0..c3
-    collide where ``collided[planner]`` says."""
+def _rl_run(key: str, baselines: bool, seed: int, collided: dict[str, list[int]] | None = None, fail: bool = False,
+            config: dict | None = None) -> str:
+    """A finished (or failed) rl run of scorer ``key`` (and ``config``) whose rollouts on
+    safety clips c0..c3 collide where ``collided[planner]`` says (no rollouts: None)."""
     from rad2cli.tracking.runs import start_run
 
-    rows = [{"planner": p, "group": "safety", "clip_id": f"c{i}", "collided": i in hits, "off_road": False,
-             "rho": 0.5 if i in hits else 1.0} for p, hits in collided.items() for i in range(4)]
-    with start_run("rl", config={"scorer_key": key, "baselines": baselines}, seed=seed) as run:
-        (run.path / "results").mkdir()
-        pd.DataFrame(rows).to_parquet(run.path / "results" / "rollouts.parquet")
+    with start_run("rl", config={**(config or {}), "scorer_key": key, "baselines": baselines}, seed=seed) as run:
+        if collided is not None:
+            rows = [{"planner": p, "group": "safety", "clip_id": f"c{i}", "collided": i in hits, "off_road": False,
+                     "rho": 0.5 if i in hits else 1.0} for p, hits in collided.items() for i in range(4)]
+            (run.path / "results").mkdir()
+            pd.DataFrame(rows).to_parquet(run.path / "results" / "rollouts.parquet")
         if fail:
             raise RuntimeError("crashed")
     return run.id
@@ -49,7 +51,7 @@ def test_each_variant_is_paired_with_its_own_scorers_baselines(rad2_home):
     runs = {"x": b, "y": c, "z": d}
     rolls = {v: pd.read_parquet(Path(rad2_home) / "runs" / r / "results" / "rollouts.parquet").assign(seed=0)
              for v, r in runs.items()}
-    bases = {v: rl_controls.baseline_rollouts([r]) for v, r in runs.items()}
+    bases = {v: rl_controls.baseline_rollouts(rl_controls.baseline_runs([r])) for v, r in runs.items()}
     scorer = "G + supervised scorer"
     assert set(bases["x"].planner) == set(scorer_k1) and bases["z"].empty
     assert rl_controls.baseline_safety_rate(bases["x"])[scorer] == {"mean": 0.5, "std": 0.0}
@@ -95,10 +97,7 @@ def test_reuse_takes_a_run_without_baselines_where_its_scorers_baselines_exist(r
     branch = RLConfig(batches=16, eval_every=16, credit="branch")
 
     def rl(cfg, key):
-        with start_run("rl", seed=0, config={**asdict(cfg), "dataset": "d@v1", "generator_run": gen.id,
-                                             "scorer_key": key}) as run:
-            pass
-        return run.id
+        return _rl_run(key, cfg.baselines, 0, config={**asdict(cfg), "dataset": "d@v1", "generator_run": gen.id})
 
     trained = rl(replace(branch, baselines=False), "k1")
     assert rl_controls.finished_run("d", gen.id, replace(branch, baselines=False), 0) == trained
